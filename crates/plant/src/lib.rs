@@ -1,0 +1,34 @@
+//! Plant models for safeloop.
+
+pub mod model;
+
+pub use model::{LinearModel, LinearPlant, Plant};
+
+/// Errors raised while building or validating a plant model.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantError {
+    /// A matrix has the wrong shape.
+    #[error("model `{model}`: field {field} has dimension {found}, expected {expected}")]
+    Dimension {
+        model: String,
+        field: String,
+        expected: String,
+        found: String,
+    },
+    /// A matrix entry is NaN or infinite.
+    #[error("model `{model}`: field {field} entry ({row}, {col}) is {value}, not a finite number")]
+    NonFinite {
+        model: String,
+        field: String,
+        row: usize,
+        col: usize,
+        value: f64,
+    },
+    /// A field has an invalid value.
+    #[error("model `{model}`: field {field}: {reason}")]
+    Invalid {
+        model: String,
+        field: String,
+        reason: String,
+    },
+}
