@@ -1,1 +1,1 @@
-//! integration test helpers
+//! Workspace integration tests live in `tests/tests/*.rs`; this library is intentionally empty.

@@ -1,1 +1,7 @@
-//! safeloop
+//! safeloop's command-line library: the closed-loop simulator, the controller registry, plots.
+
+pub mod cmd_trace;
+pub mod controllers;
+pub mod demo;
+pub mod plot;
+pub mod sim;

@@ -1,1 +1,224 @@
-fn main() {}
+//! `safeloop`: the command line. Thin: parsing, printing, exit codes; the work is in the library.
+//!
+//! Exit codes: 0 success, 1 failure that is not the input's fault (an output file that cannot
+//! be written, a bug), 2 bad input (clap's own usage errors are 2 as well).
+
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use netem::channel::ChannelSpec;
+
+use safeloop::controllers::ControllerOptions;
+use safeloop::sim::{self, DisturbanceMode, Reference, SimConfig, SimError};
+use safeloop::{cmd_trace, demo, plot};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "safeloop",
+    version,
+    about = "Keep a machine inside its safety limits while it is controlled over lossy Wi-Fi"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Simulate the closed loop in process, with channel models or traces in place of the network.
+    Sim(Box<SimArgs>),
+    /// The Segway under a bad channel, one row per controller, and demo.png.
+    Demo(DemoArgs),
+    /// Packet-arrival traces: statistics, synthesis, replay.
+    #[command(subcommand)]
+    Trace(cmd_trace::TraceCmd),
+}
+
+fn parse_channel(s: &str) -> Result<ChannelSpec, String> {
+    s.parse::<ChannelSpec>().map_err(|e| e.to_string())
+}
+
+fn parse_reference(s: &str) -> Result<Reference, String> {
+    s.parse::<Reference>().map_err(|e| e.to_string())
+}
+
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    sim::parse_seconds(s).map_err(|e| e.to_string())
+}
+
+fn parse_finite(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        _ => Err(format!("`{s}` is not a finite number")),
+    }
+}
+
+#[derive(Args, Debug)]
+struct SimArgs {
+    /// Builtin plant: segway, segway-nonlinear, double-integrator.
+    #[arg(long)]
+    plant: String,
+    /// Remote controller (see the README for the list).
+    #[arg(long)]
+    controller: String,
+    /// Desired reference in tracked-output units: step:A, step:A@T (T in s), const:A.
+    #[arg(long, value_parser = parse_reference)]
+    reference: Reference,
+    /// Channel of both links: perfect, bernoulli:P, piecewise:P@T0,P@T1,..., gilbert-elliott:p,r,h,k, trace:PATH.
+    #[arg(long, value_parser = parse_channel, default_value = "perfect")]
+    channel: ChannelSpec,
+    /// Uplink (controller -> plant) channel; overrides --channel.
+    #[arg(long, value_parser = parse_channel)]
+    uplink: Option<ChannelSpec>,
+    /// Downlink (plant -> controller) channel; overrides --channel.
+    #[arg(long, value_parser = parse_channel)]
+    downlink: Option<ChannelSpec>,
+    /// Simulated time (s, or with a unit: 6, 6s, 500ms).
+    #[arg(long, value_parser = parse_seconds, default_value = "6")]
+    duration: f64,
+    /// Seed of the first run; run k uses seed + k.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Number of runs (in parallel); the summary aggregates them.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    runs: u64,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Write a PNG of the first run.
+    #[arg(long, value_name = "PNG")]
+    plot: Option<PathBuf>,
+    /// Sampling period (5ms, 0.005, 0.01s); default: the plant's own.
+    #[arg(long, value_parser = parse_seconds)]
+    period: Option<f64>,
+    /// Disturbance: none, uniform (in W), vertices (of W).
+    #[arg(long, default_value = "none")]
+    disturbance: DisturbanceMode,
+    /// Longest downlink blackout the governor handles (steps).
+    #[arg(long, default_value_t = ControllerOptions::default().max_blackout)]
+    max_blackout: usize,
+    /// Steady-state margin epsilon (eq. 3.13).
+    #[arg(long, value_parser = parse_finite, default_value_t = ControllerOptions::default().epsilon)]
+    epsilon: f64,
+}
+
+#[derive(Args, Debug)]
+struct DemoArgs {
+    /// Directory for demo.png (created if missing).
+    #[arg(long, default_value = ".")]
+    out: PathBuf,
+    /// Seed of the channel and disturbance realization shared by all controllers.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print the summaries as a JSON array on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Prints `text` and a newline on stdout; a closed pipe (`| head`) is not an error.
+fn emit(text: &str) -> anyhow::Result<()> {
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e).context("stdout"),
+        _ => Ok(()),
+    }
+}
+
+fn run_sim(args: SimArgs) -> anyhow::Result<()> {
+    let mut cfg = SimConfig::new(
+        &args.plant,
+        &args.controller,
+        args.reference,
+        args.channel.clone(),
+    );
+    cfg.uplink = args.uplink.unwrap_or_else(|| args.channel.clone());
+    cfg.downlink = args.downlink.unwrap_or(args.channel);
+    cfg.duration = args.duration;
+    cfg.period = args.period;
+    cfg.seed = args.seed;
+    cfg.disturbance = args.disturbance;
+    cfg.options = ControllerOptions {
+        max_blackout: args.max_blackout,
+        epsilon: args.epsilon,
+    };
+    let runs = args.runs as usize;
+    let bar = if runs > 1 {
+        let bar = ProgressBar::new(args.runs);
+        if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {elapsed}") {
+            bar.set_style(style);
+        }
+        bar
+    } else {
+        ProgressBar::hidden()
+    };
+    let batch = sim::run_batch(&cfg, runs, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    if let Some(path) = &args.plot {
+        plot::plot_run(path, &batch.info, &batch.first)?;
+        eprintln!("wrote {}", path.display());
+    }
+    if args.json {
+        emit(&serde_json::to_string_pretty(&batch.summary)?)
+    } else {
+        emit(&batch.summary.to_string())
+    }
+}
+
+fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
+    let rows = demo::run_demo(args.seed)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
+    let path = args.out.join("demo.png");
+    let runs: Vec<plot::LabeledRun<'_>> = rows
+        .iter()
+        .map(|r| plot::LabeledRun {
+            label: &r.summary.controller,
+            records: &r.records,
+        })
+        .collect();
+    if let Some(first) = rows.first() {
+        let title = format!(
+            "demo: {} under {} (both links), seed {}",
+            first.info.plant, first.info.uplink, args.seed
+        );
+        plot::plot_runs(&path, &first.info, &title, &runs)?;
+    }
+    if args.json {
+        emit(&serde_json::to_string_pretty(&rows)?)
+    } else {
+        emit(&format!("{}\nwrote {}", demo::table(&rows), path.display()))
+    }
+}
+
+/// 2 when the error is the input's fault, 1 otherwise.
+fn exit_code(err: &anyhow::Error) -> u8 {
+    let user = err.chain().any(|cause| {
+        cause
+            .downcast_ref::<SimError>()
+            .is_some_and(SimError::is_user_error)
+            || cause.is::<netem::NetemError>()
+            || cause.is::<plant::PlantError>()
+            || cause.is::<safeloop::controllers::ControllerError>()
+            || cause.is::<sim::ParseError>()
+    });
+    if user { 2 } else { 1 }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sim(args) => run_sim(*args),
+        Command::Demo(args) => run_demo(args),
+        Command::Trace(cmd) => cmd_trace::run(cmd),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::from(exit_code(&err))
+        }
+    }
+}

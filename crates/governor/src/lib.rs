@@ -2,12 +2,65 @@
 //!
 //! Every controller is a sans-IO state machine ([`Controller`]): it is handed the downlink
 //! packet that arrived (if any) and the reference, and returns the command for the next step.
+//! The sets and solvers behind the Reference Governors live in [`polytope`], [`moas`], [`lp`]
+//! and [`worst_case`].
 
+pub mod lp;
+pub mod moas;
 pub mod naive;
+pub mod polytope;
+pub mod rg;
+pub mod worst_case;
 
+pub use moas::{Moas, MoasOptions, MoasSet};
 pub use naive::Naive;
+pub use polytope::Polytope;
+pub use rg::{AdditiveUpdate, EventRg, ReferenceReset, RgDesign, RgOptions, WorstCase};
 
 use wire::{Command, Downlink};
+
+/// Errors raised while designing a controller.
+#[derive(Debug, thiserror::Error)]
+pub enum GovernorError {
+    /// The plant model failed validation.
+    #[error(transparent)]
+    Model(#[from] plant::PlantError),
+    /// A dimension disagrees.
+    #[error("{what}: dimension {found}, expected {expected}")]
+    Dimension { what: String, expected: String, found: String },
+    /// A RG needs a Schur-stable A (pre-stabilize the plant first).
+    #[error("A is not Schur stable (spectral radius {spectral_radius:.6} >= 1): the Reference Governor needs a pre-stabilized plant")]
+    NotStable { spectral_radius: f64 },
+    /// Y ~ F∞ does not contain the origin: no input is admissible forever.
+    #[error("Y ~ F_inf does not contain the origin (constraint row {row}: h - sigma(F_inf) = {margin:.6e} <= 0): the disturbance set W is too large for the constraints, the MOAS is empty")]
+    EmptySet { row: usize, margin: f64 },
+    /// The iteration did not terminate.
+    #[error("the MOAS is not finitely determined within {steps} prediction steps")]
+    NotFinitelyDetermined { steps: usize },
+    /// An invalid option or value.
+    #[error("{0}")]
+    Invalid(String),
+    /// Clarabel failed.
+    #[error("solver: {0}")]
+    Solver(String),
+}
+
+/// Counters a controller keeps about its own decisions.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Diagnostics {
+    /// Steps computed.
+    pub computed: u64,
+    /// Steps where no admissible input existed (an empty packet was sent).
+    pub infeasible: u64,
+    /// Admissible inputs discarded because they moved away from the reference.
+    pub discarded: u64,
+    /// Steps whose blackout exceeded the configured bound L.
+    pub beyond_limit: u64,
+    /// Downlink packets ignored (stale, duplicate or malformed).
+    pub ignored_downlinks: u64,
+    /// Solver failures (treated as infeasible: nothing is sent).
+    pub solver_failures: u64,
+}
 
 /// A remote controller g(I_t^C).
 pub trait Controller: Send {
@@ -15,6 +68,10 @@ pub trait Controller: Send {
     fn name(&self) -> &'static str;
     /// Computes the command for step `t` (sent during (t-1, t)). `downlink` is the newest packet
     /// that reached the controller since the previous call (gamma_{t-1} = 1 means the packet of
-    /// step t-1 is here); `r` is the desired reference r_t.
+    /// step t-1 is here); `r` is the desired reference r_t in input units.
     fn compute(&mut self, t: u64, downlink: Option<&Downlink>, r: &[f64]) -> Command;
+    /// Counters about the decisions taken so far.
+    fn diagnostics(&self) -> Diagnostics {
+        Diagnostics::default()
+    }
 }

@@ -1,7 +1,12 @@
 //! Plant models for safeloop.
 
+pub mod builtin;
+pub mod discretize;
+pub mod lqr;
 pub mod model;
+pub mod segway;
 
+pub use builtin::Loop;
 pub use model::{LinearModel, LinearPlant, Plant};
 
 /// Errors raised while building or validating a plant model.
@@ -31,4 +36,10 @@ pub enum PlantError {
         field: String,
         reason: String,
     },
+    /// A numerical routine (expm, logm, Riccati, pole placement, ...) could not produce a result.
+    #[error("{operation}: {reason}")]
+    Numerical { operation: String, reason: String },
+    /// A builtin plant name that does not exist.
+    #[error("unknown plant `{name}`; known plants: {}", .known.join(", "))]
+    UnknownPlant { name: String, known: Vec<String> },
 }

@@ -34,7 +34,7 @@ pub struct LinearModel {
     pub state_names: Vec<String>,
 }
 
-fn check_finite(name: &str, field: &str, m: &DMatrix<f64>) -> Result<(), PlantError> {
+pub(crate) fn check_finite(name: &str, field: &str, m: &DMatrix<f64>) -> Result<(), PlantError> {
     for (idx, v) in m.iter().enumerate() {
         if !v.is_finite() {
             // nalgebra stores column-major.
@@ -51,7 +51,7 @@ fn check_finite(name: &str, field: &str, m: &DMatrix<f64>) -> Result<(), PlantEr
     Ok(())
 }
 
-fn check_shape(
+pub(crate) fn check_shape(
     name: &str,
     field: &str,
     m: &DMatrix<f64>,
@@ -280,5 +280,100 @@ impl Plant for LinearPlant {
     }
     fn step(&mut self, u: &DVector<f64>, w: &DVector<f64>) {
         self.x = &self.model.a * &self.x + &self.model.b * u + w;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn base() -> LinearModel {
+        LinearModel {
+            name: "test-model".into(),
+            a: DMatrix::from_row_slice(2, 2, &[1.0, 0.01, 0.0, 1.0]),
+            b: DMatrix::from_row_slice(2, 1, &[0.0, 0.01]),
+            c: DMatrix::from_row_slice(1, 2, &[0.0, 1.0]),
+            d: DMatrix::zeros(1, 1),
+            h: DMatrix::from_row_slice(2, 1, &[1.0, -1.0]),
+            h_rhs: DVector::from_row_slice(&[10.0, 10.0]),
+            bw: DMatrix::from_row_slice(2, 1, &[0.05, 0.0]),
+            period: 0.01,
+            c_out: DMatrix::from_row_slice(1, 2, &[1.0, 0.0]),
+            output_names: vec!["velocity".into()],
+            state_names: vec!["position".into(), "velocity".into()],
+        }
+    }
+
+    fn err(m: &LinearModel) -> String {
+        m.validate().unwrap_err().to_string()
+    }
+
+    #[test]
+    fn base_model_is_valid() {
+        base().validate().unwrap();
+    }
+
+    #[test]
+    fn non_finite_entry_names_field_and_entry() {
+        let mut m = base();
+        m.a[(1, 0)] = f64::NAN;
+        let e = err(&m);
+        assert!(
+            e.contains("test-model") && e.contains("field A") && e.contains("(1, 0)"),
+            "{e}"
+        );
+        assert!(e.contains("NaN"), "{e}");
+        let mut m = base();
+        m.bw[(0, 0)] = f64::INFINITY;
+        let e = err(&m);
+        assert!(
+            e.contains("field Bw") && e.contains("(0, 0)") && e.contains("inf"),
+            "{e}"
+        );
+        let mut m = base();
+        m.h_rhs[1] = f64::NEG_INFINITY;
+        let e = err(&m);
+        assert!(e.contains("field h") && e.contains("(1, 0)"), "{e}");
+    }
+
+    #[test]
+    fn wrong_dimension_names_field_and_shapes() {
+        let mut m = base();
+        m.b = DMatrix::from_row_slice(3, 1, &[0.0, 0.01, 0.0]);
+        let e = err(&m);
+        assert!(
+            e.contains("field B") && e.contains("3x1") && e.contains("expected 2x1"),
+            "{e}"
+        );
+        let mut m = base();
+        m.h_rhs = DVector::from_row_slice(&[10.0]);
+        let e = err(&m);
+        assert!(e.contains("field h") && e.contains("expected 2"), "{e}");
+        let mut m = base();
+        m.state_names.pop();
+        assert!(err(&m).contains("state_names"));
+    }
+
+    #[test]
+    fn non_positive_h_is_rejected() {
+        for v in [0.0, -1.0] {
+            let mut m = base();
+            m.h_rhs[1] = v;
+            let e = err(&m);
+            assert!(
+                e.contains("h[1]") && e.contains("<= 0") && e.contains("origin"),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn non_positive_period_is_rejected() {
+        for t in [0.0, -0.01, f64::NAN] {
+            let mut m = base();
+            m.period = t;
+            let e = err(&m);
+            assert!(e.contains("field period") && e.contains("positive"), "{e}");
+        }
     }
 }

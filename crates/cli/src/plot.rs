@@ -1,0 +1,318 @@
+//! Plot helpers shared by every command that draws.
+
+use std::sync::Once;
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+/// Registers the embedded DejaVu Sans with plotters; plotters panics on text without a font.
+pub fn ensure_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The embedded font is a valid TTF; registration can only fail on a corrupt build.
+        let _ =
+            plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, FONT);
+    });
+}
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use crate::sim::{LoopInfo, StepRecord};
+
+/// A drawing that could not be made or written.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// Nothing to draw.
+    #[error("plot {path}: {reason}")]
+    Empty {
+        /// Output file.
+        path: String,
+        /// What is missing.
+        reason: String,
+    },
+    /// plotters failed (typically: the file cannot be written).
+    #[error("plot {path}: {reason}")]
+    Draw {
+        /// Output file.
+        path: String,
+        /// The backend's message.
+        reason: String,
+    },
+}
+
+/// One labelled trajectory to draw.
+#[derive(Debug, Clone, Copy)]
+pub struct LabeledRun<'a> {
+    /// Legend label (controller name).
+    pub label: &'a str,
+    /// Every step of the run, step 0 first.
+    pub records: &'a [StepRecord],
+}
+
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+const SHADE: RGBColor = RGBColor(225, 225, 225);
+const LIMIT: RGBColor = RGBColor(200, 30, 30);
+const FRAME: RGBColor = RGBColor(120, 120, 120);
+
+fn padded(lo: f64, hi: f64) -> (f64, f64) {
+    let (lo, hi) = if lo.is_finite() && hi.is_finite() {
+        (lo, hi)
+    } else {
+        (-1.0, 1.0)
+    };
+    let span = (hi - lo)
+        .abs()
+        .max(1e-9 * lo.abs().max(hi.abs()))
+        .max(1e-12);
+    (lo - 0.08 * span, hi + 0.08 * span)
+}
+
+/// Plots one run like thesis figures 3.6/3.8: the tracked output against the reference, each
+/// constrained output with its inadmissible region shaded, and the blackout length per link.
+pub fn plot_run(path: &Path, info: &LoopInfo, records: &[StepRecord]) -> Result<(), PlotError> {
+    let title = format!(
+        "{} / {}  (uplink {}, downlink {})",
+        info.plant, info.controller, info.uplink, info.downlink
+    );
+    plot_runs(
+        path,
+        info,
+        &title,
+        &[LabeledRun {
+            label: &info.controller,
+            records,
+        }],
+    )
+}
+
+/// Plots several runs of the same plant on the same channel realization (a comparison of
+/// controllers); the blackout panels show the channel of the first run.
+pub fn plot_runs(
+    path: &Path,
+    info: &LoopInfo,
+    title: &str,
+    runs: &[LabeledRun<'_>],
+) -> Result<(), PlotError> {
+    let path_s = path.display().to_string();
+    let draw_err = |e: &dyn std::fmt::Display| PlotError::Draw {
+        path: path_s.clone(),
+        reason: e.to_string(),
+    };
+    let Some(first) = runs.first().filter(|r| !r.records.is_empty()) else {
+        return Err(PlotError::Empty {
+            path: path_s.clone(),
+            reason: "no records to plot".into(),
+        });
+    };
+    ensure_font();
+    let p = info.output_names.len();
+    let panels = 1 + p + 2;
+    let height = (190 * panels as u32).max(900);
+    let root = BitMapBackend::new(path, (1200, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| draw_err(&e))?;
+    let root = root
+        .titled(title, ("sans-serif", 22))
+        .map_err(|e| draw_err(&e))?;
+    let areas = root.split_evenly((panels, 1));
+    let t_end = runs
+        .iter()
+        .filter_map(|r| r.records.last())
+        .map(|r| r.time)
+        .fold(0.0, f64::max)
+        .max(1e-9);
+
+    // Panel 1: tracked output and reference.
+    {
+        let mut lo = f64::INFINITY;
+        let mut hi = f64::NEG_INFINITY;
+        for run in runs {
+            for rec in run.records {
+                for v in rec.tracked.iter().chain(&rec.r) {
+                    lo = lo.min(*v);
+                    hi = hi.max(*v);
+                }
+            }
+        }
+        let (lo, hi) = padded(lo, hi);
+        let mut chart = ChartBuilder::on(&areas[0])
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..t_end, lo..hi)
+            .map_err(|e| draw_err(&e))?;
+        chart
+            .configure_mesh()
+            .y_desc("tracked output")
+            .label_style(("sans-serif", 14))
+            .light_line_style(WHITE)
+            .draw()
+            .map_err(|e| draw_err(&e))?;
+        for k in 0..info.tracked_dim {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    first.records.iter().map(|r| (r.time, r.r[k])),
+                    8,
+                    5,
+                    BLACK.stroke_width(2),
+                ))
+                .map_err(|e| draw_err(&e))?
+                .label("reference")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+        }
+        for (i, run) in runs.iter().enumerate() {
+            let color = PALETTE[i % PALETTE.len()];
+            for k in 0..info.tracked_dim {
+                chart
+                    .draw_series(LineSeries::new(
+                        run.records.iter().map(|r| (r.time, r.tracked[k])),
+                        color.stroke_width(2),
+                    ))
+                    .map_err(|e| draw_err(&e))?
+                    .label(run.label)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                    });
+            }
+        }
+        // A fallen robot explains a flat line; say so where it happened.
+        for (i, run) in runs.iter().enumerate() {
+            if let Some(fell) = run.records.iter().find(|r| r.fallen) {
+                let color = PALETTE[i % PALETTE.len()];
+                chart
+                    .draw_series(DashedLineSeries::new(
+                        [(fell.time, lo), (fell.time, hi)],
+                        6,
+                        4,
+                        color.stroke_width(1),
+                    ))
+                    .map_err(|e| draw_err(&e))?;
+                let y = hi - (hi - lo) * (0.1 + 0.1 * i as f64);
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        format!("{} fell at {:.2} s", run.label, fell.time),
+                        (fell.time + 0.008 * t_end, y),
+                        ("sans-serif", 15).into_font().color(&color),
+                    )))
+                    .map_err(|e| draw_err(&e))?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(FRAME)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|e| draw_err(&e))?;
+    }
+
+    // One panel per constrained output, its inadmissible region shaded.
+    for j in 0..p {
+        let (lower, upper) = info.output_limits[j];
+        let mut lo = f64::INFINITY;
+        let mut hi = f64::NEG_INFINITY;
+        for run in runs {
+            for rec in run.records {
+                lo = lo.min(rec.y[j]);
+                hi = hi.max(rec.y[j]);
+            }
+        }
+        for b in [lower, upper].into_iter().flatten() {
+            lo = lo.min(b);
+            hi = hi.max(b);
+        }
+        let (lo, hi) = padded(lo, hi);
+        let mut chart = ChartBuilder::on(&areas[1 + j])
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..t_end, lo..hi)
+            .map_err(|e| draw_err(&e))?;
+        chart
+            .configure_mesh()
+            .y_desc(info.output_names[j].as_str())
+            .label_style(("sans-serif", 14))
+            .light_line_style(WHITE)
+            .draw()
+            .map_err(|e| draw_err(&e))?;
+        let mut shade = Vec::new();
+        if let Some(u) = upper {
+            shade.push(Rectangle::new([(0.0, u), (t_end, hi)], SHADE.filled()));
+        }
+        if let Some(l) = lower {
+            shade.push(Rectangle::new([(0.0, lo), (t_end, l)], SHADE.filled()));
+        }
+        chart.draw_series(shade).map_err(|e| draw_err(&e))?;
+        for b in [lower, upper].into_iter().flatten() {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(0.0, b), (t_end, b)],
+                    10,
+                    6,
+                    LIMIT.stroke_width(2),
+                ))
+                .map_err(|e| draw_err(&e))?;
+        }
+        for (i, run) in runs.iter().enumerate() {
+            let color = PALETTE[i % PALETTE.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    run.records.iter().map(|r| (r.time, r.y[j])),
+                    color.stroke_width(2),
+                ))
+                .map_err(|e| draw_err(&e))?;
+        }
+    }
+
+    // Blackout length per link, in seconds, of the first run's channel.
+    let period = info.period_s;
+    for (k, (name, get)) in [
+        (
+            "uplink b/o [s]",
+            (|r: &StepRecord| r.blackout_up) as fn(&StepRecord) -> u64,
+        ),
+        ("downlink b/o [s]", |r: &StepRecord| r.blackout_down),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let max = first.records.iter().map(get).max().unwrap_or(0) as f64 * period;
+        let mut chart = ChartBuilder::on(&areas[1 + p + k])
+            .margin(8)
+            .x_label_area_size(if k == 1 { 48 } else { 28 })
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..t_end, 0.0..(max * 1.1).max(period))
+            .map_err(|e| draw_err(&e))?;
+        let mut mesh = chart.configure_mesh();
+        mesh.y_desc(name)
+            .label_style(("sans-serif", 14))
+            .light_line_style(WHITE);
+        if k == 1 {
+            mesh.x_desc("time [s]");
+        }
+        mesh.draw().map_err(|e| draw_err(&e))?;
+        chart
+            .draw_series(
+                AreaSeries::new(
+                    first
+                        .records
+                        .iter()
+                        .map(|r| (r.time, get(r) as f64 * period)),
+                    0.0,
+                    PALETTE[0].mix(0.35),
+                )
+                .border_style(PALETTE[0]),
+            )
+            .map_err(|e| draw_err(&e))?;
+    }
+    root.present().map_err(|e| draw_err(&e))?;
+    Ok(())
+}

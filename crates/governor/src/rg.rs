@@ -1,0 +1,479 @@
+//! Reference Governors over lossy links (thesis 3.5): Reference Reset with a zero-order hold,
+//! Additive Update with an integrator, and the event-based baseline of 3.8.
+
+use std::sync::Arc;
+
+use nalgebra::{DMatrix, DVector};
+use plant::LinearModel;
+use wire::{Command, Downlink};
+
+use crate::lp::{self, QpOutcome};
+use crate::moas::{Moas, MoasOptions};
+use crate::worst_case::{self, Row};
+use crate::{Controller, Diagnostics, GovernorError};
+
+/// How the worst case over arrival patterns is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WorstCase {
+    /// Polynomial dynamic program (the default).
+    DynamicProgram,
+    /// Enumeration of all 2^i patterns (the oracle; only for short blackouts).
+    BruteForce,
+}
+
+/// Longest blackout for which [`WorstCase::BruteForce`] is accepted.
+pub const BRUTE_FORCE_LIMIT: usize = 20;
+
+/// The model and its MOAS family, computed once and shared by every run and controller.
+#[derive(Debug)]
+pub struct RgDesign {
+    /// The pre-stabilized design model.
+    pub model: LinearModel,
+    /// Õ∞(i) for the model.
+    pub moas: Moas,
+}
+
+impl RgDesign {
+    /// Validates the model and builds the MOAS family.
+    pub fn new(model: LinearModel, opts: &MoasOptions) -> Result<Arc<Self>, GovernorError> {
+        let moas = Moas::build(&model, opts)?;
+        Ok(Arc::new(Self { model, moas }))
+    }
+}
+
+/// Tuning of the RR / AU governors.
+#[derive(Debug, Clone)]
+pub struct RgOptions {
+    /// Longest downlink blackout L handled; past it, empty packets.
+    pub max_blackout: usize,
+    /// Worst-case evaluation method.
+    pub worst_case: WorstCase,
+}
+
+impl Default for RgOptions {
+    fn default() -> Self {
+        Self { max_blackout: 1000, worst_case: WorstCase::DynamicProgram }
+    }
+}
+
+/// What the controller knows: the last reported (x_s, u_s) and what it sent since.
+#[derive(Debug, Clone)]
+struct History {
+    s: u64,
+    x_s: DVector<f64>,
+    u_s: DVector<f64>,
+    /// sent[k] is the command (input or increment) sent for step s + 1 + k; `None` = empty.
+    sent: Vec<Option<DVector<f64>>>,
+}
+
+impl History {
+    fn new(initial: &Downlink, n: usize, m: usize) -> Result<Self, GovernorError> {
+        check_downlink(initial, n, m)?;
+        Ok(Self {
+            s: initial.step,
+            x_s: DVector::from_column_slice(&initial.x),
+            u_s: DVector::from_column_slice(&initial.u),
+            sent: Vec::new(),
+        })
+    }
+
+    /// Takes a newer report; stale, duplicate or malformed ones are ignored (returns false).
+    fn on_downlink(&mut self, d: &Downlink, n: usize, m: usize) -> bool {
+        if d.step <= self.s || check_downlink(d, n, m).is_err() {
+            return false;
+        }
+        let drop = ((d.step - self.s) as usize).min(self.sent.len());
+        self.sent.drain(..drop);
+        self.s = d.step;
+        self.x_s = DVector::from_column_slice(&d.x);
+        self.u_s = DVector::from_column_slice(&d.u);
+        true
+    }
+
+    /// Blackout length i_t for computing step t, padding steps nothing was sent for.
+    fn prepare(&mut self, t: u64) -> Option<usize> {
+        if t <= self.s {
+            return None;
+        }
+        let i = (t - 1 - self.s) as usize;
+        if self.sent.len() < i {
+            self.sent.resize(i, None);
+        }
+        self.sent.truncate(i);
+        Some(i)
+    }
+}
+
+fn check_downlink(d: &Downlink, n: usize, m: usize) -> Result<(), GovernorError> {
+    if d.x.len() != n || d.u.len() != m {
+        return Err(GovernorError::Dimension {
+            what: "downlink (x, u)".into(),
+            expected: format!("({n}, {m})"),
+            found: format!("({}, {})", d.x.len(), d.u.len()),
+        });
+    }
+    if d.x.iter().chain(&d.u).any(|v| !v.is_finite()) {
+        return Err(GovernorError::Invalid("downlink carries a non-finite value".into()));
+    }
+    Ok(())
+}
+
+/// For blackout i: the rows of Õ∞(i) split into (G, g, b) and the per-row coefficients of the
+/// inputs applied during the blackout, with the nominal free response G A^{i+1} x_s.
+struct Prediction {
+    g_u: DMatrix<f64>,
+    rhs: DVector<f64>,
+    free: DVector<f64>,
+    /// Column r holds G_r A^l B for l = 0..=i (m entries each, l-major).
+    coef: DMatrix<f64>,
+    i: usize,
+    m: usize,
+}
+
+impl Prediction {
+    fn new(design: &RgDesign, h: &History, i: usize) -> Self {
+        let (a, b) = (&design.model.a, &design.model.b);
+        let (n, m) = (design.model.n(), design.model.m());
+        let set = design.moas.set(i);
+        let g_x = set.poly.a.columns(0, n).into_owned();
+        let g_u = set.poly.a.columns(n, m).into_owned();
+        let mut x = h.x_s.clone();
+        let mut powers = DMatrix::zeros(n, (i + 1) * m);
+        let mut ab = b.clone();
+        for l in 0..=i {
+            x = a * x;
+            powers.columns_mut(l * m, m).copy_from(&ab);
+            ab = a * ab;
+        }
+        let free = &g_x * x;
+        let coef = powers.transpose() * g_x.transpose();
+        Self { g_u, rhs: set.poly.b.clone(), free, coef, i, m }
+    }
+
+    /// Coefficient slices of row r in relative-step order j = 0..=i (j = 0 is u_s).
+    fn row_coef(&self, r: usize) -> Vec<&[f64]> {
+        let len = self.coef.nrows();
+        let col = &self.coef.as_slice()[r * len..(r + 1) * len];
+        (0..=self.i).map(|j| &col[(self.i - j) * self.m..(self.i - j + 1) * self.m]).collect()
+    }
+
+    fn rows(&self) -> usize {
+        self.rhs.len()
+    }
+}
+
+/// Feasible set of the new input as rows g v <= c; `None` when some row is violated whatever v.
+fn scalar_interval(g: &DMatrix<f64>, c: &[f64]) -> Option<(f64, f64)> {
+    let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+    for (r, c_r) in c.iter().enumerate() {
+        let g_r = g[(r, 0)];
+        if g_r.abs() < 1e-14 {
+            if *c_r < 0.0 {
+                return None;
+            }
+        } else if g_r > 0.0 {
+            hi = hi.min(c_r / g_r);
+        } else {
+            lo = lo.max(c_r / g_r);
+        }
+    }
+    (lo <= hi).then_some((lo, hi))
+}
+
+/// The point of {v : g v <= c} closest to `target`, or `None` if the set is empty.
+fn closest_admissible(g: &DMatrix<f64>, c: &[f64], target: &DVector<f64>) -> Result<Option<DVector<f64>>, GovernorError> {
+    if g.ncols() == 1 {
+        return Ok(scalar_interval(g, c).map(|(lo, hi)| DVector::from_element(1, target[0].clamp(lo, hi))));
+    }
+    match lp::project(target, g, &DVector::from_column_slice(c)) {
+        QpOutcome::Optimal(v) => {
+            // The QP is solved to ~1e-10; never send a point outside the set.
+            let slack = g * &v - DVector::from_column_slice(c);
+            Ok((slack.max() <= 0.0).then_some(v))
+        }
+        QpOutcome::Infeasible => Ok(None),
+        QpOutcome::Failed(e) => Err(GovernorError::Solver(e)),
+    }
+}
+
+/// Reference Reset (eqs. 3.22-3.27): the v admissible for every uplink pattern of the blackout,
+/// applied by a zero-order hold.
+pub struct ReferenceReset {
+    design: Arc<RgDesign>,
+    opts: RgOptions,
+    history: History,
+    diag: Diagnostics,
+}
+
+impl ReferenceReset {
+    /// Starts from the known initial condition (x_0, u_0) reported as step `initial.step`.
+    pub fn new(design: Arc<RgDesign>, initial: &Downlink, opts: RgOptions) -> Result<Self, GovernorError> {
+        if opts.worst_case == WorstCase::BruteForce && opts.max_blackout > BRUTE_FORCE_LIMIT {
+            return Err(GovernorError::Invalid(format!(
+                "brute-force worst case enumerates 2^L patterns: max_blackout {} exceeds {BRUTE_FORCE_LIMIT}",
+                opts.max_blackout
+            )));
+        }
+        let history = History::new(initial, design.model.n(), design.model.m())?;
+        Ok(Self { design, opts, history, diag: Diagnostics::default() })
+    }
+
+    /// The worst-case bounds c_r = b_r - max_Θ (row r at x̂(t, Θ)) for blackout i.
+    fn bounds(&self, i: usize) -> (Prediction, Vec<f64>) {
+        let pred = Prediction::new(&self.design, &self.history, i);
+        let inputs: Vec<Option<&[f64]>> = std::iter::once(Some(self.history.u_s.as_slice()))
+            .chain(self.history.sent.iter().map(|v| v.as_ref().map(|v| v.as_slice())))
+            .collect();
+        let c = (0..pred.rows())
+            .map(|r| {
+                let coef = pred.row_coef(r);
+                let row = Row { coef: &coef, inputs: &inputs };
+                let worst = match self.opts.worst_case {
+                    WorstCase::DynamicProgram => worst_case::rr_worst_case(&row),
+                    WorstCase::BruteForce => worst_case::rr_brute_force(&row),
+                };
+                pred.rhs[r] - pred.free[r] - worst
+            })
+            .collect();
+        (pred, c)
+    }
+
+    fn decide(&mut self, t: u64, r: &[f64]) -> Result<Option<DVector<f64>>, GovernorError> {
+        let Some(i) = self.history.prepare(t) else { return Ok(None) };
+        if i > self.opts.max_blackout {
+            self.diag.beyond_limit += 1;
+            return Ok(None);
+        }
+        let (pred, c) = self.bounds(i);
+        let target = DVector::from_column_slice(r);
+        let Some(v) = closest_admissible(&pred.g_u, &c, &target)? else {
+            self.diag.infeasible += 1;
+            return Ok(None);
+        };
+        // Never move away from r compared with the last known applied input (3.5).
+        if (&target - &v).norm() > (&target - &self.history.u_s).norm() {
+            self.diag.discarded += 1;
+            return Ok(None);
+        }
+        Ok(Some(v))
+    }
+}
+
+impl Controller for ReferenceReset {
+    fn name(&self) -> &'static str {
+        "rg-rr"
+    }
+
+    fn compute(&mut self, t: u64, downlink: Option<&Downlink>, r: &[f64]) -> Command {
+        let (n, m) = (self.design.model.n(), self.design.model.m());
+        if let Some(d) = downlink {
+            if !self.history.on_downlink(d, n, m) {
+                self.diag.ignored_downlinks += 1;
+            }
+        }
+        self.diag.computed += 1;
+        let v = if r.len() != m || r.iter().any(|x| !x.is_finite()) {
+            self.diag.infeasible += 1;
+            None
+        } else {
+            self.decide(t, r).unwrap_or_else(|_| {
+                self.diag.solver_failures += 1;
+                None
+            })
+        };
+        if t > self.history.s {
+            self.history.sent.push(v.clone());
+        }
+        match v {
+            Some(v) => Command::Input(v.as_slice().to_vec()),
+            None => Command::Empty,
+        }
+    }
+
+    fn diagnostics(&self) -> Diagnostics {
+        self.diag.clone()
+    }
+}
+
+/// Above this many non-zero pending increments, Additive Update stops enumerating the possible
+/// applied inputs for its cost (2^k of them) and uses their interval hull instead.
+pub const AU_EXACT_COST_LIMIT: usize = 14;
+
+/// Additive Update (eqs. 3.28-3.32): increments admissible for every uplink pattern, applied by
+/// an integrator.
+pub struct AdditiveUpdate {
+    design: Arc<RgDesign>,
+    opts: RgOptions,
+    history: History,
+    diag: Diagnostics,
+}
+
+impl AdditiveUpdate {
+    /// Starts from the known initial condition (x_0, u_0).
+    pub fn new(design: Arc<RgDesign>, initial: &Downlink, opts: RgOptions) -> Result<Self, GovernorError> {
+        if opts.worst_case == WorstCase::BruteForce && opts.max_blackout > BRUTE_FORCE_LIMIT {
+            return Err(GovernorError::Invalid(format!(
+                "brute-force worst case enumerates 2^L patterns: max_blackout {} exceeds {BRUTE_FORCE_LIMIT}",
+                opts.max_blackout
+            )));
+        }
+        let history = History::new(initial, design.model.n(), design.model.m())?;
+        Ok(Self { design, opts, history, diag: Diagnostics::default() })
+    }
+
+    fn decide(&mut self, t: u64, r: &[f64]) -> Result<Option<DVector<f64>>, GovernorError> {
+        let Some(i) = self.history.prepare(t) else { return Ok(None) };
+        if i > self.opts.max_blackout {
+            self.diag.beyond_limit += 1;
+            return Ok(None);
+        }
+        let pred = Prediction::new(&self.design, &self.history, i);
+        let inputs: Vec<Option<&[f64]>> = std::iter::once(Some(self.history.u_s.as_slice()))
+            .chain(self.history.sent.iter().map(|v| v.as_ref().map(|v| v.as_slice())))
+            .collect();
+        let c: Vec<f64> = (0..pred.rows())
+            .map(|row_ix| {
+                let coef = pred.row_coef(row_ix);
+                let row = Row { coef: &coef, inputs: &inputs };
+                let extra: Vec<f64> = pred.g_u.row(row_ix).iter().copied().collect();
+                let worst = match self.opts.worst_case {
+                    WorstCase::DynamicProgram => worst_case::au_worst_case(&row, &extra),
+                    WorstCase::BruteForce => worst_case::au_brute_force(&row, &extra),
+                };
+                pred.rhs[row_ix] - pred.free[row_ix] - worst
+            })
+            .collect();
+        let target = DVector::from_column_slice(r);
+        let pending: Vec<&DVector<f64>> = self.history.sent.iter().flatten().collect();
+        let u_all = pending.iter().fold(self.history.u_s.clone(), |acc, d| acc + *d);
+        let v = if pred.m == 1 {
+            let Some((lo, hi)) = scalar_interval(&pred.g_u, &c) else {
+                self.diag.infeasible += 1;
+                return Ok(None);
+            };
+            Some(DVector::from_element(1, au_scalar_choice(r[0], self.history.u_s[0], &pending, u_all[0], lo, hi)))
+        } else {
+            // Vector inputs: cost evaluated at the all-arrived input (documented simplification).
+            closest_admissible(&pred.g_u, &c, &(&target - &u_all))?
+        };
+        let Some(v) = v else {
+            self.diag.infeasible += 1;
+            return Ok(None);
+        };
+        // A zero increment changes nothing: send an empty packet and keep the uncertainty small.
+        Ok((v.amax() > 1e-12).then_some(v))
+    }
+}
+
+/// Scalar AU step: the v in [lo, hi] minimizing min_Θ |r - û(Θ) - v| (eq. 3.31), ties broken
+/// towards the all-arrived input.
+fn au_scalar_choice(r: f64, u_s: f64, pending: &[&DVector<f64>], u_all: f64, lo: f64, hi: f64) -> f64 {
+    let nonzero: Vec<f64> = pending.iter().map(|d| d[0]).filter(|d| *d != 0.0).collect();
+    let candidates: Vec<f64> = if nonzero.len() <= AU_EXACT_COST_LIMIT {
+        let mut sums = vec![u_s];
+        for d in &nonzero {
+            let more: Vec<f64> = sums.iter().map(|s| s + d).collect();
+            sums.extend(more);
+        }
+        sums
+    } else {
+        // Interval hull of the reachable applied inputs.
+        let neg: f64 = nonzero.iter().filter(|d| **d < 0.0).sum();
+        let pos: f64 = nonzero.iter().filter(|d| **d > 0.0).sum();
+        let (a, b) = (u_s + neg, u_s + pos);
+        vec![(r - u_all.clamp(lo, hi)).clamp(a, b)]
+    };
+    let mut best = (f64::INFINITY, f64::INFINITY, 0.0);
+    for u_hat in candidates {
+        let v = (r - u_hat).clamp(lo, hi);
+        let key = ((r - u_hat - v).abs(), (u_hat - u_all).abs());
+        if key.0 < best.0 - 1e-15 || ((key.0 - best.0).abs() <= 1e-15 && key.1 < best.1) {
+            best = (key.0, key.1, v);
+        }
+    }
+    best.2
+}
+
+impl Controller for AdditiveUpdate {
+    fn name(&self) -> &'static str {
+        "rg-au"
+    }
+
+    fn compute(&mut self, t: u64, downlink: Option<&Downlink>, r: &[f64]) -> Command {
+        let (n, m) = (self.design.model.n(), self.design.model.m());
+        if let Some(d) = downlink {
+            if !self.history.on_downlink(d, n, m) {
+                self.diag.ignored_downlinks += 1;
+            }
+        }
+        self.diag.computed += 1;
+        let v = if r.len() != m || r.iter().any(|x| !x.is_finite()) {
+            self.diag.infeasible += 1;
+            None
+        } else {
+            self.decide(t, r).unwrap_or_else(|_| {
+                self.diag.solver_failures += 1;
+                None
+            })
+        };
+        if t > self.history.s {
+            self.history.sent.push(v.clone());
+        }
+        match v {
+            Some(v) => Command::Input(v.as_slice().to_vec()),
+            None => Command::Empty,
+        }
+    }
+
+    fn diagnostics(&self) -> Diagnostics {
+        self.diag.clone()
+    }
+}
+
+/// Event-based RG (3.8): a standard RG on each received state as if the channel were ideal;
+/// while nothing arrives it re-sends its last v. The baseline that shows why (3.27) is needed.
+pub struct EventRg {
+    design: Arc<RgDesign>,
+    last_v: DVector<f64>,
+    last_step: u64,
+    diag: Diagnostics,
+}
+
+impl EventRg {
+    /// Starts from the known initial condition (x_0, u_0).
+    pub fn new(design: Arc<RgDesign>, initial: &Downlink) -> Result<Self, GovernorError> {
+        check_downlink(initial, design.model.n(), design.model.m())?;
+        Ok(Self { last_v: DVector::from_column_slice(&initial.u), last_step: initial.step, design, diag: Diagnostics::default() })
+    }
+}
+
+impl Controller for EventRg {
+    fn name(&self) -> &'static str {
+        "rg-event"
+    }
+
+    fn compute(&mut self, _t: u64, downlink: Option<&Downlink>, r: &[f64]) -> Command {
+        let (n, m) = (self.design.model.n(), self.design.model.m());
+        self.diag.computed += 1;
+        let fresh = downlink.filter(|d| d.step > self.last_step && check_downlink(d, n, m).is_ok());
+        if let (Some(d), true) = (fresh, r.len() == m && r.iter().all(|x| x.is_finite())) {
+            self.last_step = d.step;
+            let model = &self.design.model;
+            let x_hat = &model.a * DVector::from_column_slice(&d.x) + &model.b * DVector::from_column_slice(&d.u);
+            let set = self.design.moas.set(0);
+            let g_x = set.poly.a.columns(0, n);
+            let g_u = set.poly.a.columns(n, m).into_owned();
+            let c: Vec<f64> = (&set.poly.b - g_x * x_hat).iter().copied().collect();
+            match closest_admissible(&g_u, &c, &DVector::from_column_slice(r)) {
+                Ok(Some(v)) => self.last_v = v,
+                Ok(None) => self.diag.infeasible += 1,
+                Err(_) => self.diag.solver_failures += 1,
+            }
+        }
+        Command::Input(self.last_v.as_slice().to_vec())
+    }
+
+    fn diagnostics(&self) -> Diagnostics {
+        self.diag.clone()
+    }
+}

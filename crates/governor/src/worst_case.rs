@@ -1,0 +1,328 @@
+//! Worst case of one linear constraint row over every uplink arrival pattern of a blackout.
+//!
+//! During a downlink blackout of i steps, the controller knows u_s (applied at the last
+//! reported step s) and the commands it sent for steps s+1..s+i, not which arrived. A row of
+//! Õ∞(i) evaluated at x̂(t, Θ) is `const + Σ_j c_j · u_{s+j}` with known coefficients c_j
+//! (j = 0..i). What u_{s+j} is depends on the pattern Θ and the actuator:
+//!
+//! * zero-order hold (Reference Reset): u_{s+j} is the most recently arrived input; the worst
+//!   case over the 2^i patterns is a dynamic program over "which input is held now",
+//! * integrator (Additive Update): u_{s+j} = u_s + Σ_{arrived j' <= j} δ_{j'}; the worst case
+//!   separates per packet.
+//!
+//! Brute-force enumeration is kept as the oracle ([`rr_brute_force`], [`au_brute_force`]).
+
+/// Coefficients c_j and held candidates for one row: `coef[j]` multiplies the input applied at
+/// relative step j (m entries each); `inputs[0]` is u_s (always "arrived"), `inputs[j]` for
+/// j >= 1 is the command sent for step s+j (`None` = empty packet, which never changes the hold).
+pub struct Row<'a> {
+    /// Per-step coefficients, `coef[j]` of length m.
+    pub coef: &'a [&'a [f64]],
+    /// Per-step candidates as described above.
+    pub inputs: &'a [Option<&'a [f64]>],
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Suffix sums S_j = Σ_{j' >= j} c_{j'} (each of length m).
+fn suffix_sums(coef: &[&[f64]]) -> Vec<Vec<f64>> {
+    let m = coef.first().map_or(0, |c| c.len());
+    let mut out = vec![vec![0.0; m]; coef.len() + 1];
+    for j in (0..coef.len()).rev() {
+        for d in 0..m {
+            out[j][d] = out[j + 1][d] + coef[j][d];
+        }
+    }
+    out
+}
+
+/// Worst case under a zero-order hold, by dynamic programming over arrival times.
+///
+/// If the input arrived at step j holds until the next arrival at j', it contributes
+/// (S_j - S_{j'}) · v_j. So g(j) = S_j·v_j + max(0, max_{j' > j} (g(j') - S_{j'}·v_j)) and the
+/// answer is g(0). For scalar inputs the inner max is an upper envelope of lines in v_j,
+/// queried with a Li Chao tree: O(i log i); otherwise the direct O(i^2) recursion.
+pub fn rr_worst_case(row: &Row) -> f64 {
+    let n = row.coef.len();
+    debug_assert_eq!(row.inputs.len(), n);
+    if n == 0 {
+        return 0.0;
+    }
+    let s = suffix_sums(row.coef);
+    let scalar = row.coef[0].len() == 1;
+    if scalar {
+        rr_scalar(row, &s)
+    } else {
+        rr_quadratic(row, &s)
+    }
+}
+
+fn rr_quadratic(row: &Row, s: &[Vec<f64>]) -> f64 {
+    let n = row.coef.len();
+    let mut g = vec![f64::NEG_INFINITY; n];
+    for j in (0..n).rev() {
+        let Some(v) = row.inputs[j] else { continue };
+        let mut best = 0.0f64;
+        for (jp, gjp) in g.iter().enumerate().skip(j + 1) {
+            if gjp.is_finite() {
+                best = best.max(gjp - dot(&s[jp], v));
+            }
+        }
+        g[j] = dot(&s[j], v) + best;
+    }
+    g[0]
+}
+
+fn rr_scalar(row: &Row, s: &[Vec<f64>]) -> f64 {
+    let n = row.coef.len();
+    let mut xs: Vec<f64> = row.inputs.iter().filter_map(|v| v.map(|v| v[0])).collect();
+    xs.sort_by(f64::total_cmp);
+    xs.dedup();
+    let mut tree = LiChao::new(xs);
+    let mut g0 = 0.0;
+    for j in (0..n).rev() {
+        let Some(v) = row.inputs[j] else { continue };
+        let x = v[0];
+        let best = tree.query(x).max(0.0);
+        let g = s[j][0] * x + best;
+        if j == 0 {
+            g0 = g;
+        } else {
+            tree.insert(Line { slope: -s[j][0], intercept: g });
+        }
+    }
+    g0
+}
+
+#[derive(Clone, Copy)]
+struct Line {
+    slope: f64,
+    intercept: f64,
+}
+
+impl Line {
+    fn at(&self, x: f64) -> f64 {
+        self.slope * x + self.intercept
+    }
+}
+
+/// Upper envelope of lines over a fixed sorted set of query points.
+struct LiChao {
+    xs: Vec<f64>,
+    nodes: Vec<Option<Line>>,
+}
+
+impl LiChao {
+    fn new(xs: Vec<f64>) -> Self {
+        let size = 4 * xs.len().max(1);
+        Self { xs, nodes: vec![None; size] }
+    }
+
+    fn insert(&mut self, line: Line) {
+        if !self.xs.is_empty() {
+            self.insert_at(1, 0, self.xs.len() - 1, line);
+        }
+    }
+
+    fn insert_at(&mut self, node: usize, lo: usize, hi: usize, mut line: Line) {
+        let Some(mut cur) = self.nodes[node] else {
+            self.nodes[node] = Some(line);
+            return;
+        };
+        let mid = (lo + hi) / 2;
+        let (xl, xm, xr) = (self.xs[lo], self.xs[mid], self.xs[hi]);
+        if line.at(xm) > cur.at(xm) {
+            std::mem::swap(&mut cur, &mut line);
+            self.nodes[node] = Some(cur);
+        }
+        // `cur` (stored) wins at mid; the loser can only win on one side.
+        if lo == hi {
+            return;
+        }
+        if line.at(xl) > cur.at(xl) {
+            self.insert_at(2 * node, lo, mid, line);
+        } else if line.at(xr) > cur.at(xr) {
+            self.insert_at(2 * node + 1, mid + 1, hi, line);
+        }
+    }
+
+    fn query(&self, x: f64) -> f64 {
+        let Ok(idx) = self.xs.binary_search_by(|p| p.total_cmp(&x)) else {
+            return f64::NEG_INFINITY;
+        };
+        let (mut node, mut lo, mut hi) = (1usize, 0usize, self.xs.len() - 1);
+        let mut best = f64::NEG_INFINITY;
+        loop {
+            match self.nodes[node] {
+                Some(l) => best = best.max(l.at(x)),
+                None => return best,
+            }
+            if lo == hi {
+                return best;
+            }
+            let mid = (lo + hi) / 2;
+            if idx <= mid {
+                node *= 2;
+                hi = mid;
+            } else {
+                node = 2 * node + 1;
+                lo = mid + 1;
+            }
+        }
+    }
+}
+
+/// Worst case under a zero-order hold by enumerating all 2^i arrival patterns (the oracle).
+pub fn rr_brute_force(row: &Row) -> f64 {
+    let n = row.coef.len();
+    if n == 0 {
+        return 0.0;
+    }
+    let i = n - 1;
+    assert!(i < 31, "brute force is for short blackouts");
+    let mut worst = f64::NEG_INFINITY;
+    for pattern in 0u32..(1u32 << i) {
+        let mut held = row.inputs[0].expect("u_s is always known");
+        let mut total = dot(row.coef[0], held);
+        for j in 1..n {
+            if pattern & (1 << (j - 1)) != 0 {
+                if let Some(v) = row.inputs[j] {
+                    held = v;
+                }
+            }
+            total += dot(row.coef[j], held);
+        }
+        worst = worst.max(total);
+    }
+    worst
+}
+
+/// Worst case under an integrator: `coef` as in [`Row`], `extra` the coefficient that multiplies
+/// the applied input û(t-1) itself in the row (the u-part g of the MOAS row, since the new input
+/// is û + v). Each arrived increment δ_j adds (S_j + extra) · δ_j, independently of the others.
+pub fn au_worst_case(row: &Row, extra: &[f64]) -> f64 {
+    let n = row.coef.len();
+    if n == 0 {
+        return 0.0;
+    }
+    let s = suffix_sums(row.coef);
+    let u_s = row.inputs[0].expect("u_s is always known");
+    let plus = |j: usize, v: &[f64]| -> f64 { s[j].iter().zip(extra).zip(v).map(|((a, e), x)| (a + e) * x).sum() };
+    let mut total = plus(0, u_s);
+    for j in 1..n {
+        if let Some(d) = row.inputs[j] {
+            total += plus(j, d).max(0.0);
+        }
+    }
+    total
+}
+
+/// Integrator worst case by enumeration (the oracle for [`au_worst_case`]).
+pub fn au_brute_force(row: &Row, extra: &[f64]) -> f64 {
+    let n = row.coef.len();
+    if n == 0 {
+        return 0.0;
+    }
+    let i = n - 1;
+    assert!(i < 31, "brute force is for short blackouts");
+    let m = extra.len();
+    let mut worst = f64::NEG_INFINITY;
+    for pattern in 0u32..(1u32 << i) {
+        let mut u: Vec<f64> = row.inputs[0].expect("u_s is always known").to_vec();
+        let mut total = dot(row.coef[0], &u);
+        for j in 1..n {
+            if pattern & (1 << (j - 1)) != 0 {
+                if let Some(d) = row.inputs[j] {
+                    for k in 0..m {
+                        u[k] += d[k];
+                    }
+                }
+            }
+            total += dot(row.coef[j], &u);
+        }
+        total += dot(extra, &u);
+        worst = worst.max(total);
+    }
+    worst
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_instance(rng: &mut ChaCha8Rng, i: usize, m: usize) -> (Vec<Vec<f64>>, Vec<Option<Vec<f64>>>) {
+        let coef: Vec<Vec<f64>> = (0..=i).map(|_| (0..m).map(|_| rng.random_range(-1.0..1.0)).collect()).collect();
+        let inputs: Vec<Option<Vec<f64>>> = (0..=i)
+            .map(|j| {
+                // Some empty packets and some repeated values, as in real runs.
+                if j > 0 && rng.random_bool(0.2) {
+                    None
+                } else if rng.random_bool(0.2) {
+                    Some(vec![0.5; m])
+                } else {
+                    Some((0..m).map(|_| rng.random_range(-3.0..3.0)).collect())
+                }
+            })
+            .collect();
+        (coef, inputs)
+    }
+
+    fn with_row<R>(coef: &[Vec<f64>], inputs: &[Option<Vec<f64>>], f: impl FnOnce(&Row) -> R) -> R {
+        let c: Vec<&[f64]> = coef.iter().map(|c| c.as_slice()).collect();
+        let v: Vec<Option<&[f64]>> = inputs.iter().map(|v| v.as_deref()).collect();
+        f(&Row { coef: &c, inputs: &v })
+    }
+
+    #[test]
+    fn rr_dynamic_program_equals_brute_force() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut count = 0;
+        for i in 0..=14 {
+            for m in [1usize, 2] {
+                for _ in 0..40 {
+                    let (coef, inputs) = random_instance(&mut rng, i, m);
+                    let (dp, bf) = with_row(&coef, &inputs, |r| (rr_worst_case(r), rr_brute_force(r)));
+                    assert!((dp - bf).abs() <= 1e-12 * (1.0 + bf.abs()), "i={i} m={m}: dp {dp} brute {bf}");
+                    count += 1;
+                }
+            }
+        }
+        assert!(count >= 1000);
+    }
+
+    #[test]
+    fn au_separation_equals_brute_force() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut count = 0;
+        for i in 0..=14 {
+            for m in [1usize, 2] {
+                for _ in 0..40 {
+                    let (coef, inputs) = random_instance(&mut rng, i, m);
+                    let extra: Vec<f64> = (0..m).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    let (dp, bf) = with_row(&coef, &inputs, |r| (au_worst_case(r, &extra), au_brute_force(r, &extra)));
+                    assert!((dp - bf).abs() <= 1e-12 * (1.0 + bf.abs()), "i={i} m={m}: {dp} vs {bf}");
+                    count += 1;
+                }
+            }
+        }
+        assert!(count >= 1000);
+    }
+
+    #[test]
+    fn li_chao_matches_the_quadratic_recursion_on_long_blackouts() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for i in [50usize, 200, 600] {
+            let (coef, inputs) = random_instance(&mut rng, i, 1);
+            let c: Vec<&[f64]> = coef.iter().map(|c| c.as_slice()).collect();
+            let v: Vec<Option<&[f64]>> = inputs.iter().map(|v| v.as_deref()).collect();
+            let row = Row { coef: &c, inputs: &v };
+            let s = suffix_sums(&c);
+            let (fast, slow) = (rr_scalar(&row, &s), rr_quadratic(&row, &s));
+            assert!((fast - slow).abs() <= 1e-10 * (1.0 + slow.abs()), "i={i}: {fast} vs {slow}");
+        }
+    }
+}
