@@ -1,8 +1,12 @@
 //! The controller registry: a name on the command line becomes a remote controller state
 //! machine and the smart actuator it is designed for.
 
-use actuator::{SmartActuator, ZeroOrderHold};
-use governor::{Controller, Naive};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
+
+use actuator::{Integrator, SmartActuator, ZeroOrderHold};
+use governor::rg::{AdditiveUpdate, EventRg, ReferenceReset, RgDesign, RgOptions, WorstCase};
+use governor::{Controller, MoasOptions, Naive};
 use plant::LinearModel;
 use wire::Downlink;
 
@@ -16,7 +20,7 @@ pub enum Family {
 }
 
 /// Names accepted by `--controller`.
-pub const NAMES: &[&str] = &["none"];
+pub const NAMES: &[&str] = &["none", "rg-event", "rg-rr", "rg-au"];
 
 /// Tuning shared by the controllers; each uses the fields that concern it.
 #[derive(Debug, Clone)]
@@ -25,13 +29,19 @@ pub struct ControllerOptions {
     pub max_blackout: usize,
     /// Steady-state margin epsilon of O_eps (eq. 3.13).
     pub epsilon: f64,
+    /// Õ∞(i) is computed exactly up to this blackout length; longer ones use the tail set.
+    pub exact_blackouts: usize,
+    /// Evaluate the worst case over arrival patterns by enumeration (oracle; short L only).
+    pub brute_force: bool,
 }
 
 impl Default for ControllerOptions {
     fn default() -> Self {
         Self {
-            max_blackout: 100,
+            max_blackout: 1000,
             epsilon: 0.01,
+            exact_blackouts: 20,
+            brute_force: false,
         }
     }
 }
@@ -50,30 +60,94 @@ pub enum ControllerError {
 /// The family a controller name belongs to, so the right plant variant can be built first.
 pub fn family(name: &str) -> Result<Family, ControllerError> {
     match name {
-        "none" => Ok(Family::ReferenceGovernor),
+        "none" | "rg-event" | "rg-rr" | "rg-au" => Ok(Family::ReferenceGovernor),
         _ => Err(ControllerError::Unknown {
             name: name.to_string(),
         }),
     }
 }
 
+/// The MOAS family of a model, built once per (model, options) and shared by every run: a
+/// Monte Carlo sweep of thousands of runs must not rebuild it each time.
+pub fn rg_design(
+    model: &LinearModel,
+    opts: &ControllerOptions,
+) -> Result<Arc<RgDesign>, governor::GovernorError> {
+    static CACHE: OnceLock<Mutex<HashMap<String, Arc<RgDesign>>>> = OnceLock::new();
+    let key = format!(
+        "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{}|{}|{}",
+        model.name,
+        model.a,
+        model.b,
+        model.c,
+        model.d,
+        model.h,
+        model.h_rhs,
+        model.bw,
+        model.period,
+        opts.epsilon,
+        opts.exact_blackouts
+    );
+    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+    if let Some(d) = cache
+        .lock()
+        .map_err(|_| governor::GovernorError::Invalid("design cache poisoned".into()))?
+        .get(&key)
+    {
+        return Ok(d.clone());
+    }
+    let moas = MoasOptions {
+        epsilon: opts.epsilon,
+        exact_blackouts: opts.exact_blackouts,
+        ..MoasOptions::default()
+    };
+    let design = RgDesign::new(model.clone(), &moas)?;
+    if let Ok(mut c) = cache.lock() {
+        c.insert(key, design.clone());
+    }
+    Ok(design)
+}
+
 /// A controller and its actuator, both started from the known initial condition `initial`
 /// (state x_0 measured and input u_0 applied at step 0).
 pub fn build(
     name: &str,
-    _model: &LinearModel,
+    model: &LinearModel,
     initial: &Downlink,
-    _opts: &ControllerOptions,
+    opts: &ControllerOptions,
 ) -> Result<(Box<dyn Controller>, Box<dyn SmartActuator>), ControllerError> {
-    let design = |e: actuator::ActuatorError| ControllerError::Design {
+    let design_err = |reason: String| ControllerError::Design {
         name: name.to_string(),
-        reason: e.to_string(),
+        reason,
     };
+    let hold = || ZeroOrderHold::new(initial.u.clone()).map_err(|e| design_err(e.to_string()));
+    let rg_opts = RgOptions {
+        max_blackout: opts.max_blackout,
+        worst_case: if opts.brute_force {
+            WorstCase::BruteForce
+        } else {
+            WorstCase::DynamicProgram
+        },
+    };
+    let design = || rg_design(model, opts).map_err(|e| design_err(e.to_string()));
     match name {
-        "none" => Ok((
-            Box::new(Naive),
-            Box::new(ZeroOrderHold::new(initial.u.clone()).map_err(design)?),
-        )),
+        "none" => Ok((Box::new(Naive), Box::new(hold()?))),
+        "rg-event" => {
+            let c = EventRg::new(design()?, initial).map_err(|e| design_err(e.to_string()))?;
+            Ok((Box::new(c), Box::new(hold()?)))
+        }
+        "rg-rr" => {
+            let c = ReferenceReset::new(design()?, initial, rg_opts)
+                .map_err(|e| design_err(e.to_string()))?;
+            Ok((Box::new(c), Box::new(hold()?)))
+        }
+        "rg-au" => {
+            let c = AdditiveUpdate::new(design()?, initial, rg_opts)
+                .map_err(|e| design_err(e.to_string()))?;
+            let integ =
+                Integrator::new(initial.u.clone()).map_err(|e| design_err(e.to_string()))?;
+            Ok((Box::new(c), Box::new(integ)))
+        }
         _ => Err(ControllerError::Unknown {
             name: name.to_string(),
         }),

@@ -82,41 +82,63 @@ pub fn table(rows: &[DemoRow]) -> String {
     let s0 = &first.summary;
     let _ = writeln!(
         out,
-        "plant {} (pre-stabilized, T = {} s), reference {}, {} s, disturbance {}",
+        "plant {} (T = {} s), reference {}, {} s, disturbance {}",
         s0.plant, s0.period_s, s0.reference, s0.duration_s, s0.disturbance
     );
     let _ = writeln!(out, "channel (both links) {}, seed {}", s0.uplink, s0.seed);
     let _ = writeln!(out);
-    let mut header = format!("{:<12} {:>10}", "controller", "violations");
+
+    let mut header = vec!["controller".to_string(), "violations".to_string()];
     for o in &s0.outputs {
-        let limit = o.upper.or(o.lower.map(f64::abs));
-        let col = match limit {
-            Some(l) => format!("max |{}| (<= {l})", o.name),
+        header.push(match o.upper.or(o.lower.map(f64::abs)) {
+            Some(l) => format!("max |{}| (limit {l})", o.name),
             None => format!("max |{}|", o.name),
-        };
-        let _ = write!(header, "  {col:>22}");
+        });
     }
-    let _ = write!(header, "  {:>10}  {:>18}", "settling", "longest b/o up/dn");
-    let _ = writeln!(out, "{header}");
-    let _ = writeln!(out, "{}", "-".repeat(header.len()));
+    header.push("settling".into());
+    header.push("longest b/o up / down".into());
+    let mut body: Vec<Vec<String>> = Vec::new();
     for row in rows {
         let s = &row.summary;
-        let mut line = format!("{:<12} {:>10}", s.controller, s.violations);
-        for o in &s.outputs {
-            let _ = write!(line, "  {:>22.4}", o.max_abs);
-        }
-        let settling = match s.settling_time_s {
+        let mut cells = vec![s.controller.clone(), s.violations.to_string()];
+        cells.extend(s.outputs.iter().map(|o| format!("{:.4}", o.max_abs)));
+        cells.push(match s.settling_time_s {
             Some(t) => format!("{t:.2} s"),
             None if s.fallen > 0 => "fell".to_string(),
             None => "never".to_string(),
-        };
-        let bo = format!(
+        });
+        cells.push(format!(
             "{:.2} s / {:.2} s",
             s.longest_blackout.uplink as f64 * s.period_s,
             s.longest_blackout.downlink as f64 * s.period_s
-        );
-        let _ = writeln!(line, "  {settling:>10}  {bo:>18}");
-        out.push_str(&line);
+        ));
+        body.push(cells);
+    }
+    let widths: Vec<usize> = (0..header.len())
+        .map(|c| {
+            std::iter::once(&header)
+                .chain(&body)
+                .map(|r| r[c].chars().count())
+                .max()
+                .unwrap_or(0)
+        })
+        .collect();
+    let line = |cells: &[String]| {
+        let mut l = String::new();
+        for (c, cell) in cells.iter().enumerate() {
+            if c == 0 {
+                let _ = write!(l, "{cell:<w$}", w = widths[c]);
+            } else {
+                let _ = write!(l, "  {cell:>w$}", w = widths[c]);
+            }
+        }
+        l
+    };
+    let head = line(&header);
+    let _ = writeln!(out, "{head}");
+    let _ = writeln!(out, "{}", "-".repeat(head.chars().count()));
+    for cells in &body {
+        let _ = writeln!(out, "{}", line(cells));
     }
     out
 }

@@ -144,6 +144,7 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     cfg.options = ControllerOptions {
         max_blackout: args.max_blackout,
         epsilon: args.epsilon,
+        ..ControllerOptions::default()
     };
     let runs = args.runs as usize;
     let bar = if runs > 1 {

@@ -60,7 +60,6 @@ const PALETTE: [RGBColor; 6] = [
 ];
 const SHADE: RGBColor = RGBColor(225, 225, 225);
 const LIMIT: RGBColor = RGBColor(200, 30, 30);
-const FRAME: RGBColor = RGBColor(120, 120, 120);
 
 fn padded(lo: f64, hi: f64) -> (f64, f64) {
     let (lo, hi) = if lo.is_finite() && hi.is_finite() {
@@ -92,6 +91,14 @@ pub fn plot_run(path: &Path, info: &LoopInfo, records: &[StepRecord]) -> Result<
         }],
     )
 }
+
+/// Width kept free at the right of every panel for the legend, so panels share the time axis.
+const LEGEND_WIDTH: u32 = 150;
+
+/// A constrained output is drawn at most this many admissible-interval widths beyond its
+/// limits; farther values are clamped to the panel edge (and the peak is written), so that a
+/// run far outside does not flatten the runs that respect the limits.
+const OFF_SCALE_SPANS: f64 = 2.0;
 
 /// Plots several runs of the same plant on the same channel realization (a comparison of
 /// controllers); the blackout panels show the channel of the first run.
@@ -128,8 +135,17 @@ pub fn plot_runs(
         .map(|r| r.time)
         .fold(0.0, f64::max)
         .max(1e-9);
+    let color_of = |i: usize| PALETTE[i % PALETTE.len()];
+    let builder = |area, bottom: bool| {
+        let mut b = ChartBuilder::on(area);
+        b.margin(8)
+            .margin_right(LEGEND_WIDTH)
+            .x_label_area_size(if bottom { 48 } else { 28 })
+            .y_label_area_size(70);
+        b
+    };
 
-    // Panel 1: tracked output and reference.
+    // Panel 1: tracked output and reference; the legend sits in the right margin.
     {
         let mut lo = f64::INFINITY;
         let mut hi = f64::NEG_INFINITY;
@@ -142,10 +158,7 @@ pub fn plot_runs(
             }
         }
         let (lo, hi) = padded(lo, hi);
-        let mut chart = ChartBuilder::on(&areas[0])
-            .margin(8)
-            .x_label_area_size(28)
-            .y_label_area_size(70)
+        let mut chart = builder(&areas[0], false)
             .build_cartesian_2d(0.0..t_end, lo..hi)
             .map_err(|e| draw_err(&e))?;
         chart
@@ -163,35 +176,27 @@ pub fn plot_runs(
                     5,
                     BLACK.stroke_width(2),
                 ))
-                .map_err(|e| draw_err(&e))?
-                .label("reference")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+                .map_err(|e| draw_err(&e))?;
         }
         for (i, run) in runs.iter().enumerate() {
-            let color = PALETTE[i % PALETTE.len()];
             for k in 0..info.tracked_dim {
                 chart
                     .draw_series(LineSeries::new(
                         run.records.iter().map(|r| (r.time, r.tracked[k])),
-                        color.stroke_width(2),
+                        color_of(i).stroke_width(2),
                     ))
-                    .map_err(|e| draw_err(&e))?
-                    .label(run.label)
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                    });
+                    .map_err(|e| draw_err(&e))?;
             }
         }
         // A fallen robot explains a flat line; say so where it happened.
         for (i, run) in runs.iter().enumerate() {
             if let Some(fell) = run.records.iter().find(|r| r.fallen) {
-                let color = PALETTE[i % PALETTE.len()];
                 chart
                     .draw_series(DashedLineSeries::new(
                         [(fell.time, lo), (fell.time, hi)],
                         6,
                         4,
-                        color.stroke_width(1),
+                        color_of(i).stroke_width(1),
                     ))
                     .map_err(|e| draw_err(&e))?;
                 let y = hi - (hi - lo) * (0.1 + 0.1 * i as f64);
@@ -199,19 +204,31 @@ pub fn plot_runs(
                     .draw_series(std::iter::once(Text::new(
                         format!("{} fell at {:.2} s", run.label, fell.time),
                         (fell.time + 0.008 * t_end, y),
-                        ("sans-serif", 15).into_font().color(&color),
+                        ("sans-serif", 15).into_font().color(&color_of(i)),
                     )))
                     .map_err(|e| draw_err(&e))?;
             }
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(FRAME)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(|e| draw_err(&e))?;
+        let (w, _) = areas[0].dim_in_pixel();
+        let x0 = w as i32 - LEGEND_WIDTH as i32 + 12;
+        let entries = std::iter::once(("reference", BLACK))
+            .chain(runs.iter().enumerate().map(|(i, r)| (r.label, color_of(i))));
+        for (k, (label, color)) in entries.enumerate() {
+            let y = 20 + 22 * k as i32;
+            areas[0]
+                .draw(&PathElement::new(
+                    vec![(x0, y), (x0 + 24, y)],
+                    color.stroke_width(3),
+                ))
+                .map_err(|e| draw_err(&e))?;
+            areas[0]
+                .draw(&Text::new(
+                    label.to_string(),
+                    (x0 + 32, y - 8),
+                    ("sans-serif", 15).into_font(),
+                ))
+                .map_err(|e| draw_err(&e))?;
+        }
     }
 
     // One panel per constrained output, its inadmissible region shaded.
@@ -225,15 +242,18 @@ pub fn plot_runs(
                 hi = hi.max(rec.y[j]);
             }
         }
+        let (data_lo, data_hi) = (lo, hi);
         for b in [lower, upper].into_iter().flatten() {
             lo = lo.min(b);
             hi = hi.max(b);
         }
+        if let (Some(l), Some(u)) = (lower, upper) {
+            let span = (u - l).abs();
+            lo = lo.max(l - OFF_SCALE_SPANS * span);
+            hi = hi.min(u + OFF_SCALE_SPANS * span);
+        }
         let (lo, hi) = padded(lo, hi);
-        let mut chart = ChartBuilder::on(&areas[1 + j])
-            .margin(8)
-            .x_label_area_size(28)
-            .y_label_area_size(70)
+        let mut chart = builder(&areas[1 + j], false)
             .build_cartesian_2d(0.0..t_end, lo..hi)
             .map_err(|e| draw_err(&e))?;
         chart
@@ -262,13 +282,30 @@ pub fn plot_runs(
                 .map_err(|e| draw_err(&e))?;
         }
         for (i, run) in runs.iter().enumerate() {
-            let color = PALETTE[i % PALETTE.len()];
             chart
                 .draw_series(LineSeries::new(
-                    run.records.iter().map(|r| (r.time, r.y[j])),
-                    color.stroke_width(2),
+                    run.records.iter().map(|r| (r.time, r.y[j].clamp(lo, hi))),
+                    color_of(i).stroke_width(2),
                 ))
                 .map_err(|e| draw_err(&e))?;
+        }
+        if data_lo < lo || data_hi > hi {
+            let (w, h) = areas[1 + j].dim_in_pixel();
+            let x = w as i32 - LEGEND_WIDTH as i32 + 12;
+            let lines = [
+                "off scale:".to_string(),
+                format!("min {data_lo:.4}"),
+                format!("max {data_hi:.4}"),
+            ];
+            for (k, line) in lines.into_iter().enumerate() {
+                areas[1 + j]
+                    .draw(&Text::new(
+                        line,
+                        (x, h as i32 / 2 - 26 + 18 * k as i32),
+                        ("sans-serif", 14).into_font().color(&LIMIT),
+                    ))
+                    .map_err(|e| draw_err(&e))?;
+            }
         }
     }
 
@@ -285,10 +322,7 @@ pub fn plot_runs(
     .enumerate()
     {
         let max = first.records.iter().map(get).max().unwrap_or(0) as f64 * period;
-        let mut chart = ChartBuilder::on(&areas[1 + p + k])
-            .margin(8)
-            .x_label_area_size(if k == 1 { 48 } else { 28 })
-            .y_label_area_size(70)
+        let mut chart = builder(&areas[1 + p + k], k == 1)
             .build_cartesian_2d(0.0..t_end, 0.0..(max * 1.1).max(period))
             .map_err(|e| draw_err(&e))?;
         let mut mesh = chart.configure_mesh();

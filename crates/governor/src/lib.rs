@@ -27,12 +27,20 @@ pub enum GovernorError {
     Model(#[from] plant::PlantError),
     /// A dimension disagrees.
     #[error("{what}: dimension {found}, expected {expected}")]
-    Dimension { what: String, expected: String, found: String },
+    Dimension {
+        what: String,
+        expected: String,
+        found: String,
+    },
     /// A RG needs a Schur-stable A (pre-stabilize the plant first).
-    #[error("A is not Schur stable (spectral radius {spectral_radius:.6} >= 1): the Reference Governor needs a pre-stabilized plant")]
+    #[error(
+        "A is not Schur stable (spectral radius {spectral_radius:.6} >= 1): the Reference Governor needs a pre-stabilized plant"
+    )]
     NotStable { spectral_radius: f64 },
     /// Y ~ F∞ does not contain the origin: no input is admissible forever.
-    #[error("Y ~ F_inf does not contain the origin (constraint row {row}: h - sigma(F_inf) = {margin:.6e} <= 0): the disturbance set W is too large for the constraints, the MOAS is empty")]
+    #[error(
+        "Y ~ F_inf does not contain the origin (constraint row {row}: h - sigma(F_inf) = {margin:.6e} <= 0): the disturbance set W is too large for the constraints, the MOAS is empty"
+    )]
     EmptySet { row: usize, margin: f64 },
     /// The iteration did not terminate.
     #[error("the MOAS is not finitely determined within {steps} prediction steps")]

@@ -2,7 +2,8 @@
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
+    SolverStatus,
 };
 use nalgebra::{DMatrix, DVector};
 
@@ -66,10 +67,11 @@ fn maximize_with(c: &DVector<f64>, a: &DMatrix<f64>, b: &DVector<f64>, tight: bo
     let p = CscMatrix::<f64>::zeros((n, n));
     let q: Vec<f64> = c.iter().map(|v| -v).collect();
     let cones = [NonnegativeConeT(a.nrows())];
-    let mut solver = match DefaultSolver::new(&p, &q, &csc(a), b.as_slice(), &cones, settings(tight)) {
-        Ok(s) => s,
-        Err(e) => return LpOutcome::Failed(e.to_string()),
-    };
+    let mut solver =
+        match DefaultSolver::new(&p, &q, &csc(a), b.as_slice(), &cones, settings(tight)) {
+            Ok(s) => s,
+            Err(e) => return LpOutcome::Failed(e.to_string()),
+        };
     solver.solve();
     let sol = &solver.solution;
     match sol.status {
@@ -77,7 +79,9 @@ fn maximize_with(c: &DVector<f64>, a: &DMatrix<f64>, b: &DVector<f64>, tight: bo
             LpOutcome::Optimal(-sol.obj_val, DVector::from_column_slice(&sol.x))
         }
         SolverStatus::DualInfeasible | SolverStatus::AlmostDualInfeasible => LpOutcome::Unbounded,
-        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => LpOutcome::Infeasible,
+        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+            LpOutcome::Infeasible
+        }
         other => LpOutcome::Failed(format!("{other:?}")),
     }
 }
@@ -100,7 +104,8 @@ pub fn project(target: &DVector<f64>, a: &DMatrix<f64>, b: &DVector<f64>) -> QpO
     let p = csc(&(DMatrix::<f64>::identity(n, n) * 2.0));
     let q: Vec<f64> = target.iter().map(|v| -2.0 * v).collect();
     let cones = [NonnegativeConeT(a.nrows())];
-    let mut solver = match DefaultSolver::new(&p, &q, &csc(a), b.as_slice(), &cones, settings(true)) {
+    let mut solver = match DefaultSolver::new(&p, &q, &csc(a), b.as_slice(), &cones, settings(true))
+    {
         Ok(s) => s,
         Err(e) => return QpOutcome::Failed(e.to_string()),
     };
@@ -110,7 +115,9 @@ pub fn project(target: &DVector<f64>, a: &DMatrix<f64>, b: &DVector<f64>) -> QpO
         SolverStatus::Solved | SolverStatus::AlmostSolved => {
             QpOutcome::Optimal(DVector::from_column_slice(&sol.x))
         }
-        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => QpOutcome::Infeasible,
+        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+            QpOutcome::Infeasible
+        }
         other => QpOutcome::Failed(format!("{other:?}")),
     }
 }
@@ -137,10 +144,16 @@ mod tests {
     fn unbounded_and_infeasible() {
         let a = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
         let b = DVector::from_vec(vec![1.0]);
-        assert_eq!(maximize(&DVector::from_vec(vec![0.0, 1.0]), &a, &b), LpOutcome::Unbounded);
+        assert_eq!(
+            maximize(&DVector::from_vec(vec![0.0, 1.0]), &a, &b),
+            LpOutcome::Unbounded
+        );
         let a = DMatrix::from_row_slice(2, 1, &[1.0, -1.0]);
         let b = DVector::from_vec(vec![-1.0, -1.0]);
-        assert_eq!(maximize(&DVector::from_vec(vec![1.0]), &a, &b), LpOutcome::Infeasible);
+        assert_eq!(
+            maximize(&DVector::from_vec(vec![1.0]), &a, &b),
+            LpOutcome::Infeasible
+        );
     }
 
     #[test]
@@ -148,7 +161,10 @@ mod tests {
         let a = DMatrix::from_row_slice(1, 2, &[1.0, 1.0]);
         let b = DVector::from_vec(vec![1.0]);
         match project(&DVector::from_vec(vec![2.0, 2.0]), &a, &b) {
-            QpOutcome::Optimal(z) => assert!((z[0] - 0.5).abs() < 1e-6 && (z[1] - 0.5).abs() < 1e-6, "{z}"),
+            QpOutcome::Optimal(z) => assert!(
+                (z[0] - 0.5).abs() < 1e-6 && (z[1] - 0.5).abs() < 1e-6,
+                "{z}"
+            ),
             o => panic!("{o:?}"),
         }
     }

@@ -66,7 +66,11 @@ pub struct MoasOptions {
 
 impl Default for MoasOptions {
     fn default() -> Self {
-        Self { epsilon: 0.01, exact_blackouts: 20, max_steps: 5000 }
+        Self {
+            epsilon: 0.01,
+            exact_blackouts: 20,
+            max_steps: 5000,
+        }
     }
 }
 
@@ -95,6 +99,10 @@ pub struct MoasSet {
     pub origin: Vec<RowOrigin>,
     /// Determination index t_i: the largest prediction step keeping a row.
     pub t_star: usize,
+    /// The x-columns G of the rows (the governors evaluate G x̂ + g v <= b every step).
+    pub g_x: DMatrix<f64>,
+    /// The u-columns g of the rows.
+    pub g_u: DMatrix<f64>,
 }
 
 impl MoasSet {
@@ -135,28 +143,41 @@ impl Moas {
     pub fn build(model: &LinearModel, opts: &MoasOptions) -> Result<Self, GovernorError> {
         model.validate()?;
         if !(opts.epsilon > 0.0 && opts.epsilon < 1.0) {
-            return Err(GovernorError::Invalid(format!("epsilon = {} must lie in (0, 1)", opts.epsilon)));
+            return Err(GovernorError::Invalid(format!(
+                "epsilon = {} must lie in (0, 1)",
+                opts.epsilon
+            )));
         }
         let rho = spectral_radius(&model.a);
         if rho >= 1.0 - 1e-12 {
-            return Err(GovernorError::NotStable { spectral_radius: rho });
+            return Err(GovernorError::NotStable {
+                spectral_radius: rho,
+            });
         }
         let (n, m) = (model.n(), model.m());
         let tight = Tightening::new(model, opts.max_steps + opts.exact_blackouts + 1)?;
         let sigma_inf = tight.sigma_inf.clone();
         let y_inf: DVector<f64> = &model.h_rhs - &sigma_inf;
         if let Some((row, margin)) = y_inf.iter().enumerate().find(|(_, v)| **v <= 0.0) {
-            return Err(GovernorError::EmptySet { row, margin: *margin });
+            return Err(GovernorError::EmptySet {
+                row,
+                margin: *margin,
+            });
         }
         let ia = DMatrix::<f64>::identity(n, n) - &model.a;
-        let gain = ia.lu().solve(&model.b).ok_or(GovernorError::NotStable { spectral_radius: rho })?;
+        let gain = ia.lu().solve(&model.b).ok_or(GovernorError::NotStable {
+            spectral_radius: rho,
+        })?;
         let eps_poly = epsilon_rows(model, &gain, &y_inf, opts.epsilon)?;
         let rows = RowGenerator::new(model);
 
         // The e-box, first over a bounded outer set Õ_t(0), then refined over the screened set.
         let mut t_outer = 2 * (n + m);
         let mut ebox = loop {
-            let outer = rows.stack(0..=t_outer, |k| &model.h_rhs - tight.sigma(k)).stacked(&eps_poly.a, &eps_poly.b).normalized()?;
+            let outer = rows
+                .stack(0..=t_outer, |k| &model.h_rhs - tight.sigma(k))
+                .stacked(&eps_poly.a, &eps_poly.b)
+                .normalized()?;
             if let Some(b) = error_box(&outer, &gain)? {
                 break b;
             }
@@ -170,7 +191,13 @@ impl Moas {
         };
         let margin: DVector<f64> = &y_inf * opts.epsilon;
         let mut k_end = tail_index(model, &ebox, &margin, opts.max_steps)?;
-        let ctx = Screen { model, rows: &rows, tight: &tight, eps_poly: &eps_poly, margin: &margin };
+        let ctx = Screen {
+            model,
+            rows: &rows,
+            tight: &tight,
+            eps_poly: &eps_poly,
+            margin: &margin,
+        };
         // One refinement: the box over the screened Õ∞(0) is tighter and still valid for all i.
         let first = ctx.set(&ebox, k_end, Some(0));
         // A refinement the solver cannot settle keeps the outer box (valid, only looser).
@@ -178,9 +205,20 @@ impl Moas {
             ebox = b;
             k_end = tail_index(model, &ebox, &margin, opts.max_steps)?;
         }
-        let sets = (0..=opts.exact_blackouts).map(|i| ctx.set(&ebox, k_end, Some(i))).collect();
+        let sets = (0..=opts.exact_blackouts)
+            .map(|i| ctx.set(&ebox, k_end, Some(i)))
+            .collect();
         let tail = ctx.set(&ebox, k_end, None);
-        Ok(Self { n, m, sets, tail, k_end, ebox, sigma_inf, epsilon: opts.epsilon })
+        Ok(Self {
+            n,
+            m,
+            sets,
+            tail,
+            k_end,
+            ebox,
+            sigma_inf,
+            epsilon: opts.epsilon,
+        })
     }
 }
 
@@ -209,7 +247,12 @@ impl Screen<'_> {
             };
             let raw = self.rows.step(k);
             for l in 0..q {
-                let lhs: f64 = hca.row(l).iter().zip(ebox.iter()).map(|(a, e)| a.abs() * e).sum();
+                let lhs: f64 = hca
+                    .row(l)
+                    .iter()
+                    .zip(ebox.iter())
+                    .map(|(a, e)| a.abs() * e)
+                    .sum();
                 let allowed = self.margin[l] + (self.tight.sigma_inf[l] - sigma[l]).max(0.0);
                 if lhs > allowed {
                     let norm = raw.row(l).norm();
@@ -225,15 +268,43 @@ impl Screen<'_> {
         let poly = if new_rows.is_empty() {
             self.eps_poly.clone()
         } else {
-            self.eps_poly.stacked(&DMatrix::from_rows(&new_rows), &DVector::from_column_slice(&new_rhs))
+            self.eps_poly.stacked(
+                &DMatrix::from_rows(&new_rows),
+                &DVector::from_column_slice(&new_rhs),
+            )
         };
-        let t_star = origin.iter().filter_map(|o| if let RowOrigin::Step { k, .. } = o { Some(*k) } else { None }).max().unwrap_or(0);
-        MoasSet { blackout, poly, origin, t_star }
+        let t_star = origin
+            .iter()
+            .filter_map(|o| {
+                if let RowOrigin::Step { k, .. } = o {
+                    Some(*k)
+                } else {
+                    None
+                }
+            })
+            .max()
+            .unwrap_or(0);
+        let (n, m) = (model.n(), model.m());
+        let g_x = poly.a.columns(0, n).into_owned();
+        let g_u = poly.a.columns(n, m).into_owned();
+        MoasSet {
+            blackout,
+            poly,
+            origin,
+            t_star,
+            g_x,
+            g_u,
+        }
     }
 }
 
 /// Smallest K such that condition (*) holds for every k >= K and every row (see module docs).
-fn tail_index(model: &LinearModel, ebox: &DVector<f64>, margin: &DVector<f64>, max_steps: usize) -> Result<usize, GovernorError> {
+fn tail_index(
+    model: &LinearModel,
+    ebox: &DVector<f64>,
+    margin: &DVector<f64>,
+    max_steps: usize,
+) -> Result<usize, GovernorError> {
     let mut m_pow = 1usize;
     let mut apow = model.a.clone();
     while apow.norm() > 0.5 {
@@ -249,11 +320,16 @@ fn tail_index(model: &LinearModel, ebox: &DVector<f64>, margin: &DVector<f64>, m
     let mut window: std::collections::VecDeque<DVector<f64>> = std::collections::VecDeque::new();
     let mut hca = hc.clone();
     for k in 0..max_steps + m_pow {
-        window.push_back(DVector::from_iterator(model.q(), hca.row_iter().map(|r| r.norm())));
+        window.push_back(DVector::from_iterator(
+            model.q(),
+            hca.row_iter().map(|r| r.norm()),
+        ));
         hca = &hca * &model.a;
         if window.len() == m_pow {
             let start = k + 1 - m_pow;
-            let worst = window.iter().fold(DVector::zeros(model.q()), |acc: DVector<f64>, v| acc.sup(v));
+            let worst = window
+                .iter()
+                .fold(DVector::zeros(model.q()), |acc: DVector<f64>, v| acc.sup(v));
             if (0..model.q()).all(|l| worst[l] * enorm <= margin[l]) {
                 return Ok(start);
             }
@@ -276,10 +352,14 @@ fn error_box(poly: &Polytope, gain: &DMatrix<f64>) -> Result<Option<DVector<f64>
             }
             match poly.support(&c) {
                 // LP accuracy is ~1e-9; a slightly larger box is only more conservative.
-                LpOutcome::Optimal(v, _) => out[d] = f64::max(out[d], v.abs() * (1.0 + 1e-6) + 1e-9),
+                LpOutcome::Optimal(v, _) => {
+                    out[d] = f64::max(out[d], v.abs() * (1.0 + 1e-6) + 1e-9)
+                }
                 // Clarabel reports some unbounded LPs as stalls; both mean "try a larger t".
                 LpOutcome::Unbounded | LpOutcome::Failed(_) => return Ok(None),
-                LpOutcome::Infeasible => return Err(GovernorError::Invalid("Õ_t(0) is empty".into())),
+                LpOutcome::Infeasible => {
+                    return Err(GovernorError::Invalid("Õ_t(0) is empty".into()));
+                }
             }
         }
     }
@@ -287,17 +367,26 @@ fn error_box(poly: &Polytope, gain: &DMatrix<f64>) -> Result<Option<DVector<f64>
 }
 
 /// The O_ε rows [0, H D̄] z <= (1-ε) (h - σ∞), normalized.
-fn epsilon_rows(model: &LinearModel, gain: &DMatrix<f64>, y_inf: &DVector<f64>, eps: f64) -> Result<Polytope, GovernorError> {
+fn epsilon_rows(
+    model: &LinearModel,
+    gain: &DMatrix<f64>,
+    y_inf: &DVector<f64>,
+    eps: f64,
+) -> Result<Polytope, GovernorError> {
     let (n, m) = (model.n(), model.m());
     let dc = &model.c * gain + &model.d;
     let mut a = DMatrix::zeros(model.q(), n + m);
-    a.view_mut((0, n), (model.q(), m)).copy_from(&(&model.h * dc));
+    a.view_mut((0, n), (model.q(), m))
+        .copy_from(&(&model.h * dc));
     Polytope::new(a, y_inf * (1.0 - eps))?.normalized()
 }
 
 /// Spectral radius via the complex eigenvalues of A.
 pub fn spectral_radius(a: &DMatrix<f64>) -> f64 {
-    a.complex_eigenvalues().iter().map(|e| e.norm()).fold(0.0, f64::max)
+    a.complex_eigenvalues()
+        .iter()
+        .map(|e| e.norm())
+        .fold(0.0, f64::max)
 }
 
 /// Supports σ(F_k) along the constraint rows H_l, for k up to a bound, and σ(F∞).
@@ -313,7 +402,15 @@ impl Tightening {
         let q = model.q();
         let bw = &model.bw;
         let term = |dirs: &DMatrix<f64>| -> DVector<f64> {
-            DVector::from_iterator(q, (0..q).map(|l| (bw.transpose() * dirs.column(l)).iter().map(|v| v.abs()).sum()))
+            DVector::from_iterator(
+                q,
+                (0..q).map(|l| {
+                    (bw.transpose() * dirs.column(l))
+                        .iter()
+                        .map(|v| v.abs())
+                        .sum()
+                }),
+            )
         };
         // σ(F∞): sum the terms, then bound the rest rigorously. With M such that
         // ||A^M||_F <= 1/2 and j = N + r + sM: ||Bw'(A')^j v||_1 <= sqrt(d) ||Bw||_F 2^-s ||(A')^{N+r} v||_2.
@@ -323,7 +420,9 @@ impl Tightening {
             apow *= &model.a;
             m_pow += 1;
             if m_pow > 1_000_000 {
-                return Err(GovernorError::NotStable { spectral_radius: spectral_radius(&model.a) });
+                return Err(GovernorError::NotStable {
+                    spectral_radius: spectral_radius(&model.a),
+                });
             }
         }
         let scale = (bw.ncols() as f64).sqrt() * bw.norm() / (1.0 - 0.5);
@@ -354,12 +453,18 @@ impl Tightening {
             dirs = &at * dirs;
             j += 1;
         }
-        Ok(Self { cumulative, sigma_inf: sum })
+        Ok(Self {
+            cumulative,
+            sigma_inf: sum,
+        })
     }
 
     /// σ(F_k) along every constraint row; past the precomputed horizon, σ(F∞) (safe: larger).
     fn sigma(&self, k: usize) -> DVector<f64> {
-        self.cumulative.get(k).cloned().unwrap_or_else(|| self.sigma_inf.clone())
+        self.cumulative
+            .get(k)
+            .cloned()
+            .unwrap_or_else(|| self.sigma_inf.clone())
     }
 }
 
@@ -380,11 +485,18 @@ impl RowGenerator {
         let mut cbar = DMatrix::zeros(model.p(), n + m);
         cbar.view_mut((0, 0), (model.p(), n)).copy_from(&model.c);
         cbar.view_mut((0, n), (model.p(), m)).copy_from(&model.d);
-        Self { pows: std::cell::RefCell::new(vec![&model.h * cbar]), abar }
+        Self {
+            pows: std::cell::RefCell::new(vec![&model.h * cbar]),
+            abar,
+        }
     }
 
     /// Rows of the steps in `ks` with bounds `rhs(k)`, as one polytope.
-    fn stack(&self, ks: std::ops::RangeInclusive<usize>, rhs: impl Fn(usize) -> DVector<f64>) -> Polytope {
+    fn stack(
+        &self,
+        ks: std::ops::RangeInclusive<usize>,
+        rhs: impl Fn(usize) -> DVector<f64>,
+    ) -> Polytope {
         let mut a = Vec::new();
         let mut b = Vec::new();
         for k in ks {
@@ -395,7 +507,10 @@ impl RowGenerator {
                 b.push(bound[l]);
             }
         }
-        Polytope { a: DMatrix::from_rows(&a), b: DVector::from_column_slice(&b) }
+        Polytope {
+            a: DMatrix::from_rows(&a),
+            b: DVector::from_column_slice(&b),
+        }
     }
 
     /// H C̄ Ā^k.
@@ -408,4 +523,3 @@ impl RowGenerator {
         pows[k].clone()
     }
 }
-

@@ -38,14 +38,19 @@ impl Polytope {
             });
         }
         if a.iter().chain(b.iter()).any(|v| !v.is_finite()) {
-            return Err(GovernorError::Invalid("polytope has a non-finite entry".into()));
+            return Err(GovernorError::Invalid(
+                "polytope has a non-finite entry".into(),
+            ));
         }
         Ok(Self { a, b })
     }
 
     /// The empty description of R^dim (no rows).
     pub fn whole_space(dim: usize) -> Self {
-        Self { a: DMatrix::zeros(0, dim), b: DVector::zeros(0) }
+        Self {
+            a: DMatrix::zeros(0, dim),
+            b: DVector::zeros(0),
+        }
     }
 
     /// Dimension of the ambient space.
@@ -65,7 +70,10 @@ impl Polytope {
 
     /// Largest row violation max_j (a_j z - b_j) (negative inside).
     pub fn max_violation(&self, z: &DVector<f64>) -> f64 {
-        (&self.a * z - &self.b).iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        (&self.a * z - &self.b)
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max)
     }
 
     /// The same set with unit-norm rows; all-zero rows are dropped when satisfied (0 <= b) and
@@ -79,7 +87,10 @@ impl Polytope {
             // would become a unit row with an astronomically large bound: treat it as 0 <= b.
             if norm < ZERO_ROW_TOL {
                 if self.b[j] < 0.0 {
-                    return Err(GovernorError::Invalid(format!("row {j} reads 0 <= {} : the set is empty", self.b[j])));
+                    return Err(GovernorError::Invalid(format!(
+                        "row {j} reads 0 <= {} : the set is empty",
+                        self.b[j]
+                    )));
                 }
                 continue;
             }
@@ -93,7 +104,10 @@ impl Polytope {
         if rows.is_empty() {
             return Self::whole_space(dim);
         }
-        Self { a: DMatrix::from_rows(rows), b: DVector::from_column_slice(rhs) }
+        Self {
+            a: DMatrix::from_rows(rows),
+            b: DVector::from_column_slice(rhs),
+        }
     }
 
     /// Appends rows (not normalized: call [`Polytope::normalized`] if needed).
@@ -116,7 +130,10 @@ impl Polytope {
     /// `b - REDUNDANCY_TOL`, or P is empty).
     pub fn implies(&self, a: &DVector<f64>, b: f64) -> Result<bool, GovernorError> {
         // Bounding the objective with the candidate row itself keeps the LP bounded.
-        let probe = self.stacked(&DMatrix::from_row_slice(1, a.len(), a.as_slice()), &DVector::from_element(1, b + 1.0));
+        let probe = self.stacked(
+            &DMatrix::from_row_slice(1, a.len(), a.as_slice()),
+            &DVector::from_element(1, b + 1.0),
+        );
         match probe.support(a) {
             LpOutcome::Optimal(v, _) => Ok(v <= b - REDUNDANCY_TOL),
             LpOutcome::Infeasible => Ok(true),
@@ -160,8 +177,20 @@ impl Polytope {
 
     /// The rows whose flag is set.
     pub fn select(&self, keep: &[bool]) -> Self {
-        let rows: Vec<_> = self.a.row_iter().zip(keep).filter(|(_, k)| **k).map(|(r, _)| r.into_owned()).collect();
-        let rhs: Vec<f64> = self.b.iter().zip(keep).filter(|(_, k)| **k).map(|(b, _)| *b).collect();
+        let rows: Vec<_> = self
+            .a
+            .row_iter()
+            .zip(keep)
+            .filter(|(_, k)| **k)
+            .map(|(r, _)| r.into_owned())
+            .collect();
+        let rhs: Vec<f64> = self
+            .b
+            .iter()
+            .zip(keep)
+            .filter(|(_, k)| **k)
+            .map(|(b, _)| *b)
+            .collect();
         Self::from_rows(&rows, &rhs, self.dim())
     }
 
@@ -174,8 +203,14 @@ impl Polytope {
                 found: bw.nrows().to_string(),
             });
         }
-        let b = DVector::from_iterator(self.rows(), (0..self.rows()).map(|j| self.b[j] - support_box(bw, &self.a.row(j).transpose())));
-        Ok(Self { a: self.a.clone(), b })
+        let b = DVector::from_iterator(
+            self.rows(),
+            (0..self.rows()).map(|j| self.b[j] - support_box(bw, &self.a.row(j).transpose())),
+        );
+        Ok(Self {
+            a: self.a.clone(),
+            b,
+        })
     }
 }
 
@@ -205,7 +240,10 @@ mod tests {
         let r = p.remove_redundant().unwrap();
         assert_eq!(r.rows(), 4, "{r:?}");
         // A binding diagonal cut must stay.
-        let cut = square().stacked(&DMatrix::from_row_slice(1, 2, &[1.0, 1.0]), &DVector::from_vec(vec![1.5]));
+        let cut = square().stacked(
+            &DMatrix::from_row_slice(1, 2, &[1.0, 1.0]),
+            &DVector::from_vec(vec![1.5]),
+        );
         assert_eq!(cut.remove_redundant().unwrap().rows(), 5);
     }
 
@@ -238,4 +276,3 @@ mod tests {
         assert!(zero_row.normalized().is_err());
     }
 }
-

@@ -52,7 +52,10 @@ pub struct RgOptions {
 
 impl Default for RgOptions {
     fn default() -> Self {
-        Self { max_blackout: 1000, worst_case: WorstCase::DynamicProgram }
+        Self {
+            max_blackout: 1000,
+            worst_case: WorstCase::DynamicProgram,
+        }
     }
 }
 
@@ -113,7 +116,9 @@ fn check_downlink(d: &Downlink, n: usize, m: usize) -> Result<(), GovernorError>
         });
     }
     if d.x.iter().chain(&d.u).any(|v| !v.is_finite()) {
-        return Err(GovernorError::Invalid("downlink carries a non-finite value".into()));
+        return Err(GovernorError::Invalid(
+            "downlink carries a non-finite value".into(),
+        ));
     }
     Ok(())
 }
@@ -135,8 +140,6 @@ impl Prediction {
         let (a, b) = (&design.model.a, &design.model.b);
         let (n, m) = (design.model.n(), design.model.m());
         let set = design.moas.set(i);
-        let g_x = set.poly.a.columns(0, n).into_owned();
-        let g_u = set.poly.a.columns(n, m).into_owned();
         let mut x = h.x_s.clone();
         let mut powers = DMatrix::zeros(n, (i + 1) * m);
         let mut ab = b.clone();
@@ -145,16 +148,25 @@ impl Prediction {
             powers.columns_mut(l * m, m).copy_from(&ab);
             ab = a * ab;
         }
-        let free = &g_x * x;
-        let coef = powers.transpose() * g_x.transpose();
-        Self { g_u, rhs: set.poly.b.clone(), free, coef, i, m }
+        let free = &set.g_x * x;
+        let coef = powers.transpose() * set.g_x.transpose();
+        Self {
+            g_u: set.g_u.clone(),
+            rhs: set.poly.b.clone(),
+            free,
+            coef,
+            i,
+            m,
+        }
     }
 
     /// Coefficient slices of row r in relative-step order j = 0..=i (j = 0 is u_s).
     fn row_coef(&self, r: usize) -> Vec<&[f64]> {
         let len = self.coef.nrows();
         let col = &self.coef.as_slice()[r * len..(r + 1) * len];
-        (0..=self.i).map(|j| &col[(self.i - j) * self.m..(self.i - j + 1) * self.m]).collect()
+        (0..=self.i)
+            .map(|j| &col[(self.i - j) * self.m..(self.i - j + 1) * self.m])
+            .collect()
     }
 
     fn rows(&self) -> usize {
@@ -181,9 +193,15 @@ fn scalar_interval(g: &DMatrix<f64>, c: &[f64]) -> Option<(f64, f64)> {
 }
 
 /// The point of {v : g v <= c} closest to `target`, or `None` if the set is empty.
-fn closest_admissible(g: &DMatrix<f64>, c: &[f64], target: &DVector<f64>) -> Result<Option<DVector<f64>>, GovernorError> {
+fn closest_admissible(
+    g: &DMatrix<f64>,
+    c: &[f64],
+    target: &DVector<f64>,
+) -> Result<Option<DVector<f64>>, GovernorError> {
     if g.ncols() == 1 {
-        return Ok(scalar_interval(g, c).map(|(lo, hi)| DVector::from_element(1, target[0].clamp(lo, hi))));
+        return Ok(
+            scalar_interval(g, c).map(|(lo, hi)| DVector::from_element(1, target[0].clamp(lo, hi)))
+        );
     }
     match lp::project(target, g, &DVector::from_column_slice(c)) {
         QpOutcome::Optimal(v) => {
@@ -198,6 +216,7 @@ fn closest_admissible(g: &DMatrix<f64>, c: &[f64], target: &DVector<f64>) -> Res
 
 /// Reference Reset (eqs. 3.22-3.27): the v admissible for every uplink pattern of the blackout,
 /// applied by a zero-order hold.
+#[derive(Clone)]
 pub struct ReferenceReset {
     design: Arc<RgDesign>,
     opts: RgOptions,
@@ -207,7 +226,11 @@ pub struct ReferenceReset {
 
 impl ReferenceReset {
     /// Starts from the known initial condition (x_0, u_0) reported as step `initial.step`.
-    pub fn new(design: Arc<RgDesign>, initial: &Downlink, opts: RgOptions) -> Result<Self, GovernorError> {
+    pub fn new(
+        design: Arc<RgDesign>,
+        initial: &Downlink,
+        opts: RgOptions,
+    ) -> Result<Self, GovernorError> {
         if opts.worst_case == WorstCase::BruteForce && opts.max_blackout > BRUTE_FORCE_LIMIT {
             return Err(GovernorError::Invalid(format!(
                 "brute-force worst case enumerates 2^L patterns: max_blackout {} exceeds {BRUTE_FORCE_LIMIT}",
@@ -215,31 +238,60 @@ impl ReferenceReset {
             )));
         }
         let history = History::new(initial, design.model.n(), design.model.m())?;
-        Ok(Self { design, opts, history, diag: Diagnostics::default() })
+        Ok(Self {
+            design,
+            opts,
+            history,
+            diag: Diagnostics::default(),
+        })
     }
 
     /// The worst-case bounds c_r = b_r - max_Θ (row r at x̂(t, Θ)) for blackout i.
     fn bounds(&self, i: usize) -> (Prediction, Vec<f64>) {
         let pred = Prediction::new(&self.design, &self.history, i);
         let inputs: Vec<Option<&[f64]>> = std::iter::once(Some(self.history.u_s.as_slice()))
-            .chain(self.history.sent.iter().map(|v| v.as_ref().map(|v| v.as_slice())))
+            .chain(
+                self.history
+                    .sent
+                    .iter()
+                    .map(|v| v.as_ref().map(|v| v.as_slice())),
+            )
             .collect();
-        let c = (0..pred.rows())
-            .map(|r| {
-                let coef = pred.row_coef(r);
-                let row = Row { coef: &coef, inputs: &inputs };
-                let worst = match self.opts.worst_case {
-                    WorstCase::DynamicProgram => worst_case::rr_worst_case(&row),
-                    WorstCase::BruteForce => worst_case::rr_brute_force(&row),
-                };
-                pred.rhs[r] - pred.free[r] - worst
-            })
-            .collect();
+        let len = pred.coef.nrows();
+        let c = match (self.opts.worst_case, pred.m) {
+            (WorstCase::DynamicProgram, 1) => {
+                let scalars: Vec<Option<f64>> = inputs.iter().map(|v| v.map(|v| v[0])).collect();
+                let mut ws = worst_case::RrScalar::new(&scalars);
+                (0..pred.rows())
+                    .map(|r| {
+                        pred.rhs[r]
+                            - pred.free[r]
+                            - ws.worst_rev(&pred.coef.as_slice()[r * len..(r + 1) * len])
+                    })
+                    .collect()
+            }
+            (method, _) => (0..pred.rows())
+                .map(|r| {
+                    let coef = pred.row_coef(r);
+                    let row = Row {
+                        coef: &coef,
+                        inputs: &inputs,
+                    };
+                    let worst = match method {
+                        WorstCase::DynamicProgram => worst_case::rr_worst_case(&row),
+                        WorstCase::BruteForce => worst_case::rr_brute_force(&row),
+                    };
+                    pred.rhs[r] - pred.free[r] - worst
+                })
+                .collect(),
+        };
         (pred, c)
     }
 
     fn decide(&mut self, t: u64, r: &[f64]) -> Result<Option<DVector<f64>>, GovernorError> {
-        let Some(i) = self.history.prepare(t) else { return Ok(None) };
+        let Some(i) = self.history.prepare(t) else {
+            return Ok(None);
+        };
         if i > self.opts.max_blackout {
             self.diag.beyond_limit += 1;
             return Ok(None);
@@ -301,6 +353,7 @@ pub const AU_EXACT_COST_LIMIT: usize = 14;
 
 /// Additive Update (eqs. 3.28-3.32): increments admissible for every uplink pattern, applied by
 /// an integrator.
+#[derive(Clone)]
 pub struct AdditiveUpdate {
     design: Arc<RgDesign>,
     opts: RgOptions,
@@ -310,7 +363,11 @@ pub struct AdditiveUpdate {
 
 impl AdditiveUpdate {
     /// Starts from the known initial condition (x_0, u_0).
-    pub fn new(design: Arc<RgDesign>, initial: &Downlink, opts: RgOptions) -> Result<Self, GovernorError> {
+    pub fn new(
+        design: Arc<RgDesign>,
+        initial: &Downlink,
+        opts: RgOptions,
+    ) -> Result<Self, GovernorError> {
         if opts.worst_case == WorstCase::BruteForce && opts.max_blackout > BRUTE_FORCE_LIMIT {
             return Err(GovernorError::Invalid(format!(
                 "brute-force worst case enumerates 2^L patterns: max_blackout {} exceeds {BRUTE_FORCE_LIMIT}",
@@ -318,23 +375,46 @@ impl AdditiveUpdate {
             )));
         }
         let history = History::new(initial, design.model.n(), design.model.m())?;
-        Ok(Self { design, opts, history, diag: Diagnostics::default() })
+        Ok(Self {
+            design,
+            opts,
+            history,
+            diag: Diagnostics::default(),
+        })
     }
 
     fn decide(&mut self, t: u64, r: &[f64]) -> Result<Option<DVector<f64>>, GovernorError> {
-        let Some(i) = self.history.prepare(t) else { return Ok(None) };
+        let Some(i) = self.history.prepare(t) else {
+            return Ok(None);
+        };
         if i > self.opts.max_blackout {
             self.diag.beyond_limit += 1;
             return Ok(None);
         }
         let pred = Prediction::new(&self.design, &self.history, i);
         let inputs: Vec<Option<&[f64]>> = std::iter::once(Some(self.history.u_s.as_slice()))
-            .chain(self.history.sent.iter().map(|v| v.as_ref().map(|v| v.as_slice())))
+            .chain(
+                self.history
+                    .sent
+                    .iter()
+                    .map(|v| v.as_ref().map(|v| v.as_slice())),
+            )
             .collect();
+        let len = pred.coef.nrows();
+        let scalars: Vec<Option<f64>> = inputs.iter().map(|v| v.map(|v| v[0])).collect();
         let c: Vec<f64> = (0..pred.rows())
             .map(|row_ix| {
+                if pred.m == 1 && self.opts.worst_case == WorstCase::DynamicProgram {
+                    let coef = &pred.coef.as_slice()[row_ix * len..(row_ix + 1) * len];
+                    return pred.rhs[row_ix]
+                        - pred.free[row_ix]
+                        - worst_case::au_scalar_rev(coef, &scalars, pred.g_u[(row_ix, 0)]);
+                }
                 let coef = pred.row_coef(row_ix);
-                let row = Row { coef: &coef, inputs: &inputs };
+                let row = Row {
+                    coef: &coef,
+                    inputs: &inputs,
+                };
                 let extra: Vec<f64> = pred.g_u.row(row_ix).iter().copied().collect();
                 let worst = match self.opts.worst_case {
                     WorstCase::DynamicProgram => worst_case::au_worst_case(&row, &extra),
@@ -345,13 +425,18 @@ impl AdditiveUpdate {
             .collect();
         let target = DVector::from_column_slice(r);
         let pending: Vec<&DVector<f64>> = self.history.sent.iter().flatten().collect();
-        let u_all = pending.iter().fold(self.history.u_s.clone(), |acc, d| acc + *d);
+        let u_all = pending
+            .iter()
+            .fold(self.history.u_s.clone(), |acc, d| acc + *d);
         let v = if pred.m == 1 {
             let Some((lo, hi)) = scalar_interval(&pred.g_u, &c) else {
                 self.diag.infeasible += 1;
                 return Ok(None);
             };
-            Some(DVector::from_element(1, au_scalar_choice(r[0], self.history.u_s[0], &pending, u_all[0], lo, hi)))
+            Some(DVector::from_element(
+                1,
+                au_scalar_choice(r[0], self.history.u_s[0], &pending, u_all[0], lo, hi),
+            ))
         } else {
             // Vector inputs: cost evaluated at the all-arrived input (documented simplification).
             closest_admissible(&pred.g_u, &c, &(&target - &u_all))?
@@ -367,7 +452,14 @@ impl AdditiveUpdate {
 
 /// Scalar AU step: the v in [lo, hi] minimizing min_Θ |r - û(Θ) - v| (eq. 3.31), ties broken
 /// towards the all-arrived input.
-fn au_scalar_choice(r: f64, u_s: f64, pending: &[&DVector<f64>], u_all: f64, lo: f64, hi: f64) -> f64 {
+fn au_scalar_choice(
+    r: f64,
+    u_s: f64,
+    pending: &[&DVector<f64>],
+    u_all: f64,
+    lo: f64,
+    hi: f64,
+) -> f64 {
     let nonzero: Vec<f64> = pending.iter().map(|d| d[0]).filter(|d| *d != 0.0).collect();
     let candidates: Vec<f64> = if nonzero.len() <= AU_EXACT_COST_LIMIT {
         let mut sums = vec![u_s];
@@ -432,6 +524,7 @@ impl Controller for AdditiveUpdate {
 
 /// Event-based RG (3.8): a standard RG on each received state as if the channel were ideal;
 /// while nothing arrives it re-sends its last v. The baseline that shows why (3.27) is needed.
+#[derive(Clone)]
 pub struct EventRg {
     design: Arc<RgDesign>,
     last_v: DVector<f64>,
@@ -443,7 +536,12 @@ impl EventRg {
     /// Starts from the known initial condition (x_0, u_0).
     pub fn new(design: Arc<RgDesign>, initial: &Downlink) -> Result<Self, GovernorError> {
         check_downlink(initial, design.model.n(), design.model.m())?;
-        Ok(Self { last_v: DVector::from_column_slice(&initial.u), last_step: initial.step, design, diag: Diagnostics::default() })
+        Ok(Self {
+            last_v: DVector::from_column_slice(&initial.u),
+            last_step: initial.step,
+            design,
+            diag: Diagnostics::default(),
+        })
     }
 }
 
@@ -459,12 +557,11 @@ impl Controller for EventRg {
         if let (Some(d), true) = (fresh, r.len() == m && r.iter().all(|x| x.is_finite())) {
             self.last_step = d.step;
             let model = &self.design.model;
-            let x_hat = &model.a * DVector::from_column_slice(&d.x) + &model.b * DVector::from_column_slice(&d.u);
+            let x_hat = &model.a * DVector::from_column_slice(&d.x)
+                + &model.b * DVector::from_column_slice(&d.u);
             let set = self.design.moas.set(0);
-            let g_x = set.poly.a.columns(0, n);
-            let g_u = set.poly.a.columns(n, m).into_owned();
-            let c: Vec<f64> = (&set.poly.b - g_x * x_hat).iter().copied().collect();
-            match closest_admissible(&g_u, &c, &DVector::from_column_slice(r)) {
+            let c: Vec<f64> = (&set.poly.b - &set.g_x * x_hat).iter().copied().collect();
+            match closest_admissible(&set.g_u, &c, &DVector::from_column_slice(r)) {
                 Ok(Some(v)) => self.last_v = v,
                 Ok(None) => self.diag.infeasible += 1,
                 Err(_) => self.diag.solver_failures += 1,

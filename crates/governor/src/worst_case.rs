@@ -90,7 +90,10 @@ fn rr_scalar(row: &Row, s: &[Vec<f64>]) -> f64 {
         if j == 0 {
             g0 = g;
         } else {
-            tree.insert(Line { slope: -s[j][0], intercept: g });
+            tree.insert(Line {
+                slope: -s[j][0],
+                intercept: g,
+            });
         }
     }
     g0
@@ -117,7 +120,14 @@ struct LiChao {
 impl LiChao {
     fn new(xs: Vec<f64>) -> Self {
         let size = 4 * xs.len().max(1);
-        Self { xs, nodes: vec![None; size] }
+        Self {
+            xs,
+            nodes: vec![None; size],
+        }
+    }
+
+    fn clear(&mut self) {
+        self.nodes.iter_mut().for_each(|n| *n = None);
     }
 
     fn insert(&mut self, line: Line) {
@@ -149,9 +159,14 @@ impl LiChao {
     }
 
     fn query(&self, x: f64) -> f64 {
-        let Ok(idx) = self.xs.binary_search_by(|p| p.total_cmp(&x)) else {
-            return f64::NEG_INFINITY;
-        };
+        match self.xs.binary_search_by(|p| p.total_cmp(&x)) {
+            Ok(idx) => self.query_slot(idx, x),
+            Err(_) => f64::NEG_INFINITY,
+        }
+    }
+
+    /// Query at `x`, which is `self.xs[idx]`.
+    fn query_slot(&self, idx: usize, x: f64) -> f64 {
         let (mut node, mut lo, mut hi) = (1usize, 0usize, self.xs.len() - 1);
         let mut best = f64::NEG_INFINITY;
         loop {
@@ -171,6 +186,69 @@ impl LiChao {
                 lo = mid + 1;
             }
         }
+    }
+}
+
+/// Scalar-input zero-order-hold worst case, reusable across the rows of one step: the sort of
+/// the candidate inputs and the tree storage are shared, so a step with R rows costs one sort
+/// and R passes of O(i log i) without allocation.
+pub struct RrScalar {
+    /// Candidate value of each relative step (NaN = empty packet).
+    values: Vec<f64>,
+    /// Position of each step's value among the sorted distinct values.
+    slot: Vec<usize>,
+    tree: LiChao,
+}
+
+impl RrScalar {
+    /// Prepares for the candidates `inputs` (`inputs[0]` = u_s, `None` = empty packet).
+    pub fn new(inputs: &[Option<f64>]) -> Self {
+        let mut xs: Vec<f64> = inputs.iter().flatten().copied().collect();
+        xs.sort_by(f64::total_cmp);
+        xs.dedup();
+        let slot = inputs
+            .iter()
+            .map(|v| {
+                v.map_or(usize::MAX, |v| {
+                    xs.binary_search_by(|p| p.total_cmp(&v))
+                        .unwrap_or(usize::MAX)
+                })
+            })
+            .collect();
+        let values = inputs.iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+        Self {
+            values,
+            slot,
+            tree: LiChao::new(xs),
+        }
+    }
+
+    /// The worst case for one row whose coefficient of relative step j is `coef_rev[i - j]`
+    /// (the natural order of the prediction powers A^l B, l = i - j).
+    pub fn worst_rev(&mut self, coef_rev: &[f64]) -> f64 {
+        let n = self.values.len();
+        debug_assert_eq!(coef_rev.len(), n);
+        self.tree.clear();
+        let mut suffix = 0.0;
+        let mut g0 = 0.0;
+        for j in (0..n).rev() {
+            suffix += coef_rev[n - 1 - j];
+            if self.slot[j] == usize::MAX {
+                continue;
+            }
+            let x = self.values[j];
+            let best = self.tree.query_slot(self.slot[j], x).max(0.0);
+            let g = suffix * x + best;
+            if j == 0 {
+                g0 = g;
+            } else {
+                self.tree.insert(Line {
+                    slope: -suffix,
+                    intercept: g,
+                });
+            }
+        }
+        g0
     }
 }
 
@@ -209,11 +287,34 @@ pub fn au_worst_case(row: &Row, extra: &[f64]) -> f64 {
     }
     let s = suffix_sums(row.coef);
     let u_s = row.inputs[0].expect("u_s is always known");
-    let plus = |j: usize, v: &[f64]| -> f64 { s[j].iter().zip(extra).zip(v).map(|((a, e), x)| (a + e) * x).sum() };
+    let plus = |j: usize, v: &[f64]| -> f64 {
+        s[j].iter()
+            .zip(extra)
+            .zip(v)
+            .map(|((a, e), x)| (a + e) * x)
+            .sum()
+    };
     let mut total = plus(0, u_s);
     for j in 1..n {
         if let Some(d) = row.inputs[j] {
             total += plus(j, d).max(0.0);
+        }
+    }
+    total
+}
+
+/// Scalar-input [`au_worst_case`] without allocation; `coef_rev[i - j]` is the coefficient of
+/// relative step j and `inputs[0]` is u_s (`None` = empty packet).
+pub fn au_scalar_rev(coef_rev: &[f64], inputs: &[Option<f64>], extra: f64) -> f64 {
+    let n = inputs.len();
+    let mut suffix = 0.0;
+    let mut total = 0.0;
+    for j in (0..n).rev() {
+        suffix += coef_rev[n - 1 - j];
+        match (j, inputs[j]) {
+            (0, Some(u_s)) => total += (suffix + extra) * u_s,
+            (_, Some(d)) => total += ((suffix + extra) * d).max(0.0),
+            _ => {}
         }
     }
     total
@@ -254,8 +355,14 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    fn random_instance(rng: &mut ChaCha8Rng, i: usize, m: usize) -> (Vec<Vec<f64>>, Vec<Option<Vec<f64>>>) {
-        let coef: Vec<Vec<f64>> = (0..=i).map(|_| (0..m).map(|_| rng.random_range(-1.0..1.0)).collect()).collect();
+    fn random_instance(
+        rng: &mut ChaCha8Rng,
+        i: usize,
+        m: usize,
+    ) -> (Vec<Vec<f64>>, Vec<Option<Vec<f64>>>) {
+        let coef: Vec<Vec<f64>> = (0..=i)
+            .map(|_| (0..m).map(|_| rng.random_range(-1.0..1.0)).collect())
+            .collect();
         let inputs: Vec<Option<Vec<f64>>> = (0..=i)
             .map(|j| {
                 // Some empty packets and some repeated values, as in real runs.
@@ -274,7 +381,10 @@ mod tests {
     fn with_row<R>(coef: &[Vec<f64>], inputs: &[Option<Vec<f64>>], f: impl FnOnce(&Row) -> R) -> R {
         let c: Vec<&[f64]> = coef.iter().map(|c| c.as_slice()).collect();
         let v: Vec<Option<&[f64]>> = inputs.iter().map(|v| v.as_deref()).collect();
-        f(&Row { coef: &c, inputs: &v })
+        f(&Row {
+            coef: &c,
+            inputs: &v,
+        })
     }
 
     #[test]
@@ -285,8 +395,12 @@ mod tests {
             for m in [1usize, 2] {
                 for _ in 0..40 {
                     let (coef, inputs) = random_instance(&mut rng, i, m);
-                    let (dp, bf) = with_row(&coef, &inputs, |r| (rr_worst_case(r), rr_brute_force(r)));
-                    assert!((dp - bf).abs() <= 1e-12 * (1.0 + bf.abs()), "i={i} m={m}: dp {dp} brute {bf}");
+                    let (dp, bf) =
+                        with_row(&coef, &inputs, |r| (rr_worst_case(r), rr_brute_force(r)));
+                    assert!(
+                        (dp - bf).abs() <= 1e-12 * (1.0 + bf.abs()),
+                        "i={i} m={m}: dp {dp} brute {bf}"
+                    );
                     count += 1;
                 }
             }
@@ -303,13 +417,51 @@ mod tests {
                 for _ in 0..40 {
                     let (coef, inputs) = random_instance(&mut rng, i, m);
                     let extra: Vec<f64> = (0..m).map(|_| rng.random_range(-1.0..1.0)).collect();
-                    let (dp, bf) = with_row(&coef, &inputs, |r| (au_worst_case(r, &extra), au_brute_force(r, &extra)));
-                    assert!((dp - bf).abs() <= 1e-12 * (1.0 + bf.abs()), "i={i} m={m}: {dp} vs {bf}");
+                    let (dp, bf) = with_row(&coef, &inputs, |r| {
+                        (au_worst_case(r, &extra), au_brute_force(r, &extra))
+                    });
+                    assert!(
+                        (dp - bf).abs() <= 1e-12 * (1.0 + bf.abs()),
+                        "i={i} m={m}: {dp} vs {bf}"
+                    );
+                    if m == 1 {
+                        let rev: Vec<f64> = coef.iter().rev().map(|c| c[0]).collect();
+                        let sc: Vec<Option<f64>> =
+                            inputs.iter().map(|v| v.as_ref().map(|v| v[0])).collect();
+                        let fast = au_scalar_rev(&rev, &sc, extra[0]);
+                        assert!(
+                            (fast - bf).abs() <= 1e-12 * (1.0 + bf.abs()),
+                            "i={i}: {fast} vs {bf}"
+                        );
+                    }
                     count += 1;
                 }
             }
         }
         assert!(count >= 1000);
+    }
+
+    #[test]
+    fn reusable_scalar_workspace_equals_brute_force() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        for i in 0..=14 {
+            for _ in 0..20 {
+                let (coef, inputs) = random_instance(&mut rng, i, 1);
+                let bf = with_row(&coef, &inputs, rr_brute_force);
+                let scalars: Vec<Option<f64>> =
+                    inputs.iter().map(|v| v.as_ref().map(|v| v[0])).collect();
+                let mut ws = RrScalar::new(&scalars);
+                let rev: Vec<f64> = coef.iter().rev().map(|c| c[0]).collect();
+                // Twice: the workspace must reset between rows.
+                for _ in 0..2 {
+                    let fast = ws.worst_rev(&rev);
+                    assert!(
+                        (fast - bf).abs() <= 1e-12 * (1.0 + bf.abs()),
+                        "i={i}: {fast} vs {bf}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
@@ -319,10 +471,16 @@ mod tests {
             let (coef, inputs) = random_instance(&mut rng, i, 1);
             let c: Vec<&[f64]> = coef.iter().map(|c| c.as_slice()).collect();
             let v: Vec<Option<&[f64]>> = inputs.iter().map(|v| v.as_deref()).collect();
-            let row = Row { coef: &c, inputs: &v };
+            let row = Row {
+                coef: &c,
+                inputs: &v,
+            };
             let s = suffix_sums(&c);
             let (fast, slow) = (rr_scalar(&row, &s), rr_quadratic(&row, &s));
-            assert!((fast - slow).abs() <= 1e-10 * (1.0 + slow.abs()), "i={i}: {fast} vs {slow}");
+            assert!(
+                (fast - slow).abs() <= 1e-10 * (1.0 + slow.abs()),
+                "i={i}: {fast} vs {slow}"
+            );
         }
     }
 }

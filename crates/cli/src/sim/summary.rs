@@ -459,7 +459,7 @@ mod tests {
             y: vec![y],
             tracked: vec![tracked],
             sent: Sent::Nothing,
-            theta: t % 2 == 0,
+            theta: t.is_multiple_of(2),
             gamma: true,
             blackout_up: t % 2,
             blackout_down: 0,
