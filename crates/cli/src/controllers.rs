@@ -108,6 +108,9 @@ pub fn rg_design(
     Ok(design)
 }
 
+/// A remote controller paired with the smart actuator it is designed for.
+pub type Pair = (Box<dyn Controller>, Box<dyn SmartActuator>);
+
 /// A controller and its actuator, both started from the known initial condition `initial`
 /// (state x_0 measured and input u_0 applied at step 0).
 pub fn build(
@@ -115,7 +118,7 @@ pub fn build(
     model: &LinearModel,
     initial: &Downlink,
     opts: &ControllerOptions,
-) -> Result<(Box<dyn Controller>, Box<dyn SmartActuator>), ControllerError> {
+) -> Result<Pair, ControllerError> {
     let design_err = |reason: String| ControllerError::Design {
         name: name.to_string(),
         reason,

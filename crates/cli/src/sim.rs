@@ -689,8 +689,6 @@ impl SimConfig {
             u: u0.clone(),
             s: Vec::new(),
         };
-        let (controller, actuator) =
-            controllers::build(&self.controller, &model, &initial, &self.options)?;
 
         let channel = |link: Link, spec: &ChannelSpec| {
             spec.build(link, seeds.channel, period)
@@ -702,6 +700,9 @@ impl SimConfig {
         };
         let uplink = channel(Link::Uplink, &self.uplink)?;
         let downlink = channel(Link::Downlink, &self.downlink)?;
+        // Designed last: a governor design can take a while, bad input should fail first.
+        let (controller, actuator) =
+            controllers::build(&self.controller, &model, &initial, &self.options)?;
 
         let reference_map = match family {
             Family::Mpc => ReferenceMap::Identity,

@@ -431,7 +431,7 @@ impl Tightening {
         let mut sum = DVector::zeros(q);
         let mut j = 0usize;
         loop {
-            if j > horizon && j % m_pow == 0 {
+            if j > horizon && j.is_multiple_of(m_pow) {
                 let mut probe = dirs.clone();
                 let mut bound = DVector::zeros(q);
                 for _ in 0..m_pow {

@@ -214,19 +214,20 @@ fn closest_admissible(
     }
 }
 
-/// Reference Reset (eqs. 3.22-3.27): the v admissible for every uplink pattern of the blackout,
-/// applied by a zero-order hold.
+/// What RR and AU share: the design, the bookkeeping of the blackout, the counters.
 #[derive(Clone)]
-pub struct ReferenceReset {
+struct Core {
     design: Arc<RgDesign>,
     opts: RgOptions,
     history: History,
     diag: Diagnostics,
 }
 
-impl ReferenceReset {
-    /// Starts from the known initial condition (x_0, u_0) reported as step `initial.step`.
-    pub fn new(
+/// One governor decision: the new input (or increment) for blackout `i`, or `None` (empty).
+type Decide = fn(&mut Core, usize, &DVector<f64>) -> Result<Option<DVector<f64>>, GovernorError>;
+
+impl Core {
+    fn new(
         design: Arc<RgDesign>,
         initial: &Downlink,
         opts: RgOptions,
@@ -246,19 +247,81 @@ impl ReferenceReset {
         })
     }
 
-    /// The worst-case bounds c_r = b_r - max_Θ (row r at x̂(t, Θ)) for blackout i.
-    fn bounds(&self, i: usize) -> (Prediction, Vec<f64>) {
-        let pred = Prediction::new(&self.design, &self.history, i);
-        let inputs: Vec<Option<&[f64]>> = std::iter::once(Some(self.history.u_s.as_slice()))
+    /// The candidates of the blackout: u_s, then what was sent for each step since.
+    fn inputs(&self) -> Vec<Option<&[f64]>> {
+        std::iter::once(Some(self.history.u_s.as_slice()))
             .chain(
                 self.history
                     .sent
                     .iter()
                     .map(|v| v.as_ref().map(|v| v.as_slice())),
             )
-            .collect();
+            .collect()
+    }
+
+    /// Takes the downlink packet, decides, records what was sent for step t.
+    fn compute(
+        &mut self,
+        t: u64,
+        downlink: Option<&Downlink>,
+        r: &[f64],
+        decide: Decide,
+    ) -> Command {
+        let (n, m) = (self.design.model.n(), self.design.model.m());
+        if let Some(d) = downlink
+            && !self.history.on_downlink(d, n, m)
+        {
+            self.diag.ignored_downlinks += 1;
+        }
+        self.diag.computed += 1;
+        let Some(i) = self.history.prepare(t) else {
+            return Command::Empty;
+        };
+        let v = if r.len() != m || r.iter().any(|x| !x.is_finite()) {
+            self.diag.infeasible += 1;
+            None
+        } else if i > self.opts.max_blackout {
+            self.diag.beyond_limit += 1;
+            None
+        } else {
+            decide(self, i, &DVector::from_column_slice(r)).unwrap_or_else(|_| {
+                self.diag.solver_failures += 1;
+                None
+            })
+        };
+        self.history.sent.push(v.clone());
+        match v {
+            Some(v) => Command::Input(v.as_slice().to_vec()),
+            None => Command::Empty,
+        }
+    }
+}
+
+/// Reference Reset (eqs. 3.22-3.27): the v admissible for every uplink pattern of the blackout,
+/// applied by a zero-order hold.
+#[derive(Clone)]
+pub struct ReferenceReset(Core);
+
+impl ReferenceReset {
+    /// Starts from the known initial condition (x_0, u_0) reported as step `initial.step`.
+    pub fn new(
+        design: Arc<RgDesign>,
+        initial: &Downlink,
+        opts: RgOptions,
+    ) -> Result<Self, GovernorError> {
+        Core::new(design, initial, opts).map(Self)
+    }
+
+    fn decide(
+        core: &mut Core,
+        i: usize,
+        target: &DVector<f64>,
+    ) -> Result<Option<DVector<f64>>, GovernorError> {
+        let pred = Prediction::new(&core.design, &core.history, i);
+        let inputs = core.inputs();
         let len = pred.coef.nrows();
-        let c = match (self.opts.worst_case, pred.m) {
+        // c_r = b_r - max_Θ (row r at x̂(t, Θ)).
+        let c: Vec<f64> = match (core.opts.worst_case, pred.m) {
             (WorstCase::DynamicProgram, 1) => {
                 let scalars: Vec<Option<f64>> = inputs.iter().map(|v| v.map(|v| v[0])).collect();
                 let mut ws = worst_case::RrScalar::new(&scalars);
@@ -285,26 +348,13 @@ impl ReferenceReset {
                 })
                 .collect(),
         };
-        (pred, c)
-    }
-
-    fn decide(&mut self, t: u64, r: &[f64]) -> Result<Option<DVector<f64>>, GovernorError> {
-        let Some(i) = self.history.prepare(t) else {
-            return Ok(None);
-        };
-        if i > self.opts.max_blackout {
-            self.diag.beyond_limit += 1;
-            return Ok(None);
-        }
-        let (pred, c) = self.bounds(i);
-        let target = DVector::from_column_slice(r);
-        let Some(v) = closest_admissible(&pred.g_u, &c, &target)? else {
-            self.diag.infeasible += 1;
+        let Some(v) = closest_admissible(&pred.g_u, &c, target)? else {
+            core.diag.infeasible += 1;
             return Ok(None);
         };
         // Never move away from r compared with the last known applied input (3.5).
-        if (&target - &v).norm() > (&target - &self.history.u_s).norm() {
-            self.diag.discarded += 1;
+        if (target - &v).norm() > (target - &core.history.u_s).norm() {
+            core.diag.discarded += 1;
             return Ok(None);
         }
         Ok(Some(v))
@@ -317,33 +367,11 @@ impl Controller for ReferenceReset {
     }
 
     fn compute(&mut self, t: u64, downlink: Option<&Downlink>, r: &[f64]) -> Command {
-        let (n, m) = (self.design.model.n(), self.design.model.m());
-        if let Some(d) = downlink {
-            if !self.history.on_downlink(d, n, m) {
-                self.diag.ignored_downlinks += 1;
-            }
-        }
-        self.diag.computed += 1;
-        let v = if r.len() != m || r.iter().any(|x| !x.is_finite()) {
-            self.diag.infeasible += 1;
-            None
-        } else {
-            self.decide(t, r).unwrap_or_else(|_| {
-                self.diag.solver_failures += 1;
-                None
-            })
-        };
-        if t > self.history.s {
-            self.history.sent.push(v.clone());
-        }
-        match v {
-            Some(v) => Command::Input(v.as_slice().to_vec()),
-            None => Command::Empty,
-        }
+        self.0.compute(t, downlink, r, Self::decide)
     }
 
     fn diagnostics(&self) -> Diagnostics {
-        self.diag.clone()
+        self.0.diag.clone()
     }
 }
 
@@ -354,12 +382,7 @@ pub const AU_EXACT_COST_LIMIT: usize = 14;
 /// Additive Update (eqs. 3.28-3.32): increments admissible for every uplink pattern, applied by
 /// an integrator.
 #[derive(Clone)]
-pub struct AdditiveUpdate {
-    design: Arc<RgDesign>,
-    opts: RgOptions,
-    history: History,
-    diag: Diagnostics,
-}
+pub struct AdditiveUpdate(Core);
 
 impl AdditiveUpdate {
     /// Starts from the known initial condition (x_0, u_0).
@@ -368,81 +391,55 @@ impl AdditiveUpdate {
         initial: &Downlink,
         opts: RgOptions,
     ) -> Result<Self, GovernorError> {
-        if opts.worst_case == WorstCase::BruteForce && opts.max_blackout > BRUTE_FORCE_LIMIT {
-            return Err(GovernorError::Invalid(format!(
-                "brute-force worst case enumerates 2^L patterns: max_blackout {} exceeds {BRUTE_FORCE_LIMIT}",
-                opts.max_blackout
-            )));
-        }
-        let history = History::new(initial, design.model.n(), design.model.m())?;
-        Ok(Self {
-            design,
-            opts,
-            history,
-            diag: Diagnostics::default(),
-        })
+        Core::new(design, initial, opts).map(Self)
     }
 
-    fn decide(&mut self, t: u64, r: &[f64]) -> Result<Option<DVector<f64>>, GovernorError> {
-        let Some(i) = self.history.prepare(t) else {
-            return Ok(None);
-        };
-        if i > self.opts.max_blackout {
-            self.diag.beyond_limit += 1;
-            return Ok(None);
-        }
-        let pred = Prediction::new(&self.design, &self.history, i);
-        let inputs: Vec<Option<&[f64]>> = std::iter::once(Some(self.history.u_s.as_slice()))
-            .chain(
-                self.history
-                    .sent
-                    .iter()
-                    .map(|v| v.as_ref().map(|v| v.as_slice())),
-            )
-            .collect();
+    fn decide(
+        core: &mut Core,
+        i: usize,
+        target: &DVector<f64>,
+    ) -> Result<Option<DVector<f64>>, GovernorError> {
+        let pred = Prediction::new(&core.design, &core.history, i);
+        let inputs = core.inputs();
         let len = pred.coef.nrows();
         let scalars: Vec<Option<f64>> = inputs.iter().map(|v| v.map(|v| v[0])).collect();
         let c: Vec<f64> = (0..pred.rows())
-            .map(|row_ix| {
-                if pred.m == 1 && self.opts.worst_case == WorstCase::DynamicProgram {
-                    let coef = &pred.coef.as_slice()[row_ix * len..(row_ix + 1) * len];
-                    return pred.rhs[row_ix]
-                        - pred.free[row_ix]
-                        - worst_case::au_scalar_rev(coef, &scalars, pred.g_u[(row_ix, 0)]);
-                }
-                let coef = pred.row_coef(row_ix);
-                let row = Row {
-                    coef: &coef,
-                    inputs: &inputs,
+            .map(|r| {
+                let worst = if pred.m == 1 && core.opts.worst_case == WorstCase::DynamicProgram {
+                    let coef = &pred.coef.as_slice()[r * len..(r + 1) * len];
+                    worst_case::au_scalar_rev(coef, &scalars, pred.g_u[(r, 0)])
+                } else {
+                    let coef = pred.row_coef(r);
+                    let row = Row {
+                        coef: &coef,
+                        inputs: &inputs,
+                    };
+                    let extra: Vec<f64> = pred.g_u.row(r).iter().copied().collect();
+                    match core.opts.worst_case {
+                        WorstCase::DynamicProgram => worst_case::au_worst_case(&row, &extra),
+                        WorstCase::BruteForce => worst_case::au_brute_force(&row, &extra),
+                    }
                 };
-                let extra: Vec<f64> = pred.g_u.row(row_ix).iter().copied().collect();
-                let worst = match self.opts.worst_case {
-                    WorstCase::DynamicProgram => worst_case::au_worst_case(&row, &extra),
-                    WorstCase::BruteForce => worst_case::au_brute_force(&row, &extra),
-                };
-                pred.rhs[row_ix] - pred.free[row_ix] - worst
+                pred.rhs[r] - pred.free[r] - worst
             })
             .collect();
-        let target = DVector::from_column_slice(r);
-        let pending: Vec<&DVector<f64>> = self.history.sent.iter().flatten().collect();
+        let pending: Vec<&DVector<f64>> = core.history.sent.iter().flatten().collect();
         let u_all = pending
             .iter()
-            .fold(self.history.u_s.clone(), |acc, d| acc + *d);
+            .fold(core.history.u_s.clone(), |acc, d| acc + *d);
         let v = if pred.m == 1 {
-            let Some((lo, hi)) = scalar_interval(&pred.g_u, &c) else {
-                self.diag.infeasible += 1;
-                return Ok(None);
-            };
-            Some(DVector::from_element(
-                1,
-                au_scalar_choice(r[0], self.history.u_s[0], &pending, u_all[0], lo, hi),
-            ))
+            scalar_interval(&pred.g_u, &c).map(|(lo, hi)| {
+                DVector::from_element(
+                    1,
+                    au_scalar_choice(target[0], core.history.u_s[0], &pending, u_all[0], lo, hi),
+                )
+            })
         } else {
             // Vector inputs: cost evaluated at the all-arrived input (documented simplification).
-            closest_admissible(&pred.g_u, &c, &(&target - &u_all))?
+            closest_admissible(&pred.g_u, &c, &(target - &u_all))?
         };
         let Some(v) = v else {
-            self.diag.infeasible += 1;
+            core.diag.infeasible += 1;
             return Ok(None);
         };
         // A zero increment changes nothing: send an empty packet and keep the uncertainty small.
@@ -492,33 +489,11 @@ impl Controller for AdditiveUpdate {
     }
 
     fn compute(&mut self, t: u64, downlink: Option<&Downlink>, r: &[f64]) -> Command {
-        let (n, m) = (self.design.model.n(), self.design.model.m());
-        if let Some(d) = downlink {
-            if !self.history.on_downlink(d, n, m) {
-                self.diag.ignored_downlinks += 1;
-            }
-        }
-        self.diag.computed += 1;
-        let v = if r.len() != m || r.iter().any(|x| !x.is_finite()) {
-            self.diag.infeasible += 1;
-            None
-        } else {
-            self.decide(t, r).unwrap_or_else(|_| {
-                self.diag.solver_failures += 1;
-                None
-            })
-        };
-        if t > self.history.s {
-            self.history.sent.push(v.clone());
-        }
-        match v {
-            Some(v) => Command::Input(v.as_slice().to_vec()),
-            None => Command::Empty,
-        }
+        self.0.compute(t, downlink, r, Self::decide)
     }
 
     fn diagnostics(&self) -> Diagnostics {
-        self.diag.clone()
+        self.0.diag.clone()
     }
 }
 

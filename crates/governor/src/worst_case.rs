@@ -147,13 +147,17 @@ impl LiChao {
             std::mem::swap(&mut cur, &mut line);
             self.nodes[node] = Some(cur);
         }
-        // `cur` (stored) wins at mid; the loser can only win on one side.
+        // `cur` (stored) wins at mid; in exact arithmetic the loser can win on one side only.
+        // Query points a few ulps apart can make rounding claim both: then it goes to both,
+        // which is still exact (every stored line is a real candidate) and never drops the
+        // line that wins somewhere.
         if lo == hi {
             return;
         }
-        if line.at(xl) > cur.at(xl) {
+        if line.at(xl) >= cur.at(xl) {
             self.insert_at(2 * node, lo, mid, line);
-        } else if line.at(xr) > cur.at(xr) {
+        }
+        if line.at(xr) >= cur.at(xr) {
             self.insert_at(2 * node + 1, mid + 1, hi, line);
         }
     }
@@ -265,10 +269,10 @@ pub fn rr_brute_force(row: &Row) -> f64 {
         let mut held = row.inputs[0].expect("u_s is always known");
         let mut total = dot(row.coef[0], held);
         for j in 1..n {
-            if pattern & (1 << (j - 1)) != 0 {
-                if let Some(v) = row.inputs[j] {
-                    held = v;
-                }
+            if pattern & (1 << (j - 1)) != 0
+                && let Some(v) = row.inputs[j]
+            {
+                held = v;
             }
             total += dot(row.coef[j], held);
         }
@@ -328,17 +332,16 @@ pub fn au_brute_force(row: &Row, extra: &[f64]) -> f64 {
     }
     let i = n - 1;
     assert!(i < 31, "brute force is for short blackouts");
-    let m = extra.len();
     let mut worst = f64::NEG_INFINITY;
     for pattern in 0u32..(1u32 << i) {
         let mut u: Vec<f64> = row.inputs[0].expect("u_s is always known").to_vec();
         let mut total = dot(row.coef[0], &u);
         for j in 1..n {
-            if pattern & (1 << (j - 1)) != 0 {
-                if let Some(d) = row.inputs[j] {
-                    for k in 0..m {
-                        u[k] += d[k];
-                    }
+            if pattern & (1 << (j - 1)) != 0
+                && let Some(d) = row.inputs[j]
+            {
+                for (uk, dk) in u.iter_mut().zip(d) {
+                    *uk += dk;
                 }
             }
             total += dot(row.coef[j], &u);
@@ -370,6 +373,12 @@ mod tests {
                     None
                 } else if rng.random_bool(0.2) {
                     Some(vec![0.5; m])
+                } else if rng.random_bool(0.2) {
+                    // A few ulps from another candidate: Li Chao ties must not lose a line.
+                    Some(vec![
+                        0.5 + rng.random_range(-4i32..=4) as f64 * f64::EPSILON;
+                        m
+                    ])
                 } else {
                     Some((0..m).map(|_| rng.random_range(-3.0..3.0)).collect())
                 }
@@ -439,6 +448,31 @@ mod tests {
             }
         }
         assert!(count >= 1000);
+    }
+
+    #[test]
+    fn candidates_a_few_ulps_apart_keep_the_winning_line() {
+        // Found by the 10,000-run sweep (segway, rg-rr): two consecutive inputs 2e-15 apart made
+        // the Li Chao insertion send a line to the wrong half and under-estimate the worst case.
+        let rev = [
+            -0.003645547725725773,
+            -0.003549119404992607,
+            -0.0033685017372478004,
+        ];
+        let inputs = [
+            Some(-9.90128134659977),
+            Some(-10.304121600250092),
+            Some(-10.30412160025009),
+        ];
+        let coef: Vec<Vec<f64>> = rev.iter().rev().map(|c| vec![*c]).collect();
+        let vals: Vec<Vec<f64>> = inputs.iter().map(|v| vec![v.unwrap()]).collect();
+        let bf = with_row(
+            &coef,
+            &vals.into_iter().map(Some).collect::<Vec<_>>(),
+            rr_brute_force,
+        );
+        let fast = RrScalar::new(&inputs).worst_rev(&rev);
+        assert!((fast - bf).abs() <= 1e-15, "{fast} vs {bf}");
     }
 
     #[test]
