@@ -55,7 +55,8 @@ fn input_for_step<'a>(
     match &up.command {
         Command::Empty => None,
         Command::Input(v) if v.len() == m && v.iter().all(|x| x.is_finite()) => Some(v),
-        Command::Input(_) => {
+        // A malformed input or a command meant for another actuator kind.
+        Command::Input(_) | Command::Sequence { .. } => {
             *rejected += 1;
             None
         }

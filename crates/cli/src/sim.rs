@@ -176,6 +176,13 @@ pub enum Sent {
     Empty,
     /// An input update.
     Input(Vec<f64>),
+    /// An input sequence with its time stamp (MPC family).
+    Sequence {
+        /// Time stamp q_t.
+        q: u64,
+        /// The inputs, one per step from the target step on.
+        inputs: Vec<Vec<f64>>,
+    },
 }
 
 /// One step of a run, as the plant side saw it (true state) and as the channels decided.
@@ -415,6 +422,7 @@ impl Engine {
         let sent = match &command {
             Command::Empty => Sent::Empty,
             Command::Input(v) => Sent::Input(v.clone()),
+            Command::Sequence { q, inputs } => Sent::Sequence { q: *q, inputs: inputs.clone() },
         };
 
         // (b) uplink, then the actuator with the state measured before it applies.

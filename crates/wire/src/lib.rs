@@ -27,6 +27,14 @@ pub enum Command {
     /// A reference / input update v_t (RG family: the new value for a zero-order hold, or the
     /// increment for an integrator).
     Input(Vec<f64>),
+    /// An input sequence U_t with the time stamp q_t of the information it was computed from
+    /// (MPC family, eq. 4.4): `inputs[k]` is meant for step `Uplink::step + k`.
+    Sequence {
+        /// Time stamp q_t: the step of the last downlink packet the estimate started from.
+        q: u64,
+        /// The sequence, one input vector per step.
+        inputs: Vec<Vec<f64>>,
+    },
 }
 
 /// Uplink message, computed during (t-1, t) for step `step`.
@@ -50,8 +58,8 @@ impl Uplink {
     /// The carried input, if any.
     pub fn input(&self) -> Option<&[f64]> {
         match &self.command {
-            Command::Empty => None,
             Command::Input(v) => Some(v),
+            Command::Empty | Command::Sequence { .. } => None,
         }
     }
 }
