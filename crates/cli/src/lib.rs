@@ -1,5 +1,6 @@
 //! safeloop's command-line library: the closed-loop simulator, the controller registry, plots.
 
+pub mod cmd_moas;
 pub mod cmd_trace;
 pub mod controllers;
 pub mod demo;

@@ -14,7 +14,7 @@ use netem::channel::ChannelSpec;
 
 use safeloop::controllers::ControllerOptions;
 use safeloop::sim::{self, DisturbanceMode, Reference, SimConfig, SimError};
-use safeloop::{cmd_trace, demo, plot};
+use safeloop::{cmd_moas, cmd_trace, demo, plot};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -36,6 +36,8 @@ enum Command {
     /// Packet-arrival traces: statistics, synthesis, replay.
     #[command(subcommand)]
     Trace(cmd_trace::TraceCmd),
+    /// Maximal Output Admissible Sets with packet loss: t_i, rows, admissible steps from rest.
+    Moas(cmd_moas::MoasArgs),
 }
 
 fn parse_channel(s: &str) -> Result<ChannelSpec, String> {
@@ -203,6 +205,7 @@ fn exit_code(err: &anyhow::Error) -> u8 {
             || cause.is::<netem::NetemError>()
             || cause.is::<plant::PlantError>()
             || cause.is::<safeloop::controllers::ControllerError>()
+            || cause.is::<governor::GovernorError>()
             || cause.is::<sim::ParseError>()
     });
     if user { 2 } else { 1 }
@@ -214,6 +217,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => run_sim(*args),
         Command::Demo(args) => run_demo(args),
         Command::Trace(cmd) => cmd_trace::run(cmd),
+        Command::Moas(args) => cmd_moas::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

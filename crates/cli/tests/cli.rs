@@ -406,3 +406,31 @@ fn unwritable_plot_exits_1() {
     assert_eq!(out.code, 1, "{}", out.stderr);
     assert!(out.stderr.contains("x.png"), "{}", out.stderr);
 }
+
+#[test]
+fn moas_reports_every_blackout_length() {
+    let v = json(&safeloop(&["moas", "--plant", "segway", "--max-blackout", "5", "--json"]));
+    let sets = v["sets"].as_array().unwrap();
+    assert_eq!(sets.len(), 6);
+    let mut prev_hi = f64::INFINITY;
+    for (i, s) in sets.iter().enumerate() {
+        assert_eq!(s["i"].as_u64().unwrap() as usize, i);
+        assert!(s["rows"].as_u64().unwrap() > 4);
+        assert!(s["t_star"].as_u64().is_some());
+        let step = s["step_from_rest"].as_array().unwrap();
+        let (lo, hi) = (step[0].as_f64().unwrap(), step[1].as_f64().unwrap());
+        // The origin is admissible, and longer blackouts admit smaller steps (Thm 3.1.1).
+        assert!(lo < 0.0 && hi > 0.0, "{step:?}");
+        assert!(hi <= prev_hi + 1e-12);
+        prev_hi = hi;
+    }
+    let tail = v["tail"]["step_from_rest"].as_array().unwrap();
+    assert!(tail[1].as_f64().unwrap() <= prev_hi + 1e-12);
+}
+
+#[test]
+fn moas_bad_input_exits_2() {
+    assert_bad(&["moas", "--plant", "segwayy"], &["segwayy", "segway"]);
+    assert_bad(&["moas", "--plant", "segway", "--epsilon", "0"], &["epsilon"]);
+    assert_bad(&["moas", "--plant", "segway", "--period=-3ms"], &["period", "positive"]);
+}
