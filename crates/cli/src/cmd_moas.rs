@@ -65,9 +65,19 @@ pub struct MoasReport {
 pub fn report(args: &MoasArgs) -> anyhow::Result<MoasReport> {
     let model = builtin::model(&args.plant, Loop::PreStabilized, args.period)?;
     let start = Instant::now();
-    let moas = Moas::build(&model, &MoasOptions { epsilon: args.epsilon, exact_blackouts: args.max_blackout, ..MoasOptions::default() })?;
+    let moas = Moas::build(
+        &model,
+        &MoasOptions {
+            epsilon: args.epsilon,
+            exact_blackouts: args.max_blackout,
+            ..MoasOptions::default()
+        },
+    )?;
     let build_s = start.elapsed().as_secs_f64();
-    let gain = model.tracking_gain().filter(|g| g.nrows() == 1 && g.ncols() == 1).map(|g| g[(0, 0)]);
+    let gain = model
+        .tracking_gain()
+        .filter(|g| g.nrows() == 1 && g.ncols() == 1)
+        .map(|g| g[(0, 0)]);
     let row = |i: usize, set: &governor::MoasSet| {
         // From rest (x = 0): the admissible constant inputs v satisfy g_u v <= b.
         let step = (model.m() == 1).then(|| {
@@ -86,9 +96,16 @@ pub fn report(args: &MoasArgs) -> anyhow::Result<MoasReport> {
                 None => (lo, hi),
             }
         });
-        MoasRow { i, t_star: set.t_star, rows: set.rows(), step_from_rest: step }
+        MoasRow {
+            i,
+            t_star: set.t_star,
+            rows: set.rows(),
+            step_from_rest: step,
+        }
     };
-    let sets = (0..=args.max_blackout).map(|i| row(i, moas.set(i))).collect();
+    let sets = (0..=args.max_blackout)
+        .map(|i| row(i, moas.set(i)))
+        .collect();
     Ok(MoasReport {
         plant: args.plant.clone(),
         period_s: model.period,
@@ -112,11 +129,28 @@ pub fn run(args: MoasArgs) -> anyhow::Result<()> {
         "plant {} (T = {} s), epsilon {}, sigma(F_inf) = {:?}, rows k >= {} implied, built in {:.3} s",
         rep.plant, rep.period_s, rep.epsilon, rep.sigma_inf, rep.k_end, rep.build_s
     );
-    println!("{:>6} {:>8} {:>6}  step from rest (tracked units)", "i", "t_i <=", "rows");
-    let fmt_step = |s: &Option<(f64, f64)>| s.map_or("-".to_string(), |(lo, hi)| format!("[{lo:.4}, {hi:.4}]"));
+    println!(
+        "{:>6} {:>8} {:>6}  step from rest (tracked units)",
+        "i", "t_i <=", "rows"
+    );
+    let fmt_step = |s: &Option<(f64, f64)>| {
+        s.map_or("-".to_string(), |(lo, hi)| format!("[{lo:.4}, {hi:.4}]"))
+    };
     for r in &rep.sets {
-        println!("{:>6} {:>8} {:>6}  {}", r.i, r.t_star, r.rows, fmt_step(&r.step_from_rest));
+        println!(
+            "{:>6} {:>8} {:>6}  {}",
+            r.i,
+            r.t_star,
+            r.rows,
+            fmt_step(&r.step_from_rest)
+        );
     }
-    println!("{:>6} {:>8} {:>6}  {}", "tail", rep.tail.t_star, rep.tail.rows, fmt_step(&rep.tail.step_from_rest));
+    println!(
+        "{:>6} {:>8} {:>6}  {}",
+        "tail",
+        rep.tail.t_star,
+        rep.tail.rows,
+        fmt_step(&rep.tail.step_from_rest)
+    );
     Ok(())
 }

@@ -422,7 +422,10 @@ impl Engine {
         let sent = match &command {
             Command::Empty => Sent::Empty,
             Command::Input(v) => Sent::Input(v.clone()),
-            Command::Sequence { q, inputs } => Sent::Sequence { q: *q, inputs: inputs.clone() },
+            Command::Sequence { q, inputs } => Sent::Sequence {
+                q: *q,
+                inputs: inputs.clone(),
+            },
         };
 
         // (b) uplink, then the actuator with the state measured before it applies.

@@ -409,7 +409,14 @@ fn unwritable_plot_exits_1() {
 
 #[test]
 fn moas_reports_every_blackout_length() {
-    let v = json(&safeloop(&["moas", "--plant", "segway", "--max-blackout", "5", "--json"]));
+    let v = json(&safeloop(&[
+        "moas",
+        "--plant",
+        "segway",
+        "--max-blackout",
+        "5",
+        "--json",
+    ]));
     let sets = v["sets"].as_array().unwrap();
     assert_eq!(sets.len(), 6);
     let mut prev_hi = f64::INFINITY;
@@ -431,6 +438,12 @@ fn moas_reports_every_blackout_length() {
 #[test]
 fn moas_bad_input_exits_2() {
     assert_bad(&["moas", "--plant", "segwayy"], &["segwayy", "segway"]);
-    assert_bad(&["moas", "--plant", "segway", "--epsilon", "0"], &["epsilon"]);
-    assert_bad(&["moas", "--plant", "segway", "--period=-3ms"], &["period", "positive"]);
+    assert_bad(
+        &["moas", "--plant", "segway", "--epsilon", "0"],
+        &["epsilon"],
+    );
+    assert_bad(
+        &["moas", "--plant", "segway", "--period=-3ms"],
+        &["period", "positive"],
+    );
 }

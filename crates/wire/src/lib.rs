@@ -3,6 +3,23 @@
 //! These are the decoded forms that the sans-IO state machines consume and produce. The
 //! in-process simulator hands them over directly; the daemons encode them on the wire.
 //! Vectors are plain `Vec<f64>` so that this crate stays light enough for a plant-side board.
+//!
+//! On the wire ([`packet`], specified in `docs/protocol.md`): a fixed little-endian header,
+//! a kind-specific payload and an HMAC-SHA256 tag with a pre-shared [`Key`]. A sans-IO
+//! [`Receiver`] decides which authentic packets an end may act on and counts the rest.
+
+#![warn(missing_docs)]
+
+pub mod key;
+pub mod packet;
+pub mod receiver;
+
+pub use key::{Key, KeyError};
+pub use packet::{
+    ArrivalReport, Body, DecodeError, EncodeError, FLAG_FIN, Header, Kind, Packet, Probe, decode,
+    encode, peek_header, peek_step, try_encode,
+};
+pub use receiver::{Receiver, Reject, RejectCounters, Role};
 
 use serde::{Deserialize, Serialize};
 

@@ -1,0 +1,217 @@
+//! The sans-IO receive filter: which authenticated packets an end may act on.
+
+use serde::{Deserialize, Serialize};
+
+use crate::key::Key;
+use crate::packet::{Body, DecodeError, Packet, decode};
+
+/// Which end a [`Receiver`] serves, hence which packet kinds it takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The plant side: takes uplink packets, exactly for the step about to be applied.
+    Actuator,
+    /// The remote side: takes downlink packets newer than any it accepted.
+    Controller,
+    /// A trace recorder side: takes probes newer than any it accepted.
+    Probe,
+}
+
+/// Why a datagram was rejected.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Reject {
+    /// Not a well-formed v1 packet (length, magic, version, payload layout, unknown kind).
+    #[error("malformed: {0}")]
+    Malformed(DecodeError),
+    /// The tag does not verify: forged, corrupted or another key.
+    #[error("bad authentication tag")]
+    BadTag,
+    /// Authentic, but of another session.
+    #[error("session {found:#x}, expected {expected:#x}")]
+    OtherSession {
+        /// The session this receiver belongs to.
+        expected: u64,
+        /// The packet's session.
+        found: u64,
+    },
+    /// Authentic, but a kind this end does not take (e.g. its own downlink reflected back).
+    #[error("packet kind not for this end")]
+    WrongKind,
+    /// Step at or before the last accepted one: a duplicate or a replay.
+    #[error("duplicate or replay of step {step} (last accepted {last})")]
+    Duplicate {
+        /// The packet's step.
+        step: u64,
+        /// The last accepted step.
+        last: u64,
+    },
+    /// For a step already past: late is lost (timing model), never applied elsewhere.
+    #[error("late: step {step}, applying {applying}")]
+    Late {
+        /// The packet's step.
+        step: u64,
+        /// The step about to be applied.
+        applying: u64,
+    },
+    /// For a step not yet due.
+    #[error("early: step {step}, applying {applying}")]
+    Early {
+        /// The packet's step.
+        step: u64,
+        /// The step about to be applied.
+        applying: u64,
+    },
+}
+
+/// How many datagrams were accepted, and rejected for each reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RejectCounters {
+    /// Accepted packets.
+    pub accepted: u64,
+    /// Not well-formed.
+    pub malformed: u64,
+    /// Tag mismatch (forged).
+    pub bad_tag: u64,
+    /// Another session.
+    pub other_session: u64,
+    /// Kind not for this end.
+    pub wrong_kind: u64,
+    /// Duplicates and replays.
+    pub duplicate: u64,
+    /// For a past step.
+    pub late: u64,
+    /// For a future step.
+    pub early: u64,
+}
+
+impl RejectCounters {
+    /// All rejections together.
+    pub fn rejected(&self) -> u64 {
+        self.malformed
+            + self.bad_tag
+            + self.other_session
+            + self.wrong_kind
+            + self.duplicate
+            + self.late
+            + self.early
+    }
+
+    fn count(&mut self, r: &Reject) {
+        let c = match r {
+            Reject::Malformed(_) => &mut self.malformed,
+            Reject::BadTag => &mut self.bad_tag,
+            Reject::OtherSession { .. } => &mut self.other_session,
+            Reject::WrongKind => &mut self.wrong_kind,
+            Reject::Duplicate { .. } => &mut self.duplicate,
+            Reject::Late { .. } => &mut self.late,
+            Reject::Early { .. } => &mut self.early,
+        };
+        *c += 1;
+    }
+}
+
+/// Filters incoming datagrams for one end of one session and counts every rejection.
+#[derive(Debug, Clone)]
+pub struct Receiver {
+    key: Key,
+    session: u64,
+    role: Role,
+    last: Option<u64>,
+    counters: RejectCounters,
+}
+
+impl Receiver {
+    /// A receiver for `role` in `session`, with no packet accepted yet.
+    pub fn new(key: Key, session: u64, role: Role) -> Self {
+        Receiver {
+            key,
+            session,
+            role,
+            last: None,
+            counters: RejectCounters::default(),
+        }
+    }
+
+    /// The counters so far.
+    pub fn counters(&self) -> RejectCounters {
+        self.counters
+    }
+
+    /// The step of the last accepted packet.
+    pub fn last_accepted(&self) -> Option<u64> {
+        self.last
+    }
+
+    /// The session this receiver takes.
+    pub fn session(&self) -> u64 {
+        self.session
+    }
+
+    /// Switches to another session (e.g. the peer restarted) and forgets the last step.
+    pub fn reset(&mut self, session: u64) {
+        self.session = session;
+        self.last = None;
+    }
+
+    fn check_common(&self, datagram: &[u8]) -> Result<Packet, Reject> {
+        let p = decode(datagram, &self.key).map_err(|e| match e {
+            DecodeError::BadTag => Reject::BadTag,
+            other => Reject::Malformed(other),
+        })?;
+        if p.session != self.session {
+            return Err(Reject::OtherSession {
+                expected: self.session,
+                found: p.session,
+            });
+        }
+        let kind_ok = match (self.role, &p.body) {
+            (Role::Actuator, Body::Uplink(_)) => true,
+            (Role::Controller, Body::Downlink(_)) => true,
+            (Role::Probe, Body::Probe(_)) => true,
+            _ => false,
+        };
+        if !kind_ok {
+            return Err(Reject::WrongKind);
+        }
+        if let Some(last) = self.last
+            && p.step() <= last
+        {
+            return Err(Reject::Duplicate {
+                step: p.step(),
+                last,
+            });
+        }
+        Ok(p)
+    }
+
+    fn finish(&mut self, r: Result<Packet, Reject>) -> Result<Packet, Reject> {
+        match &r {
+            Ok(p) => {
+                self.last = Some(p.step());
+                self.counters.accepted += 1;
+            }
+            Err(e) => self.counters.count(e),
+        }
+        r
+    }
+
+    /// Actuator side: accepts only a packet for exactly `applying`, the step about to be applied.
+    pub fn accept_for_step(&mut self, datagram: &[u8], applying: u64) -> Result<Packet, Reject> {
+        let r = self.check_common(datagram).and_then(|p| {
+            let step = p.step();
+            if step < applying {
+                Err(Reject::Late { step, applying })
+            } else if step > applying {
+                Err(Reject::Early { step, applying })
+            } else {
+                Ok(p)
+            }
+        });
+        self.finish(r)
+    }
+
+    /// Controller (and recorder) side: accepts a packet newer than the newest accepted one.
+    pub fn accept_newest(&mut self, datagram: &[u8]) -> Result<Packet, Reject> {
+        let r = self.check_common(datagram);
+        self.finish(r)
+    }
+}
