@@ -4,6 +4,9 @@
 //! call [`SmartActuator::apply`] once per step with whatever packet arrived for that step.
 //! This crate must stay free of solvers (it runs on small plant-side boards).
 
+pub mod mpc;
+pub use mpc::{MpcActuator, SequenceBuffer};
+
 use wire::{Command, Uplink};
 
 /// Errors raised when building an actuator.

@@ -7,6 +7,7 @@
 
 pub mod lp;
 pub mod moas;
+pub mod mpc;
 pub mod naive;
 pub mod polytope;
 pub mod rg;
@@ -51,6 +52,12 @@ pub enum GovernorError {
     /// Clarabel failed.
     #[error("solver: {0}")]
     Solver(String),
+    /// (A, B) has no stabilizing Riccati solution, so no terminal law exists (MPC, Assumption 4.1).
+    #[error("model `{model}`: (A, B) is not stabilizable: {reason}")]
+    NotStabilizable { model: String, reason: String },
+    /// The MPC problem has no feasible point from the initial condition (Proposition 4.1).
+    #[error("infeasible initial state: {reason}")]
+    InfeasibleInitialState { reason: String },
 }
 
 /// Counters a controller keeps about its own decisions.

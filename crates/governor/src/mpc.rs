@@ -14,7 +14,7 @@ mod networked;
 pub mod qp;
 mod tracking;
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 use nalgebra::{DMatrix, DVector};
@@ -24,7 +24,7 @@ use crate::GovernorError;
 use crate::moas::{Moas, MoasOptions};
 
 pub use networked::{NetworkedMpc, NetworkedOptions};
-pub use qp::{QpData, QpSolution, QpStatus, TrackingQp};
+pub use qp::{QpData, QpSolution, QpStatus, QpTemplate, TrackingQp};
 pub use tracking::{MpcStats, MpcTracking};
 
 /// Terminal condition of problem 4.15.
@@ -139,6 +139,19 @@ pub struct MpcDesign {
     pub epsilon: f64,
     /// Deadline of one solve.
     pub deadline: Option<Duration>,
+    /// QP data per variant (tracking, Networked MPC hard, soft), built on first use.
+    templates: [OnceLock<Arc<QpTemplate>>; 3],
+}
+
+/// The QP variants a design can set up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Variant {
+    /// Problem 4.15 with the design's terminal condition.
+    Tracking,
+    /// The Networked MPC problem: θ fixed to the set-point, no terminal constraint.
+    NetworkedHard,
+    /// The same with soft stage constraints.
+    NetworkedSoft,
 }
 
 fn invalid(msg: impl Into<String>) -> GovernorError {
@@ -153,8 +166,7 @@ fn check_weight(name: &str, w: &DMatrix<f64>, dim: usize) -> Result<(), Governor
             found: format!("{}x{}", w.nrows(), w.ncols()),
         });
     }
-    if w.iter().any(|v| !v.is_finite()) || (w - w.transpose()).amax() > 1e-9 * w.amax().max(1.0)
-    {
+    if w.iter().any(|v| !v.is_finite()) || (w - w.transpose()).amax() > 1e-9 * w.amax().max(1.0) {
         return Err(invalid(format!(
             "MPC weight {name} must be finite and symmetric"
         )));
@@ -254,7 +266,9 @@ impl MpcDesign {
         let m_x = basis.rows(0, n).into_owned();
         let m_u = basis.rows(n, m).into_owned();
         let gain = &model.c_out * &m_x;
-        let ref_map = gain.pseudo_inverse(1e-10).map_err(|e| invalid(e.to_string()))?;
+        let ref_map = gain
+            .pseudo_inverse(1e-10)
+            .map_err(|e| invalid(e.to_string()))?;
         let t_off = &p * opts.offset_weight;
         let terminal_rows = match opts.terminal {
             Terminal::Moas => Some(tracking_moas(model, &k, opts.epsilon)?),
@@ -275,7 +289,28 @@ impl MpcDesign {
             terminal_rows,
             epsilon: opts.epsilon,
             deadline: opts.deadline,
+            templates: Default::default(),
         }))
+    }
+
+    /// The QP data of a variant, shared by every controller of this design.
+    pub fn template(&self, which: Variant) -> Result<Arc<QpTemplate>, GovernorError> {
+        let (slot, terminal, fixed, soft) = match which {
+            Variant::Tracking => (0, self.terminal, false, false),
+            Variant::NetworkedHard => (1, Terminal::None, true, false),
+            Variant::NetworkedSoft => (2, Terminal::None, true, true),
+        };
+        if let Some(t) = self.templates[slot].get() {
+            return Ok(t.clone());
+        }
+        let t = Arc::new(QpTemplate::new(self, terminal, fixed, soft)?);
+        // A concurrent builder may have won the race; both built the same data.
+        Ok(self.templates[slot].get_or_init(|| t).clone())
+    }
+
+    /// A fresh Clarabel instance of a variant.
+    pub fn qp(&self, which: Variant) -> Result<TrackingQp, GovernorError> {
+        TrackingQp::new(self.template(which)?)
     }
 
     /// State dimension n.
@@ -338,15 +373,12 @@ fn tracking_moas(
             ..MoasOptions::default()
         },
     )?;
-    let set = moas.set(0);
+    // The screened set keeps ~1,000 rows for the Segway, of which ~170 are not redundant; an LP
+    // per row (a few seconds, once per design) makes every solve of the horizon ~5x cheaper.
+    let poly = moas.set(0).poly.remove_redundant()?;
     Ok(TerminalRows {
-        g_x: set.g_x.clone(),
-        g_v: set.g_u.clone(),
-        b: set.poly.b.clone(),
+        g_x: poly.a.columns(0, n).into_owned(),
+        g_v: poly.a.columns(n, model.m()).into_owned(),
+        b: poly.b,
     })
-}
-
-/// Applies `m` (rows) to `x`; the plant side uses the same plain-vector arithmetic.
-pub(crate) fn mat_vec(m: &DMatrix<f64>, x: &DVector<f64>) -> DVector<f64> {
-    m * x
 }

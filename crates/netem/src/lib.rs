@@ -10,6 +10,8 @@
 
 pub mod channel;
 pub mod error;
+pub mod proxy;
+pub mod recorder;
 pub mod stats;
 pub mod synth;
 pub mod trace;

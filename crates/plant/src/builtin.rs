@@ -133,6 +133,30 @@ pub fn segway_inner_loop(t: f64) -> Result<InnerLoop, PlantError> {
     Ok((k, nr))
 }
 
+/// The nonlinear robot's own linearization at upright, ZOH-sampled at `t`: the design model of
+/// `segway-nonlinear`. It matches A.2 within 0.12% on every entry above 0.01, but not on the
+/// small ones, among them B_ol(2) = -0.001 as printed vs -1.6e-4 here (most likely a misprint:
+/// physically it is about T²/2 times the tilt-acceleration entry). With the high tilt gain of
+/// the inner loop that entry decides the closed-loop tilt response, so a governor designed on
+/// the printed matrices mispredicts the nonlinear robot's tilt by ~30% and violates its limit
+/// even on a perfect channel; designing on the robot's own linearization removes that.
+pub fn segway_nonlinear_open_loop(t: f64) -> Result<(DMatrix<f64>, DMatrix<f64>), PlantError> {
+    let t = resolve_period("segway-nonlinear", Some(t))?;
+    SegwayParams::A2.linearize_discrete(t)
+}
+
+/// Inner loop of `segway-nonlinear` at period `t`: dlqr with the A.2 weights on its own
+/// linearization (at 10 ms: K = [-2.89, -75.7, -2.14, -8.45], close to the printed gains).
+pub fn segway_nonlinear_inner_loop(t: f64) -> Result<InnerLoop, PlantError> {
+    let (a, b) = segway_nonlinear_open_loop(t)?;
+    let q = DMatrix::from_diagonal(&DVector::from_column_slice(&SEGWAY_Q));
+    let r = DMatrix::from_element(1, 1, SEGWAY_R);
+    let k = dlqr(&a, &b, &q, &r)?;
+    let wheel = DMatrix::from_row_slice(1, 4, &[1.0, 0.0, 0.0, 0.0]);
+    let nr = nominal_tracking_gain(&a, &b, &k, &wheel)?;
+    Ok((k, nr))
+}
+
 /// Double-integrator (A_ol, B_ol) at period `t` (exact ZOH of a unit mass).
 pub fn double_integrator_open_loop(t: f64) -> (DMatrix<f64>, DMatrix<f64>) {
     (
@@ -166,9 +190,10 @@ pub fn double_integrator_inner_loop(t: f64) -> Result<InnerLoop, PlantError> {
 /// and plots; `None` for a plant without one.
 pub fn inner_loop(name: &str, period: Option<f64>) -> Result<Option<InnerLoop>, PlantError> {
     match name {
-        "segway" | "segway-nonlinear" => {
-            Ok(Some(segway_inner_loop(resolve_period(name, period)?)?))
-        }
+        "segway" => Ok(Some(segway_inner_loop(resolve_period(name, period)?)?)),
+        "segway-nonlinear" => Ok(Some(segway_nonlinear_inner_loop(resolve_period(
+            name, period,
+        )?)?)),
         "double-integrator" => Ok(Some(double_integrator_inner_loop(resolve_period(
             name, period,
         )?)?)),
@@ -176,11 +201,19 @@ pub fn inner_loop(name: &str, period: Option<f64>) -> Result<Option<InnerLoop>, 
     }
 }
 
-fn segway_model(lp: Loop, t: f64) -> Result<LinearModel, PlantError> {
-    let (a_ol, b_ol) = segway_open_loop(t)?;
+fn segway_model(lp: Loop, t: f64, nonlinear: bool) -> Result<LinearModel, PlantError> {
+    let (a_ol, b_ol) = if nonlinear {
+        segway_nonlinear_open_loop(t)?
+    } else {
+        segway_open_loop(t)?
+    };
     let (a, b, c, d) = match lp {
         Loop::PreStabilized => {
-            let (k, nr) = segway_inner_loop(t)?;
+            let (k, nr) = if nonlinear {
+                segway_nonlinear_inner_loop(t)?
+            } else {
+                segway_inner_loop(t)?
+            };
             let (a, b) = prestabilize(&a_ol, &b_ol, &k, &nr)?;
             let mut c = DMatrix::<f64>::zeros(2, 4);
             c[(0, 1)] = 1.0;
@@ -245,10 +278,12 @@ fn double_integrator_model(lp: Loop, t: f64) -> Result<LinearModel, PlantError> 
 }
 
 /// The linear design model of a builtin plant at `period` (default 10 ms, the thesis period).
-/// `segway-nonlinear` gives the linear Segway model, which is what its controllers use.
+/// `segway-nonlinear` gives the robot's own linearization (see [`segway_nonlinear_open_loop`]),
+/// which is what its controllers use.
 pub fn model(name: &str, lp: Loop, period: Option<f64>) -> Result<LinearModel, PlantError> {
     match name {
-        "segway" | "segway-nonlinear" => segway_model(lp, resolve_period(name, period)?),
+        "segway" => segway_model(lp, resolve_period(name, period)?, false),
+        "segway-nonlinear" => segway_model(lp, resolve_period(name, period)?, true),
         "double-integrator" => double_integrator_model(lp, resolve_period(name, period)?),
         _ => Err(unknown(name)),
     }
@@ -361,9 +396,13 @@ mod tests {
         // The disturbance bound per second is the same at every period.
         let m5 = model("segway", Loop::PreStabilized, Some(0.005)).unwrap();
         assert!((&m5.bw * 2.0 - &m.bw).amax() < 1e-15);
-        // The nonlinear plant's design model is the linear Segway model.
+        // The nonlinear plant's design model is its own linearization with its own inner loop.
         let nl = plant("segway-nonlinear", Loop::PreStabilized, Some(0.005), 0).unwrap();
-        assert_eq!(nl.model().a, m5.a);
+        let (a_lin, b_lin) = segway_nonlinear_open_loop(0.005).unwrap();
+        let (k, nr) = segway_nonlinear_inner_loop(0.005).unwrap();
+        let (a_cl, _) = prestabilize(&a_lin, &b_lin, &k, &nr).unwrap();
+        assert_eq!(nl.model().a, a_cl);
+        assert!(crate::lqr::spectral_radius(&a_cl).unwrap() < 1.0);
     }
 
     #[test]

@@ -345,11 +345,11 @@ impl NonlinearSegway {
     ) -> Result<Self, PlantError> {
         params.validate()?;
         sensors.validate()?;
-        let model = builtin::model("segway", lp, period)?;
+        let model = builtin::model("segway-nonlinear", lp, period)?;
         let period = model.period;
         let (k, nr) = match lp {
             Loop::PreStabilized => {
-                let (k, nr) = builtin::segway_inner_loop(period)?;
+                let (k, nr) = builtin::segway_nonlinear_inner_loop(period)?;
                 ([k[(0, 0)], k[(0, 1)], k[(0, 2)], k[(0, 3)]], nr[(0, 0)])
             }
             Loop::OpenLoop => ([0.0; 4], 1.0),
@@ -702,7 +702,7 @@ mod tests {
         // Pre-stabilized: the constrained output reports the commanded voltage, the plant gets
         // the saturated one.
         let mut s = segway(Loop::PreStabilized, 0.005, SensorModel::IDEAL, 0);
-        let (k, nr) = builtin::segway_inner_loop(0.005).unwrap();
+        let (k, nr) = builtin::segway_nonlinear_inner_loop(0.005).unwrap();
         let x0 = v(&[0.0, 0.05, 0.0, 0.0]);
         s.reset(&x0);
         let big = v(&[20.0]);

@@ -17,7 +17,7 @@ pub mod receiver;
 pub use key::{Key, KeyError};
 pub use packet::{
     ArrivalReport, Body, DecodeError, EncodeError, FLAG_FIN, Header, Kind, Packet, Probe, decode,
-    encode, peek_header, peek_step, try_encode,
+    encode, peek_header, peek_step, tag, try_encode,
 };
 pub use receiver::{Receiver, Reject, RejectCounters, Role};
 

@@ -228,7 +228,8 @@ fn mac(key: &Key) -> HmacSha256 {
     }
 }
 
-fn tag_of(key: &Key, authenticated: &[u8]) -> [u8; TAG_LEN] {
+/// The tag of `authenticated` (header + payload): HMAC-SHA256 with `key`, first 16 bytes.
+pub fn tag(authenticated: &[u8], key: &Key) -> [u8; TAG_LEN] {
     let mut m = mac(key);
     m.update(authenticated);
     let full = m.finalize().into_bytes();
@@ -319,8 +320,8 @@ pub fn try_encode(packet: &Packet, key: &Key) -> Result<Vec<u8>, EncodeError> {
     out.extend_from_slice(&packet.step().to_le_bytes());
     out.extend_from_slice(&(body.len() as u32).to_le_bytes());
     out.extend_from_slice(&body);
-    let tag = tag_of(key, &out);
-    out.extend_from_slice(&tag);
+    let t = tag(&out, key);
+    out.extend_from_slice(&t);
     Ok(out)
 }
 
@@ -497,6 +498,12 @@ pub fn decode(datagram: &[u8], key: &Key) -> Result<Packet, DecodeError> {
             let q = c.u64()?;
             let len = c.u16()? as usize;
             let dim = c.u16()? as usize;
+            // One encoding per packet: an empty sequence says dimension 0.
+            if len == 0 && dim != 0 {
+                return Err(DecodeError::Payload(
+                    "empty sequence with a nonzero dimension",
+                ));
+            }
             // len * dim <= 65535^2 fits in usize; the take() inside f64s bounds it by the payload.
             let flat = c.f64s(len * dim)?;
             let inputs = if dim == 0 {

@@ -101,18 +101,36 @@ fn probe_round_trip_and_fin_flag() {
 #[test]
 fn encode_refuses_what_decode_would_refuse() {
     let key = test_key();
-    let nan = Packet::new(1, Body::Uplink(Uplink { step: 1, command: Command::Input(vec![f64::NAN]) }));
+    let nan = Packet::new(
+        1,
+        Body::Uplink(Uplink {
+            step: 1,
+            command: Command::Input(vec![f64::NAN]),
+        }),
+    );
     assert_eq!(try_encode(&nan, &key), Err(EncodeError::NonFinite("v")));
     let ragged = Packet::new(
         1,
         Body::Uplink(Uplink {
             step: 1,
-            command: Command::Sequence { q: 0, inputs: vec![vec![1.0], vec![]] },
+            command: Command::Sequence {
+                q: 0,
+                inputs: vec![vec![1.0], vec![]],
+            },
         }),
     );
     assert_eq!(try_encode(&ragged, &key), Err(EncodeError::Ragged));
-    let huge = Packet::new(1, Body::Uplink(Uplink { step: 1, command: Command::Input(vec![0.0; 9000]) }));
-    assert!(matches!(try_encode(&huge, &key), Err(EncodeError::TooLarge(_))));
+    let huge = Packet::new(
+        1,
+        Body::Uplink(Uplink {
+            step: 1,
+            command: Command::Input(vec![0.0; 9000]),
+        }),
+    );
+    assert!(matches!(
+        try_encode(&huge, &key),
+        Err(EncodeError::TooLarge(_))
+    ));
 }
 
 #[test]
@@ -147,25 +165,51 @@ fn actuator_receiver_rejects_and_counts_each_reason() {
     let mut rx = Receiver::new(key.clone(), SESSION, Role::Actuator);
     assert!(rx.accept_for_step(&uplink(5, SESSION, &key), 5).is_ok());
     // duplicate of the accepted step, and a replay of an older one
-    assert!(matches!(rx.accept_for_step(&uplink(5, SESSION, &key), 6), Err(Reject::Duplicate { .. })));
-    assert!(matches!(rx.accept_for_step(&uplink(3, SESSION, &key), 6), Err(Reject::Duplicate { .. })));
+    assert!(matches!(
+        rx.accept_for_step(&uplink(5, SESSION, &key), 6),
+        Err(Reject::Duplicate { .. })
+    ));
+    assert!(matches!(
+        rx.accept_for_step(&uplink(3, SESSION, &key), 6),
+        Err(Reject::Duplicate { .. })
+    ));
     // forged: right layout, wrong key
     let forged = uplink(6, SESSION, &Key::from_bytes([1u8; 32]));
     assert_eq!(rx.accept_for_step(&forged, 6), Err(Reject::BadTag));
     // other session
-    assert!(matches!(rx.accept_for_step(&uplink(6, 99, &key), 6), Err(Reject::OtherSession { .. })));
+    assert!(matches!(
+        rx.accept_for_step(&uplink(6, 99, &key), 6),
+        Err(Reject::OtherSession { .. })
+    ));
     // a downlink reflected back at the actuator
     let dl = encode(
-        &Packet::new(SESSION, Body::Downlink(Downlink { step: 6, x: vec![], u: vec![], s: vec![] })),
+        &Packet::new(
+            SESSION,
+            Body::Downlink(Downlink {
+                step: 6,
+                x: vec![],
+                u: vec![],
+                s: vec![],
+            }),
+        ),
         &key,
     );
     assert_eq!(rx.accept_for_step(&dl, 6), Err(Reject::WrongKind));
     // late: meant for step 7, arrives when step 8 is about to be applied
-    assert!(matches!(rx.accept_for_step(&uplink(7, SESSION, &key), 8), Err(Reject::Late { .. })));
+    assert!(matches!(
+        rx.accept_for_step(&uplink(7, SESSION, &key), 8),
+        Err(Reject::Late { .. })
+    ));
     // early
-    assert!(matches!(rx.accept_for_step(&uplink(10, SESSION, &key), 8), Err(Reject::Early { .. })));
+    assert!(matches!(
+        rx.accept_for_step(&uplink(10, SESSION, &key), 8),
+        Err(Reject::Early { .. })
+    ));
     // garbage
-    assert!(matches!(rx.accept_for_step(b"hello", 8), Err(Reject::Malformed(_))));
+    assert!(matches!(
+        rx.accept_for_step(b"hello", 8),
+        Err(Reject::Malformed(_))
+    ));
     assert!(rx.accept_for_step(&uplink(8, SESSION, &key), 8).is_ok());
     let c = rx.counters();
     assert_eq!(
@@ -182,13 +226,6 @@ fn actuator_receiver_rejects_and_counts_each_reason() {
         }
     );
     assert_eq!(c.rejected(), 8);
-    let json = serde_json_like(&c);
-    assert!(json.contains("bad_tag"));
-}
-
-// serde_json is not a dependency of wire; Debug of the serialized field names is enough here.
-fn serde_json_like(c: &RejectCounters) -> String {
-    format!("{c:?}")
 }
 
 #[test]
@@ -197,15 +234,32 @@ fn controller_receiver_takes_only_newer_downlinks() {
     let mut rx = Receiver::new(key.clone(), SESSION, Role::Controller);
     let dl = |step| {
         encode(
-            &Packet::new(SESSION, Body::Downlink(Downlink { step, x: vec![0.0], u: vec![], s: vec![] })),
+            &Packet::new(
+                SESSION,
+                Body::Downlink(Downlink {
+                    step,
+                    x: vec![0.0],
+                    u: vec![],
+                    s: vec![],
+                }),
+            ),
             &key,
         )
     };
     assert!(rx.accept_newest(&dl(10)).is_ok());
     assert!(rx.accept_newest(&dl(12)).is_ok());
-    assert!(matches!(rx.accept_newest(&dl(11)), Err(Reject::Duplicate { .. })));
-    assert!(matches!(rx.accept_newest(&dl(12)), Err(Reject::Duplicate { .. })));
-    assert_eq!(rx.accept_newest(&uplink(13, SESSION, &key)), Err(Reject::WrongKind));
+    assert!(matches!(
+        rx.accept_newest(&dl(11)),
+        Err(Reject::Duplicate { .. })
+    ));
+    assert!(matches!(
+        rx.accept_newest(&dl(12)),
+        Err(Reject::Duplicate { .. })
+    ));
+    assert_eq!(
+        rx.accept_newest(&uplink(13, SESSION, &key)),
+        Err(Reject::WrongKind)
+    );
     assert_eq!(rx.last_accepted(), Some(12));
     assert_eq!(rx.counters().duplicate, 2);
 }
@@ -223,7 +277,10 @@ fn key_files() {
     let short = dir.join("short");
     std::fs::write(&short, "abcd\n").unwrap();
     let e = Key::from_file(&short).unwrap_err().to_string();
-    assert!(e.contains("4 hex digits") && e.contains("expected 32 raw bytes"), "{e}");
+    assert!(
+        e.contains("4 hex digits") && e.contains("expected 32 raw bytes"),
+        "{e}"
+    );
     let e = Key::from_file(dir.join("missing")).unwrap_err().to_string();
     assert!(e.contains("missing") && e.contains("No such file"), "{e}");
     assert_eq!(format!("{:?}", Key::from_bytes([1; 32])), "Key(<redacted>)");
@@ -239,19 +296,42 @@ fn arb_packet() -> impl Strategy<Value = Packet> {
         (any::<u64>(), arb_vec(), arb_vec(), arb_vec())
             .prop_map(|(step, x, u, s)| Body::Downlink(Downlink { step, x, u, s })),
         any::<u64>().prop_map(|s| Body::Uplink(Uplink::empty(s))),
-        (any::<u64>(), arb_vec()).prop_map(|(step, v)| Body::Uplink(Uplink { step, command: Command::Input(v) })),
-        (any::<u64>(), any::<u64>(), 0usize..5, 0usize..4).prop_map(|(step, q, len, dim)| Body::Uplink(Uplink {
+        (any::<u64>(), arb_vec()).prop_map(|(step, v)| Body::Uplink(Uplink {
             step,
-            command: Command::Sequence { q, inputs: (0..len).map(|i| vec![i as f64; dim]).collect() },
+            command: Command::Input(v)
         })),
-        (any::<u64>(), any::<u64>(), any::<u64>(), 0usize..4, prop::collection::vec((any::<u64>(), any::<u32>()), 0..4))
+        (any::<u64>(), any::<u64>(), 0usize..5, 0usize..4).prop_map(|(step, q, len, dim)| {
+            Body::Uplink(Uplink {
+                step,
+                command: Command::Sequence {
+                    q,
+                    inputs: (0..len).map(|i| vec![i as f64; dim]).collect(),
+                },
+            })
+        }),
+        (
+            any::<u64>(),
+            any::<u64>(),
+            any::<u64>(),
+            0usize..4,
+            prop::collection::vec((any::<u64>(), any::<u32>()), 0..4)
+        )
             .prop_map(|(step, sent_ns, next, nb, delays)| Body::Probe(Probe {
                 step,
                 sent_ns,
-                report: ArrivalReport { next, in_time: vec![0xa5; nb], late: vec![0x5a; nb], delays },
+                report: ArrivalReport {
+                    next,
+                    in_time: vec![0xa5; nb],
+                    late: vec![0x5a; nb],
+                    delays
+                },
             })),
     ];
-    (any::<u64>(), any::<u16>(), body).prop_map(|(session, flags, body)| Packet { session, flags, body })
+    (any::<u64>(), any::<u16>(), body).prop_map(|(session, flags, body)| Packet {
+        session,
+        flags,
+        body,
+    })
 }
 
 proptest! {

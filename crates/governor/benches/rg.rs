@@ -1,0 +1,95 @@
+//! Reference Governor costs: one Reference Reset step by blackout length (dynamic program vs
+//! brute-force enumeration, measured in the same run) and building Õ∞(0..=20) for the Segway.
+
+use std::hint::black_box;
+use std::sync::Arc;
+
+use criterion::{BatchSize, BenchmarkId, Criterion, criterion_group, criterion_main};
+use governor::rg::{ReferenceReset, RgDesign, RgOptions, WorstCase};
+use governor::{Controller, Moas, MoasOptions};
+use nalgebra::DVector;
+use plant::builtin::{self, Loop};
+use wire::Downlink;
+
+fn segway() -> Arc<RgDesign> {
+    let model = builtin::model("segway", Loop::PreStabilized, None).expect("builtin");
+    RgDesign::new(model, &MoasOptions::default()).expect("design")
+}
+
+/// A governor that has been computing for `i` steps without any downlink report.
+fn in_blackout(design: &Arc<RgDesign>, i: usize, method: WorstCase) -> (ReferenceReset, Vec<f64>) {
+    let model = &design.model;
+    let r = model
+        .reference_to_input(&DVector::from_element(1, 5.0))
+        .expect("gain")
+        .as_slice()
+        .to_vec();
+    let initial = Downlink {
+        step: 0,
+        x: vec![0.0; model.n()],
+        u: vec![0.0; model.m()],
+        s: vec![],
+    };
+    let opts = RgOptions {
+        max_blackout: i + 1,
+        worst_case: method,
+    };
+    let mut rr = ReferenceReset::new(design.clone(), &initial, opts).expect("rr");
+    rr.compute(1, Some(&initial), &r);
+    for t in 2..=(i as u64) {
+        rr.compute(t, None, &r);
+    }
+    (rr, r)
+}
+
+fn rr_step(c: &mut Criterion) {
+    let design = segway();
+    let mut group = c.benchmark_group("rr_step");
+    group.sample_size(20);
+    for i in [0usize, 4, 16, 64, 256, 1000] {
+        let (rr, r) = in_blackout(&design, i, WorstCase::DynamicProgram);
+        group.bench_with_input(BenchmarkId::new("dp", i), &i, |b, &i| {
+            b.iter_batched(
+                || rr.clone(),
+                |mut rr| black_box(rr.compute(i as u64 + 1, None, &r)),
+                BatchSize::SmallInput,
+            )
+        });
+    }
+    group.sample_size(10);
+    for i in [4usize, 8, 12, 16] {
+        let (rr, r) = in_blackout(&design, i, WorstCase::BruteForce);
+        group.bench_with_input(BenchmarkId::new("brute_force", i), &i, |b, &i| {
+            b.iter_batched(
+                || rr.clone(),
+                |mut rr| black_box(rr.compute(i as u64 + 1, None, &r)),
+                BatchSize::SmallInput,
+            )
+        });
+    }
+    group.finish();
+}
+
+fn moas_build(c: &mut Criterion) {
+    let model = builtin::model("segway", Loop::PreStabilized, None).expect("builtin");
+    let mut group = c.benchmark_group("moas");
+    group.sample_size(10);
+    group.bench_function("segway_0_to_20", |b| {
+        b.iter(|| {
+            black_box(
+                Moas::build(
+                    &model,
+                    &MoasOptions {
+                        exact_blackouts: 20,
+                        ..Default::default()
+                    },
+                )
+                .expect("moas"),
+            )
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, rr_step, moas_build);
+criterion_main!(benches);

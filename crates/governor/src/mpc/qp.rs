@@ -1,0 +1,487 @@
+//! Problem 4.15 (and the Networked MPC problem of [59]) as one Clarabel QP.
+//!
+//! # Why the sparse form
+//!
+//! The states stay decision variables (z = x_0, u_0, x_1, ..., u_{N-1}, x_N, θ [, slacks]) and
+//! the dynamics are equality rows. On this machine a Segway N = 50 QP takes ~1.1 ms in this form
+//! and ~10 ms condensed (docs/platform-notes.md): condensing makes the Hessian and the
+//! constraint rows dense (the terminal set alone has ~1,000 rows, each then touching all N
+//! inputs), while the sparse KKT system is banded and Clarabel's sparse LDL factors it in
+//! O(N). A period of 5 ms leaves no room for the condensed form.
+//!
+//! # What changes per step
+//!
+//! Only vectors: b on the rows x_0 = x̂ (and θ = θ_r when θ is fixed), and q on the θ columns
+//! (the offset cost ||M_x θ - x̄_r||_T). P, A and the cones are set up once; presolve is off so
+//! that Clarabel accepts the in-place updates, and there is no warm start (Clarabel has none).
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
+    SolverStatus, SupportedConeT, ZeroConeT,
+};
+use nalgebra::{DMatrix, DVector};
+
+use super::{MpcDesign, Terminal};
+use crate::GovernorError;
+
+/// Which variant of the problem a [`QpTemplate`] encodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Layout {
+    /// State dimension.
+    pub n: usize,
+    /// Input dimension.
+    pub m: usize,
+    /// Steady-state parameter dimension.
+    pub nth: usize,
+    /// Constraint rows per stage.
+    pub q: usize,
+    /// Horizon N.
+    pub horizon: usize,
+    /// Terminal condition.
+    pub terminal: Terminal,
+    /// θ pinned by equality rows to θ_r (Networked MPC: the set-point is given, not optimized).
+    pub theta_fixed: bool,
+    /// Stage constraints relaxed with penalized slacks.
+    pub soft: bool,
+}
+
+impl Layout {
+    /// Column of x(k).
+    pub fn x(&self, k: usize) -> usize {
+        k * (self.n + self.m)
+    }
+    /// Column of u(k).
+    pub fn u(&self, k: usize) -> usize {
+        k * (self.n + self.m) + self.n
+    }
+    /// First column of θ.
+    pub fn theta(&self) -> usize {
+        self.horizon * (self.n + self.m) + self.n
+    }
+    /// First slack column.
+    fn slack(&self) -> usize {
+        self.theta() + self.nth
+    }
+    /// Number of decision variables.
+    pub fn vars(&self) -> usize {
+        self.slack() + if self.soft { self.horizon * self.q } else { 0 }
+    }
+}
+
+/// Linear slack penalty: large enough to make the soft problem exact whenever the hard one is
+/// feasible for the constraint scales of the builtin plants (rad, V).
+const SLACK_L1: f64 = 1e5;
+/// Quadratic slack penalty, which keeps the soft problem strictly convex in the slacks.
+const SLACK_L2: f64 = 1e3;
+
+/// The problem data, built once per design and variant and shared by every controller.
+#[derive(Debug, Clone)]
+pub struct QpTemplate {
+    /// The variant.
+    pub layout: Layout,
+    p: CscMatrix<f64>,
+    a: CscMatrix<f64>,
+    q0: Vec<f64>,
+    b0: Vec<f64>,
+    n_eq: usize,
+    /// Row of the first θ = θ_r equality (when θ is fixed).
+    theta_row: usize,
+    /// -2 M_x' T: q on the θ columns is this times x̄_r.
+    q_theta: DMatrix<f64>,
+}
+
+/// The dense problem min 1/2 z'Pz + q'z s.t. A z = b (first `n_eq` rows), A z <= b (the rest),
+/// for independent cross-checks.
+#[derive(Debug, Clone)]
+pub struct QpData {
+    /// Full symmetric P.
+    pub p: DMatrix<f64>,
+    /// Linear cost.
+    pub q: DVector<f64>,
+    /// Constraint matrix.
+    pub a: DMatrix<f64>,
+    /// Right-hand side.
+    pub b: DVector<f64>,
+    /// Number of equality rows (they come first).
+    pub n_eq: usize,
+}
+
+fn upper_csc(p: &DMatrix<f64>) -> CscMatrix<f64> {
+    let mut u = p.clone();
+    for j in 0..u.ncols() {
+        for i in (j + 1)..u.nrows() {
+            u[(i, j)] = 0.0;
+        }
+    }
+    crate::lp::csc(&u)
+}
+
+fn dense(c: &CscMatrix<f64>) -> DMatrix<f64> {
+    let mut d = DMatrix::zeros(c.m, c.n);
+    for j in 0..c.n {
+        for idx in c.colptr[j]..c.colptr[j + 1] {
+            d[(c.rowval[idx], j)] += c.nzval[idx];
+        }
+    }
+    d
+}
+
+impl QpTemplate {
+    /// Builds the data of `design` for the given variant.
+    pub fn new(
+        design: &MpcDesign,
+        terminal: Terminal,
+        theta_fixed: bool,
+        soft: bool,
+    ) -> Result<Self, GovernorError> {
+        let model = &design.model;
+        let lay = Layout {
+            n: model.n(),
+            m: model.m(),
+            nth: design.n_theta(),
+            q: model.q(),
+            horizon: design.horizon,
+            terminal,
+            theta_fixed,
+            soft,
+        };
+        let (n, m, nth, nq, nh) = (lay.n, lay.m, lay.nth, lay.q, lay.horizon);
+        let nv = lay.vars();
+        let th = lay.theta();
+
+        // Cost z'Hz + 2 f'z; Clarabel wants 1/2 z'Pz + q'z, so P = 2H.
+        let mut h = DMatrix::<f64>::zeros(nv, nv);
+        let add_tracking =
+            |h: &mut DMatrix<f64>, col: usize, w: &DMatrix<f64>, mm: &DMatrix<f64>| {
+                let d = w.nrows();
+                let wm = w * mm;
+                let mut blk = h.view_mut((col, col), (d, d));
+                blk += w;
+                let mut cross = h.view_mut((col, th), (d, nth));
+                cross -= &wm;
+                let mut cross_t = h.view_mut((th, col), (nth, d));
+                cross_t -= wm.transpose();
+                let mut tt = h.view_mut((th, th), (nth, nth));
+                tt += mm.transpose() * &wm;
+            };
+        for k in 0..nh {
+            add_tracking(&mut h, lay.x(k), &design.q, &design.m_x);
+            add_tracking(&mut h, lay.u(k), &design.r, &design.m_u);
+        }
+        add_tracking(&mut h, lay.x(nh), &design.p, &design.m_x);
+        let q_theta = if theta_fixed {
+            DMatrix::zeros(nth, n)
+        } else {
+            let mut tt = h.view_mut((th, th), (nth, nth));
+            tt += design.m_x.transpose() * &design.t_off * &design.m_x;
+            -(design.m_x.transpose() * &design.t_off) * 2.0
+        };
+        let mut q0 = vec![0.0; nv];
+        if soft {
+            for j in lay.slack()..nv {
+                h[(j, j)] += SLACK_L2;
+                q0[j] = SLACK_L1;
+            }
+        }
+        let p = upper_csc(&(h * 2.0));
+
+        // Equality rows first (Clarabel's ZeroCone), then the inequalities.
+        let mut rows: Vec<(Vec<(usize, f64)>, f64)> = Vec::new();
+        for i in 0..n {
+            rows.push((vec![(lay.x(0) + i, 1.0)], 0.0));
+        }
+        for k in 0..nh {
+            for i in 0..n {
+                let mut r = vec![(lay.x(k + 1) + i, 1.0)];
+                for j in 0..n {
+                    r.push((lay.x(k) + j, -model.a[(i, j)]));
+                }
+                for j in 0..m {
+                    r.push((lay.u(k) + j, -model.b[(i, j)]));
+                }
+                rows.push((r, 0.0));
+            }
+        }
+        if terminal == Terminal::SteadyState {
+            for i in 0..n {
+                let mut r = vec![(lay.x(nh) + i, 1.0)];
+                for j in 0..nth {
+                    r.push((th + j, -design.m_x[(i, j)]));
+                }
+                rows.push((r, 0.0));
+            }
+        }
+        let theta_row = rows.len();
+        if theta_fixed {
+            for j in 0..nth {
+                rows.push((vec![(th + j, 1.0)], 0.0));
+            }
+        }
+        let n_eq = rows.len();
+        let hc = &model.h * &model.c;
+        let hd = &model.h * &model.d;
+        for k in 0..nh {
+            for l in 0..nq {
+                let mut r = Vec::new();
+                for j in 0..n {
+                    r.push((lay.x(k) + j, hc[(l, j)]));
+                }
+                for j in 0..m {
+                    r.push((lay.u(k) + j, hd[(l, j)]));
+                }
+                if soft {
+                    r.push((lay.slack() + k * nq + l, -1.0));
+                }
+                rows.push((r, model.h_rhs[l]));
+            }
+        }
+        match terminal {
+            Terminal::Moas => {
+                let t = design.terminal_rows.as_ref().ok_or_else(|| {
+                    GovernorError::Invalid("the design has no terminal set".into())
+                })?;
+                // v = ū - K x̄ = (M_u - K M_x) θ.
+                let gth = &t.g_v * (&design.m_u - &design.k * &design.m_x);
+                for l in 0..t.b.len() {
+                    let mut r = Vec::new();
+                    for j in 0..n {
+                        r.push((lay.x(nh) + j, t.g_x[(l, j)]));
+                    }
+                    for j in 0..nth {
+                        r.push((th + j, gth[(l, j)]));
+                    }
+                    rows.push((r, t.b[l]));
+                }
+            }
+            Terminal::SteadyState => {
+                let g = &model.h * (&model.c * &design.m_x + &model.d * &design.m_u);
+                for l in 0..nq {
+                    let r = (0..nth).map(|j| (th + j, g[(l, j)])).collect();
+                    rows.push((r, (1.0 - design.epsilon) * model.h_rhs[l]));
+                }
+            }
+            Terminal::None => {}
+        }
+        if soft {
+            for j in lay.slack()..nv {
+                rows.push((vec![(j, -1.0)], 0.0));
+            }
+        }
+        let mut a = DMatrix::<f64>::zeros(rows.len(), nv);
+        let mut b0 = Vec::with_capacity(rows.len());
+        for (i, (r, rhs)) in rows.iter().enumerate() {
+            for &(j, v) in r {
+                a[(i, j)] += v;
+            }
+            b0.push(*rhs);
+        }
+        if a.iter().chain(b0.iter()).any(|v| !v.is_finite()) {
+            return Err(GovernorError::Invalid(
+                "the MPC problem data are not finite".into(),
+            ));
+        }
+        Ok(Self {
+            layout: lay,
+            p,
+            a: crate::lp::csc(&a),
+            q0,
+            b0,
+            n_eq,
+            theta_row,
+            q_theta,
+        })
+    }
+
+    /// Number of constraint rows.
+    pub fn rows(&self) -> usize {
+        self.b0.len()
+    }
+}
+
+/// How a solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpStatus {
+    /// Solved (possibly to reduced accuracy).
+    Optimal,
+    /// No feasible point.
+    Infeasible,
+    /// Numerical trouble or iteration limit.
+    Failed,
+}
+
+/// A minimizer of the problem.
+#[derive(Debug, Clone)]
+pub struct QpSolution {
+    /// Status.
+    pub status: QpStatus,
+    /// u(0..N).
+    pub u: Vec<DVector<f64>>,
+    /// x(0..=N).
+    pub x: Vec<DVector<f64>>,
+    /// θ.
+    pub theta: DVector<f64>,
+    /// x̄ = M_x θ.
+    pub x_bar: DVector<f64>,
+    /// ū = M_u θ.
+    pub u_bar: DVector<f64>,
+    /// 1/2 z'Pz + q'z at the minimizer.
+    pub objective: f64,
+    /// Largest slack (soft problems; 0 otherwise).
+    pub max_slack: f64,
+    /// Wall time of the solve (timed here: Clarabel's own figure may include setup).
+    pub time: Duration,
+    /// The raw decision vector.
+    pub z: Vec<f64>,
+}
+
+fn settings() -> DefaultSettings<f64> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .max_iter(100)
+        .build()
+        .expect("static Clarabel settings are valid")
+}
+
+/// One Clarabel instance of a [`QpTemplate`], updated in place every step.
+pub struct TrackingQp {
+    tpl: Arc<QpTemplate>,
+    solver: DefaultSolver<f64>,
+    q: Vec<f64>,
+    b: Vec<f64>,
+}
+
+impl std::fmt::Debug for TrackingQp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TrackingQp")
+            .field("layout", &self.tpl.layout)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Clone for TrackingQp {
+    fn clone(&self) -> Self {
+        // Clarabel's solver is not Clone; a fresh setup from the same data solves identically.
+        let mut out = Self::new(self.tpl.clone()).expect("the template was accepted before");
+        out.q.clone_from(&self.q);
+        out.b.clone_from(&self.b);
+        out
+    }
+}
+
+impl TrackingQp {
+    /// Sets up Clarabel once for `tpl`.
+    pub fn new(tpl: Arc<QpTemplate>) -> Result<Self, GovernorError> {
+        let nz = tpl.layout.vars();
+        let mut cones: Vec<SupportedConeT<f64>> = Vec::with_capacity(2);
+        if tpl.n_eq > 0 {
+            cones.push(ZeroConeT(tpl.n_eq));
+        }
+        cones.push(NonnegativeConeT(tpl.b0.len() - tpl.n_eq));
+        let solver = DefaultSolver::new(&tpl.p, &tpl.q0, &tpl.a, &tpl.b0, &cones, settings())
+            .map_err(|e| GovernorError::Solver(e.to_string()))?;
+        debug_assert_eq!(tpl.q0.len(), nz);
+        Ok(Self {
+            q: tpl.q0.clone(),
+            b: tpl.b0.clone(),
+            tpl,
+            solver,
+        })
+    }
+
+    /// The variant.
+    pub fn layout(&self) -> &Layout {
+        &self.tpl.layout
+    }
+
+    /// The dense problem for initial state `x0` and reference θ_r (cross-checks only).
+    pub fn data(
+        &mut self,
+        x0: &DVector<f64>,
+        theta_r: &DVector<f64>,
+        x_ref: &DVector<f64>,
+    ) -> QpData {
+        self.set_vectors(x0, theta_r, x_ref);
+        let p = dense(&self.tpl.p);
+        let full = &p + p.transpose() - DMatrix::from_diagonal(&p.diagonal());
+        QpData {
+            p: full,
+            q: DVector::from_column_slice(&self.q),
+            a: dense(&self.tpl.a),
+            b: DVector::from_column_slice(&self.b),
+            n_eq: self.tpl.n_eq,
+        }
+    }
+
+    fn set_vectors(&mut self, x0: &DVector<f64>, theta_r: &DVector<f64>, x_ref: &DVector<f64>) {
+        let lay = self.tpl.layout;
+        self.b[..lay.n].copy_from_slice(x0.as_slice());
+        if lay.theta_fixed {
+            let r0 = self.tpl.theta_row;
+            self.b[r0..r0 + lay.nth].copy_from_slice(theta_r.as_slice());
+        } else {
+            let qt = &self.tpl.q_theta * x_ref;
+            let th = lay.theta();
+            self.q[th..th + lay.nth].copy_from_slice(qt.as_slice());
+        }
+    }
+
+    /// Solves from `x0` toward the steady state θ_r (x̄_r = M_x θ_r is `x_ref`).
+    pub fn solve(
+        &mut self,
+        x0: &DVector<f64>,
+        theta_r: &DVector<f64>,
+        x_ref: &DVector<f64>,
+        design: &MpcDesign,
+    ) -> Result<QpSolution, GovernorError> {
+        let lay = self.tpl.layout;
+        if x0.len() != lay.n || x0.iter().any(|v| !v.is_finite()) {
+            return Err(GovernorError::Dimension {
+                what: "MPC initial state".into(),
+                expected: format!("{} finite numbers", lay.n),
+                found: format!("{x0}"),
+            });
+        }
+        self.set_vectors(x0, theta_r, x_ref);
+        let start = Instant::now();
+        self.solver
+            .update_b(&self.b)
+            .and_then(|_| self.solver.update_q(&self.q))
+            .map_err(|e| GovernorError::Solver(e.to_string()))?;
+        self.solver.solve();
+        let time = start.elapsed();
+        let sol = &self.solver.solution;
+        let status = match sol.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => QpStatus::Optimal,
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                QpStatus::Infeasible
+            }
+            _ => QpStatus::Failed,
+        };
+        let z = &sol.x;
+        let vec_at = |c: usize, d: usize| DVector::from_column_slice(&z[c..c + d]);
+        let theta = vec_at(lay.theta(), lay.nth);
+        let max_slack = if lay.soft {
+            z[lay.slack()..].iter().copied().fold(0.0, f64::max)
+        } else {
+            0.0
+        };
+        Ok(QpSolution {
+            status,
+            u: (0..lay.horizon).map(|k| vec_at(lay.u(k), lay.m)).collect(),
+            x: (0..=lay.horizon).map(|k| vec_at(lay.x(k), lay.n)).collect(),
+            x_bar: &design.m_x * &theta,
+            u_bar: &design.m_u * &theta,
+            theta,
+            objective: sol.obj_val,
+            max_slack,
+            time,
+            z: z.clone(),
+        })
+    }
+}

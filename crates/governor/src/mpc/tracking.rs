@@ -1,0 +1,307 @@
+//! The remote MPC for Tracking controller of thesis sec. 4.3.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use nalgebra::DVector;
+use wire::{Command, Downlink};
+
+use super::qp::{QpStatus, TrackingQp};
+use super::{MpcDesign, Variant};
+use crate::{Controller, Diagnostics, GovernorError};
+
+/// Sequences kept to recognise the one the actuator reports (s_t); older ones are dropped.
+const HISTORY_CAP: usize = 4096;
+
+/// An input sequence U_k as the actuator would play it: N inputs from `start`, then the
+/// auxiliary law u = wrap + K x (eq. 4.22).
+#[derive(Debug, Clone)]
+struct Plan {
+    start: u64,
+    inputs: Vec<DVector<f64>>,
+    wrap: DVector<f64>,
+}
+
+impl Plan {
+    fn input(&self, t: u64, x: &DVector<f64>, design: &MpcDesign) -> DVector<f64> {
+        let age = t.saturating_sub(self.start);
+        match usize::try_from(age).ok().and_then(|a| self.inputs.get(a)) {
+            Some(u) => u.clone(),
+            None => &self.wrap + &design.k * x,
+        }
+    }
+}
+
+/// Solve counters and timings of an [`MpcTracking`] or [`super::NetworkedMpc`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MpcStats {
+    /// Solves attempted.
+    pub solves: u64,
+    /// Solutions computed in time but sent as no packet because they missed the deadline.
+    pub deadline_misses: u64,
+    /// Wall time of every solve, in seconds (timed around Clarabel, not taken from it).
+    pub solve_times: Vec<f64>,
+    /// Steps where the soft problem had to be used (Networked MPC only).
+    pub softened: u64,
+}
+
+/// MPC for Tracking over lossy links (thesis sec. 4.3): estimator 4.16-4.18, problem 4.15 from
+/// x̂_{t|t-1}, and the sequence U_t = (u(0), ..., u(N-1), ū - K x̄) with time stamp q_t (4.19).
+///
+/// The estimate assumes that every sequence it computed was applied; the actuator discards a
+/// sequence whenever that assumption may be false (Θ_t = 0), which is what makes the estimate
+/// exact whenever it matters (Lemma 4.1). A solve that misses the deadline is treated as a lost
+/// packet: the estimate still assumes it applied, exactly as for a packet lost on the uplink.
+pub struct MpcTracking {
+    design: Arc<MpcDesign>,
+    qp: TrackingQp,
+    /// Step of the latest `compute` (0 = the initial condition).
+    last_step: u64,
+    /// x̂_{t|t-1} for t = `last_step`.
+    x_hat: DVector<f64>,
+    /// û_{t|t}: what the estimate assumes was applied at `last_step`.
+    u_hat: DVector<f64>,
+    /// q_t: step of the newest downlink packet used.
+    q_stamp: u64,
+    /// The sequence the estimate assumes is in use (for steps without a new solution).
+    plan: Plan,
+    /// Sequences computed, by start step, to follow the actuator's s_t.
+    history: VecDeque<Plan>,
+    theta_cache: Option<(Vec<f64>, DVector<f64>, DVector<f64>)>,
+    diag: Diagnostics,
+    stats: MpcStats,
+}
+
+impl std::fmt::Debug for MpcTracking {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MpcTracking")
+            .field("last_step", &self.last_step)
+            .field("x_hat", &self.x_hat)
+            .field("q_stamp", &self.q_stamp)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Clone for MpcTracking {
+    fn clone(&self) -> Self {
+        Self {
+            design: self.design.clone(),
+            qp: self.qp.clone(),
+            last_step: self.last_step,
+            x_hat: self.x_hat.clone(),
+            u_hat: self.u_hat.clone(),
+            q_stamp: self.q_stamp,
+            plan: self.plan.clone(),
+            history: self.history.clone(),
+            theta_cache: self.theta_cache.clone(),
+            diag: self.diag.clone(),
+            stats: self.stats.clone(),
+        }
+    }
+}
+
+fn finite_vec(v: &[f64], len: usize) -> bool {
+    v.len() == len && v.iter().all(|x| x.is_finite())
+}
+
+impl MpcTracking {
+    /// A controller started from the known initial condition (x_0, u_0) of `initial`.
+    ///
+    /// Errors when the initial condition has the wrong size or when problem 4.15 is infeasible
+    /// from the first prediction x̂_{1|0} = A x_0 + B u_0: Proposition 4.1 needs a feasible
+    /// start, and without one no guarantee holds.
+    pub fn new(design: Arc<MpcDesign>, initial: &Downlink) -> Result<Self, GovernorError> {
+        let (n, m) = (design.n(), design.m());
+        if !finite_vec(&initial.x, n) || !finite_vec(&initial.u, m) {
+            return Err(GovernorError::Dimension {
+                what: "MPC initial condition (x0, u0)".into(),
+                expected: format!("{n} and {m} finite numbers"),
+                found: format!("{:?}, {:?}", initial.x, initial.u),
+            });
+        }
+        let mut qp = design.qp(Variant::Tracking)?;
+        let x0 = DVector::from_column_slice(&initial.x);
+        let u0 = DVector::from_column_slice(&initial.u);
+        let x1 = &design.model.a * &x0 + &design.model.b * &u0;
+        let theta0 = DVector::zeros(design.n_theta());
+        let xr0 = DVector::zeros(n);
+        let sol = qp.solve(&x1, &theta0, &xr0, &design)?;
+        if sol.status != QpStatus::Optimal {
+            let excess = design.model.excess(&design.model.output(&x0, &u0));
+            return Err(GovernorError::InfeasibleInitialState {
+                reason: format!(
+                    "problem 4.15 is {:?} from x̂(1|0) = A x0 + B u0 = {:?} (x0 = {:?}, u0 = {:?}; largest constraint excess at step 0: {:.3e}); no input sequence keeps the plant admissible with the {:?} terminal condition and N = {}",
+                    sol.status,
+                    x1.as_slice(),
+                    initial.x,
+                    initial.u,
+                    excess.max(),
+                    design.terminal,
+                    design.horizon
+                ),
+            });
+        }
+        let plan = Plan {
+            start: initial.step,
+            inputs: Vec::new(),
+            wrap: &u0 - &design.k * &x0,
+        };
+        Ok(Self {
+            qp,
+            last_step: initial.step,
+            x_hat: x0,
+            u_hat: u0,
+            q_stamp: initial.step,
+            history: VecDeque::from([plan.clone()]),
+            plan,
+            theta_cache: None,
+            diag: Diagnostics::default(),
+            stats: MpcStats::default(),
+            design,
+        })
+    }
+
+    /// The design.
+    pub fn design(&self) -> &Arc<MpcDesign> {
+        &self.design
+    }
+    /// x̂_{t|t-1} used at the latest step t (Lemma 4.1 compares it with x_t).
+    pub fn estimate(&self) -> &DVector<f64> {
+        &self.x_hat
+    }
+    /// The time stamp q_t of the latest step.
+    pub fn q_stamp(&self) -> u64 {
+        self.q_stamp
+    }
+    /// Solve counters and timings.
+    pub fn stats(&self) -> &MpcStats {
+        &self.stats
+    }
+
+    fn theta_for(&mut self, r: &[f64]) -> Option<(DVector<f64>, DVector<f64>)> {
+        if let Some((raw, th, xr)) = &self.theta_cache
+            && raw.as_slice() == r
+        {
+            return Some((th.clone(), xr.clone()));
+        }
+        let th = self.design.theta_for(r)?;
+        let xr = &self.design.m_x * &th;
+        self.theta_cache = Some((r.to_vec(), th.clone(), xr.clone()));
+        Some((th, xr))
+    }
+
+    /// Advances x̂ to step `t` (eq. 4.16-4.18); returns whether a fresh downlink was used.
+    fn estimate_to(&mut self, t: u64, downlink: Option<&Downlink>) {
+        let design = self.design.clone();
+        let (n, m) = (design.n(), design.m());
+        let (a, b) = (&design.model.a, &design.model.b);
+        let fresh = downlink.filter(|d| {
+            let ok = d.step + 1 == t
+                && d.step >= self.q_stamp
+                && finite_vec(&d.x, n)
+                && finite_vec(&d.u, m);
+            if !ok {
+                self.diag.ignored_downlinks += 1;
+            }
+            ok
+        });
+        if let Some(d) = fresh {
+            let x = DVector::from_column_slice(&d.x);
+            let u = DVector::from_column_slice(&d.u);
+            self.x_hat = a * x + b * u;
+            self.q_stamp = d.step;
+            // s_{t-1} names the sequence the actuator plays at t unless U_t is accepted.
+            if let Some(s) = d.s.first().filter(|s| s.is_finite() && **s >= 0.0) {
+                let s = *s as u64;
+                while self.history.front().is_some_and(|p| p.start < s) {
+                    self.history.pop_front();
+                }
+                if let Some(p) = self.history.front().filter(|p| p.start == s) {
+                    self.plan = p.clone();
+                }
+            }
+        } else {
+            // γ = 0: the input assumed applied is the one the estimate chose (4.16).
+            self.x_hat = a * &self.x_hat + b * &self.u_hat;
+            for k in self.last_step + 1..t {
+                // Steps that were never computed sent nothing: the plan played on.
+                let u = self.plan.input(k, &self.x_hat, &design);
+                self.x_hat = a * &self.x_hat + b * u;
+            }
+        }
+        self.last_step = t;
+    }
+
+    fn fallback(&mut self, t: u64) -> Command {
+        self.u_hat = self.plan.input(t, &self.x_hat, &self.design);
+        Command::Empty
+    }
+}
+
+impl Controller for MpcTracking {
+    fn name(&self) -> &'static str {
+        "mpc-tracking"
+    }
+
+    fn compute(&mut self, t: u64, downlink: Option<&Downlink>, r: &[f64]) -> Command {
+        if t <= self.last_step {
+            // A repeated or out-of-order step: the estimate is already past it.
+            self.diag.ignored_downlinks += u64::from(downlink.is_some());
+            return Command::Empty;
+        }
+        self.diag.computed += 1;
+        self.estimate_to(t, downlink);
+        let Some((theta_r, x_ref)) = self.theta_for(r) else {
+            self.diag.solver_failures += 1;
+            return self.fallback(t);
+        };
+        let design = self.design.clone();
+        self.stats.solves += 1;
+        let sol = match self.qp.solve(&self.x_hat, &theta_r, &x_ref, &design) {
+            Ok(s) => s,
+            Err(_) => {
+                self.diag.solver_failures += 1;
+                return self.fallback(t);
+            }
+        };
+        self.stats.solve_times.push(sol.time.as_secs_f64());
+        let finite = sol.z.iter().all(|v| v.is_finite());
+        match sol.status {
+            QpStatus::Optimal if finite => {}
+            QpStatus::Infeasible => {
+                self.diag.infeasible += 1;
+                return self.fallback(t);
+            }
+            _ => {
+                self.diag.solver_failures += 1;
+                return self.fallback(t);
+            }
+        }
+        let wrap = design.wrap(&sol.x_bar, &sol.u_bar);
+        let plan = Plan {
+            start: t,
+            inputs: sol.u,
+            wrap,
+        };
+        self.u_hat = plan.inputs[0].clone();
+        let mut inputs: Vec<Vec<f64>> = plan.inputs.iter().map(|u| u.as_slice().to_vec()).collect();
+        inputs.push(plan.wrap.as_slice().to_vec());
+        self.plan = plan.clone();
+        self.history.push_back(plan);
+        if self.history.len() > HISTORY_CAP {
+            self.history.pop_front();
+        }
+        if design.deadline.is_some_and(|d| sol.time > d) {
+            self.stats.deadline_misses += 1;
+            return Command::Empty;
+        }
+        Command::Sequence {
+            q: self.q_stamp,
+            inputs,
+        }
+    }
+
+    fn diagnostics(&self) -> Diagnostics {
+        self.diag.clone()
+    }
+}
