@@ -4,7 +4,8 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
-use actuator::{Integrator, SmartActuator, ZeroOrderHold};
+use actuator::{Integrator, MpcActuator, SequenceBuffer, SmartActuator, ZeroOrderHold};
+use governor::mpc::{MpcDesign, MpcOptions, MpcTracking, NetworkedMpc, NetworkedOptions, Terminal};
 use governor::rg::{AdditiveUpdate, EventRg, ReferenceReset, RgDesign, RgOptions, WorstCase};
 use governor::{Controller, MoasOptions, Naive};
 use plant::LinearModel;
@@ -20,7 +21,14 @@ pub enum Family {
 }
 
 /// Names accepted by `--controller`.
-pub const NAMES: &[&str] = &["none", "rg-event", "rg-rr", "rg-au"];
+pub const NAMES: &[&str] = &[
+    "none",
+    "rg-event",
+    "rg-rr",
+    "rg-au",
+    "mpc-tracking",
+    "networked-mpc",
+];
 
 /// Tuning shared by the controllers; each uses the fields that concern it.
 #[derive(Debug, Clone)]
@@ -33,6 +41,14 @@ pub struct ControllerOptions {
     pub exact_blackouts: usize,
     /// Evaluate the worst case over arrival patterns by enumeration (oracle; short L only).
     pub brute_force: bool,
+    /// MPC prediction horizon N.
+    pub horizon: usize,
+    /// MPC for Tracking terminal condition.
+    pub terminal: Terminal,
+    /// Networked MPC fictitious delay τ.
+    pub tau: usize,
+    /// MPC solve deadline: a later solution is sent as no packet.
+    pub deadline: Option<std::time::Duration>,
 }
 
 impl Default for ControllerOptions {
@@ -42,6 +58,10 @@ impl Default for ControllerOptions {
             epsilon: 0.01,
             exact_blackouts: 20,
             brute_force: false,
+            horizon: 50,
+            terminal: Terminal::Moas,
+            tau: 30,
+            deadline: None,
         }
     }
 }
@@ -61,6 +81,7 @@ pub enum ControllerError {
 pub fn family(name: &str) -> Result<Family, ControllerError> {
     match name {
         "none" | "rg-event" | "rg-rr" | "rg-au" => Ok(Family::ReferenceGovernor),
+        "mpc-tracking" | "networked-mpc" => Ok(Family::Mpc),
         _ => Err(ControllerError::Unknown {
             name: name.to_string(),
         }),
@@ -102,6 +123,56 @@ pub fn rg_design(
         ..MoasOptions::default()
     };
     let design = RgDesign::new(model.clone(), &moas)?;
+    if let Ok(mut c) = cache.lock() {
+        c.insert(key, design.clone());
+    }
+    Ok(design)
+}
+
+/// The MPC design of a model (open loop), cached like [`rg_design`]; the Segway gets the weights
+/// of thesis sec. 4.6-4.7. The Networked MPC never uses a terminal set, so it skips building one.
+pub fn mpc_design(
+    model: &LinearModel,
+    opts: &ControllerOptions,
+    terminal: Terminal,
+) -> Result<Arc<MpcDesign>, governor::GovernorError> {
+    static CACHE: OnceLock<Mutex<HashMap<String, Arc<MpcDesign>>>> = OnceLock::new();
+    let key = format!(
+        "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{}|{}|{}|{:?}|{:?}",
+        model.name,
+        model.a,
+        model.b,
+        model.c,
+        model.d,
+        model.h,
+        model.h_rhs,
+        model.period,
+        opts.epsilon,
+        opts.horizon,
+        terminal,
+        opts.deadline
+    );
+    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+    if let Some(d) = cache
+        .lock()
+        .map_err(|_| governor::GovernorError::Invalid("design cache poisoned".into()))?
+        .get(&key)
+    {
+        return Ok(d.clone());
+    }
+    let base = if model.name == "segway" {
+        MpcOptions::segway()
+    } else {
+        MpcOptions::default()
+    };
+    let mpc = MpcOptions {
+        horizon: opts.horizon,
+        terminal,
+        epsilon: opts.epsilon,
+        deadline: opts.deadline,
+        ..base
+    };
+    let design = MpcDesign::new(model, &mpc)?;
     if let Ok(mut c) = cache.lock() {
         c.insert(key, design.clone());
     }
@@ -150,6 +221,23 @@ pub fn build(
             let integ =
                 Integrator::new(initial.u.clone()).map_err(|e| design_err(e.to_string()))?;
             Ok((Box::new(c), Box::new(integ)))
+        }
+        "mpc-tracking" => {
+            let design =
+                mpc_design(model, opts, opts.terminal).map_err(|e| design_err(e.to_string()))?;
+            let act = MpcActuator::new(design.gain_rows(), &initial.x, initial.u.clone())
+                .map_err(|e| design_err(e.to_string()))?;
+            let c = MpcTracking::new(design, initial).map_err(|e| design_err(e.to_string()))?;
+            Ok((Box::new(c), Box::new(act)))
+        }
+        "networked-mpc" => {
+            let design =
+                mpc_design(model, opts, Terminal::None).map_err(|e| design_err(e.to_string()))?;
+            let c = NetworkedMpc::new(design, initial, NetworkedOptions { tau: opts.tau })
+                .map_err(|e| design_err(e.to_string()))?;
+            let buf =
+                SequenceBuffer::new(initial.u.clone()).map_err(|e| design_err(e.to_string()))?;
+            Ok((Box::new(c), Box::new(buf)))
         }
         _ => Err(ControllerError::Unknown {
             name: name.to_string(),

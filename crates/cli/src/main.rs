@@ -106,6 +106,15 @@ struct SimArgs {
     /// Steady-state margin epsilon (eq. 3.13).
     #[arg(long, value_parser = parse_finite, default_value_t = ControllerOptions::default().epsilon)]
     epsilon: f64,
+    /// MPC prediction horizon N (mpc-tracking, networked-mpc).
+    #[arg(long, default_value_t = ControllerOptions::default().horizon)]
+    horizon: usize,
+    /// MPC for Tracking terminal condition: moas (Õ∞ for tracking) or steady-state (x(N) = x̄).
+    #[arg(long, default_value = "moas")]
+    terminal: governor::mpc::Terminal,
+    /// Networked MPC fictitious delay τ (steps).
+    #[arg(long, default_value_t = ControllerOptions::default().tau)]
+    tau: usize,
 }
 
 #[derive(Args, Debug)]
@@ -146,6 +155,9 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     cfg.options = ControllerOptions {
         max_blackout: args.max_blackout,
         epsilon: args.epsilon,
+        horizon: args.horizon,
+        terminal: args.terminal,
+        tau: args.tau,
         ..ControllerOptions::default()
     };
     let runs = args.runs as usize;

@@ -111,7 +111,8 @@ pub struct TerminalRows {
 /// The offline design of an MPC for Tracking (shared, read-only, by every controller instance).
 #[derive(Debug, Clone)]
 pub struct MpcDesign {
-    /// The plant model (open loop).
+    /// The plant model (open loop) with h backed off by [`BACKOFF`]: an interior-point solution
+    /// lies on its constraints to ~1e-8 only, and the margin keeps that off the real limits.
     pub model: LinearModel,
     /// Horizon N.
     pub horizon: usize,
@@ -153,6 +154,9 @@ pub enum Variant {
     /// The same with soft stage constraints.
     NetworkedSoft,
 }
+
+/// Relative back-off of every constraint bound h (1e-6 |h|, at least 1e-6).
+pub const BACKOFF: f64 = 1e-6;
 
 fn invalid(msg: impl Into<String>) -> GovernorError {
     GovernorError::Invalid(msg.into())
@@ -270,6 +274,9 @@ impl MpcDesign {
             .pseudo_inverse(1e-10)
             .map_err(|e| invalid(e.to_string()))?;
         let t_off = &p * opts.offset_weight;
+        let mut model = model.clone();
+        model.h_rhs = model.h_rhs.map(|h| h - BACKOFF * h.abs().max(1.0));
+        let model = &model;
         let terminal_rows = match opts.terminal {
             Terminal::Moas => Some(tracking_moas(model, &k, opts.epsilon)?),
             Terminal::SteadyState | Terminal::None => None,

@@ -31,13 +31,70 @@ pub struct RgDesign {
     pub model: LinearModel,
     /// Õ∞(i) for the model.
     pub moas: Moas,
+    /// A^l B (column-major n x m) for l = 0..=POWERS, the impulse responses every step reuses.
+    ab: Vec<DMatrix<f64>>,
+    /// tail[l] = Σ_{l' >= l, l' <= POWERS} ||A^l' B||_2, for the cheap bounds of old steps.
+    tail: Vec<f64>,
 }
+
+/// Impulse responses precomputed per design; longer blackouts extend them on the fly.
+const POWERS: usize = 2048;
 
 impl RgDesign {
     /// Validates the model and builds the MOAS family.
     pub fn new(model: LinearModel, opts: &MoasOptions) -> Result<Arc<Self>, GovernorError> {
         let moas = Moas::build(&model, opts)?;
-        Ok(Arc::new(Self { model, moas }))
+        let mut ab = Vec::with_capacity(POWERS + 1);
+        let mut p = model.b.clone();
+        for _ in 0..=POWERS {
+            let next = &model.a * &p;
+            ab.push(p);
+            p = next;
+        }
+        let mut tail = vec![0.0; POWERS + 2];
+        for l in (0..=POWERS).rev() {
+            tail[l] = tail[l + 1] + ab[l].norm();
+        }
+        Ok(Arc::new(Self {
+            model,
+            moas,
+            ab,
+            tail,
+        }))
+    }
+
+    /// A^l B.
+    fn ab(&self, l: usize) -> std::borrow::Cow<'_, DMatrix<f64>> {
+        match self.ab.get(l) {
+            Some(p) => std::borrow::Cow::Borrowed(p),
+            None => {
+                let mut p = self.ab[POWERS].clone();
+                for _ in POWERS..l {
+                    p = &self.model.a * p;
+                }
+                std::borrow::Cow::Owned(p)
+            }
+        }
+    }
+
+    /// An upper bound of Σ_{l = from..=to} ||A^l B||_2 (exact up to POWERS; past it the
+    /// geometric decay of a Schur-stable A is bounded by the sum up to POWERS, which is safe
+    /// because it only ever loosens a bound that is then refined exactly).
+    fn tail_sum(&self, from: usize, to: usize) -> f64 {
+        if from > to {
+            return 0.0;
+        }
+        let to_c = to.min(POWERS);
+        let within = if from <= to_c {
+            self.tail[from] - self.tail[to_c + 1]
+        } else {
+            0.0
+        };
+        if to > POWERS {
+            within + self.tail[0]
+        } else {
+            within
+        }
     }
 }
 
@@ -174,13 +231,18 @@ impl Prediction {
     }
 }
 
+/// A row that does not depend on v (its state part rides exactly on a limit) is taken as
+/// satisfied within this rounding tolerance: no choice of v could change it, and refusing to
+/// send anything because of a -1e-13 would only stall the governor.
+const V_FREE_ROW_TOL: f64 = 1e-9;
+
 /// Feasible set of the new input as rows g v <= c; `None` when some row is violated whatever v.
 fn scalar_interval(g: &DMatrix<f64>, c: &[f64]) -> Option<(f64, f64)> {
     let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
     for (r, c_r) in c.iter().enumerate() {
         let g_r = g[(r, 0)];
         if g_r.abs() < 1e-14 {
-            if *c_r < 0.0 {
+            if *c_r < -V_FREE_ROW_TOL {
                 return None;
             }
         } else if g_r > 0.0 {
@@ -317,6 +379,9 @@ impl ReferenceReset {
         i: usize,
         target: &DVector<f64>,
     ) -> Result<Option<DVector<f64>>, GovernorError> {
+        if core.opts.worst_case == WorstCase::DynamicProgram && core.design.model.m() == 1 {
+            return Self::decide_scalar_lazy(core, i, target);
+        }
         let pred = Prediction::new(&core.design, &core.history, i);
         let inputs = core.inputs();
         let len = pred.coef.nrows();
@@ -360,6 +425,128 @@ impl ReferenceReset {
         Ok(Some(v))
     }
 }
+
+impl ReferenceReset {
+    /// The scalar-input step, exact but lazy: every row first gets a cheap upper bound of its
+    /// worst case (exact coefficients for the last `LAZY_EXACT_STEPS` steps, a norm bound for
+    /// older ones); then only the rows that decide the interval [lo, hi] get the exact dynamic
+    /// program, until the deciding row on each side is exact. A bound never exceeds the row's
+    /// true slack, so every other row is at most as tight as its bound says: the interval is
+    /// the same as with every row evaluated exactly, at a fraction of the cost for long
+    /// blackouts (the Segway's sets have ~1,400 rows).
+    fn decide_scalar_lazy(
+        core: &mut Core,
+        i: usize,
+        target: &DVector<f64>,
+    ) -> Result<Option<DVector<f64>>, GovernorError> {
+        let design = core.design.clone();
+        let model = &design.model;
+        let set = design.moas.set(i);
+        let rows = set.rows();
+        let mut x = core.history.x_s.clone();
+        for _ in 0..=i {
+            x = &model.a * x;
+        }
+        let free = &set.g_x * x;
+        let scalars: Vec<Option<f64>> = core.inputs().iter().map(|v| v.map(|v| v[0])).collect();
+        // Candidates that can be held at relative step j are those of steps 0..=j.
+        let (mut hi, mut lo) = (Vec::with_capacity(i + 1), Vec::with_capacity(i + 1));
+        let (mut h, mut l) = (f64::NEG_INFINITY, f64::INFINITY);
+        for v in &scalars {
+            if let Some(v) = v {
+                h = h.max(*v);
+                l = l.min(*v);
+            }
+            hi.push(h);
+            lo.push(l);
+        }
+        let big = h.abs().max(l.abs());
+        let recent = i.min(LAZY_EXACT_STEPS);
+        let mut near = DMatrix::zeros(model.n(), recent + 1);
+        for lag in 0..=recent {
+            near.set_column(lag, &design.ab(lag).column(0));
+        }
+        let near = &set.g_x * near; // R x (recent+1): G_r A^lag B
+        let old_tail = design.tail_sum(recent + 1, i) * big;
+        let mut slack: Vec<f64> = (0..rows)
+            .map(|r| {
+                let mut ub = free[r] + set.g_x.row(r).norm() * old_tail;
+                for lag in 0..=recent {
+                    let c = near[(r, lag)];
+                    let j = i - lag;
+                    ub += (c * hi[j]).max(c * lo[j]);
+                }
+                set.poly.b[r] - ub
+            })
+            .collect();
+        let mut exact = vec![false; rows];
+        let mut ws = worst_case::RrScalar::new(&scalars);
+        let mut coef_rev = vec![0.0; i + 1];
+        let mut refine = |r: usize, slack: &mut [f64], exact: &mut [bool]| {
+            let g = set.g_x.row(r);
+            for (lag, c) in coef_rev.iter_mut().enumerate() {
+                *c = (g * design.ab(lag).as_ref())[(0, 0)];
+            }
+            slack[r] = set.poly.b[r] - free[r] - ws.worst_rev(&coef_rev);
+            exact[r] = true;
+        };
+        let g_u = &set.g_u;
+        // The deciding rows: the one with the smallest upper bound (g > 0) and the one with the
+        // largest lower bound (g < 0); rows with g = 0 must have non-negative slack.
+        loop {
+            let mut hi_row: Option<(usize, f64)> = None;
+            let mut lo_row: Option<(usize, f64)> = None;
+            let mut zero_bad: Option<usize> = None;
+            for r in 0..rows {
+                let g = g_u[(r, 0)];
+                if g.abs() < 1e-14 {
+                    if slack[r] < -V_FREE_ROW_TOL {
+                        zero_bad = Some(r);
+                    }
+                } else if g > 0.0 {
+                    let v = slack[r] / g;
+                    if hi_row.is_none_or(|(_, b)| v < b) {
+                        hi_row = Some((r, v));
+                    }
+                } else {
+                    let v = slack[r] / g;
+                    if lo_row.is_none_or(|(_, b)| v > b) {
+                        lo_row = Some((r, v));
+                    }
+                }
+            }
+            let pending = [zero_bad, hi_row.map(|x| x.0), lo_row.map(|x| x.0)]
+                .into_iter()
+                .flatten()
+                .find(|&r| !exact[r]);
+            match pending {
+                Some(r) => refine(r, &mut slack, &mut exact),
+                None => {
+                    if zero_bad.is_some() {
+                        core.diag.infeasible += 1;
+                        return Ok(None);
+                    }
+                    let lo = lo_row.map_or(f64::NEG_INFINITY, |x| x.1);
+                    let hi = hi_row.map_or(f64::INFINITY, |x| x.1);
+                    if lo > hi {
+                        core.diag.infeasible += 1;
+                        return Ok(None);
+                    }
+                    let v = DVector::from_element(1, target[0].clamp(lo, hi));
+                    if (target - &v).norm() > (target - &core.history.u_s).norm() {
+                        core.diag.discarded += 1;
+                        return Ok(None);
+                    }
+                    return Ok(Some(v));
+                }
+            }
+        }
+    }
+}
+
+/// Steps of a blackout whose coefficients enter the cheap bounds exactly (older steps are
+/// bounded by norms).
+const LAZY_EXACT_STEPS: usize = 24;
 
 impl Controller for ReferenceReset {
     fn name(&self) -> &'static str {

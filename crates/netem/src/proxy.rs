@@ -427,8 +427,14 @@ async fn serve(
             r = listen.recv_from(&mut buf_up) => {
                 // Receive errors (e.g. ICMP feedback) are transient: keep serving.
                 let Ok((n, src)) = r else { continue };
-                controller = Some(src);
-                if core.on_datagram(Link::Uplink, &buf_up[..n]) == Verdict::Forward {
+                let verdict = core.on_datagram(Link::Uplink, &buf_up[..n]);
+                // Junk must not redirect the replies: only a datagram that looks like a
+                // packet names the controller (forging one needs no key, but then the
+                // loop's authentication rejects what arrives there).
+                if matches!(verdict, Verdict::Forward | Verdict::Drop) {
+                    controller = Some(src);
+                }
+                if verdict == Verdict::Forward {
                     if cfg.delay.is_zero() {
                         if fwd.send_to(&buf_up[..n], cfg.forward).await.is_err() {
                             core.count(Link::Uplink, |c| c.send_errors += 1);

@@ -417,6 +417,8 @@ pub struct RecordSummary {
     pub echo_first_step: Option<u64>,
     /// The recorder's own counters.
     pub side: SideStats,
+    /// Per step, per link (trace column order): what happened to the probe.
+    pub fates: Vec<[Fate; 2]>,
 }
 
 fn sock_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> RecorderError {
@@ -680,6 +682,7 @@ pub fn record(
             duplicates: sh.log.duplicates,
             ..sh.stats.clone()
         },
+        fates: Vec::with_capacity(recorded as usize),
     };
     let mut rows = Vec::with_capacity(recorded as usize);
     for step in 0..recorded {
@@ -691,6 +694,7 @@ pub fn record(
             delays[mine] = sh.view.delay_us(step);
             delays[theirs] = sh.log.delay_us(step);
         }
+        summary.fates.push(fates);
         for (l, f) in fates.iter().enumerate() {
             match f {
                 Fate::InTime => summary.in_time[l] += 1,

@@ -330,6 +330,8 @@ pub struct QpSolution {
     pub u_bar: DVector<f64>,
     /// 1/2 z'Pz + q'z at the minimizer.
     pub objective: f64,
+    /// Interior-point iterations.
+    pub iterations: u32,
     /// Largest slack (soft problems; 0 otherwise).
     pub max_slack: f64,
     /// Wall time of the solve (timed here: Clarabel's own figure may include setup).
@@ -343,6 +345,11 @@ fn settings() -> DefaultSettings<f64> {
         .verbose(false)
         .presolve_enable(false)
         .input_sparse_dropzeros(false)
+        // The offset cost makes |V| ~ 1e5 while some directions are flat: the default relative
+        // gap (1e-8) then leaves errors ~1e-2 in z. Two or three more iterations fix that.
+        .tol_gap_abs(1e-9)
+        .tol_gap_rel(1e-11)
+        .tol_feas(1e-9)
         .max_iter(100)
         .build()
         .expect("static Clarabel settings are valid")
@@ -479,6 +486,7 @@ impl TrackingQp {
             u_bar: &design.m_u * &theta,
             theta,
             objective: sol.obj_val,
+            iterations: sol.iterations,
             max_slack,
             time,
             z: z.clone(),
