@@ -112,7 +112,10 @@ impl Netns {
         let (va, vb) = (format!("slva{pid}"), format!("slvb{pid}"));
         sh(&["ip", "netns", "add", &n.a])?;
         sh(&["ip", "netns", "add", &n.b])?;
-        sh(&["ip", "link", "add", &va, "netns", &n.a, "type", "veth", "peer", "name", &vb, "netns", &n.b])?;
+        sh(&[
+            "ip", "link", "add", &va, "netns", &n.a, "type", "veth", "peer", "name", &vb, "netns",
+            &n.b,
+        ])?;
         for (ns, dev, ip) in [(&n.a, &va, "10.77.0.1/24"), (&n.b, &vb, "10.77.0.2/24")] {
             sh(&["ip", "-n", ns, "addr", "add", ip, "dev", dev])?;
             sh(&["ip", "-n", ns, "link", "set", dev, "up"])?;
@@ -140,7 +143,9 @@ fn skip_reason() -> Option<String> {
         })
         .unwrap_or_default();
     if uid != "0" {
-        return Some(format!("not root (uid {uid}): cannot create network namespaces"));
+        return Some(format!(
+            "not root (uid {uid}): cannot create network namespaces"
+        ));
     }
     if Command::new("ip").arg("-V").output().is_err() {
         return Some("`ip` (iproute2) not found".into());
@@ -154,7 +159,12 @@ fn spawn_role(ns: &str, role: &str, vars: &[(&str, String)]) -> Child {
     let mut c = Command::new("ip");
     c.args(["netns", "exec", ns])
         .arg(exe)
-        .args(["--ignored", "--exact", "netns_role_helper", "--test-threads=1"])
+        .args([
+            "--ignored",
+            "--exact",
+            "netns_role_helper",
+            "--test-threads=1",
+        ])
         .env("SAFELOOP_NETNS_ROLE", role)
         .stdout(Stdio::null());
     for (k, v) in vars {
@@ -185,45 +195,75 @@ fn out_path(dir: &Path, name: &str) -> String {
 }
 
 /// One recording from ns A to ns B; `spec` = Some(trace) puts the proxy in between.
-fn recording(n: &Netns, dir: &Path, secs: u64, spec: Option<&ChannelSpec>, tag: &str) -> (TraceFile, RecordSummary, Option<ProxyCounters>) {
+fn recording(
+    n: &Netns,
+    dir: &Path,
+    secs: u64,
+    spec: Option<&ChannelSpec>,
+    tag: &str,
+) -> (TraceFile, RecordSummary, Option<ProxyCounters>) {
     let echo_secs = (secs + 15).to_string();
     let mut proxy_child = None;
     let (echo_bind, echo_peer, rec_peer) = match spec {
         Some(s) => {
-            proxy_child = Some(spawn_role(&n.b, "proxy", &[
-                ("SL_LISTEN", "10.77.0.2:40000".into()),
-                ("SL_FORWARD", "127.0.0.1:40001".into()),
-                ("SL_FORWARD_BIND", "127.0.0.1:40002".into()),
-                ("SL_SPEC", s.to_string()),
-                ("SL_SECS", (secs + 6).to_string()),
-                ("SL_OUT", out_path(dir, &format!("{tag}-proxy.json"))),
-            ]));
+            proxy_child = Some(spawn_role(
+                &n.b,
+                "proxy",
+                &[
+                    ("SL_LISTEN", "10.77.0.2:40000".into()),
+                    ("SL_FORWARD", "127.0.0.1:40001".into()),
+                    ("SL_FORWARD_BIND", "127.0.0.1:40002".into()),
+                    ("SL_SPEC", s.to_string()),
+                    ("SL_SECS", (secs + 6).to_string()),
+                    ("SL_OUT", out_path(dir, &format!("{tag}-proxy.json"))),
+                ],
+            ));
             ("127.0.0.1:40001", "127.0.0.1:40002", "10.77.0.2:40000")
         }
         None => ("10.77.0.2:40011", "10.77.0.1:40013", "10.77.0.2:40011"),
     };
-    let echo = spawn_role(&n.b, "echo", &[
-        ("SL_BIND", echo_bind.into()),
-        ("SL_PEER", echo_peer.into()),
-        ("SL_SECS", echo_secs),
-        ("SL_OUT", out_path(dir, &format!("{tag}-echo.json"))),
-    ]);
+    let echo = spawn_role(
+        &n.b,
+        "echo",
+        &[
+            ("SL_BIND", echo_bind.into()),
+            ("SL_PEER", echo_peer.into()),
+            ("SL_SECS", echo_secs),
+            ("SL_OUT", out_path(dir, &format!("{tag}-echo.json"))),
+        ],
+    );
     // Let the echo and the proxy bind before the first probe.
     std::thread::sleep(Duration::from_millis(500));
     let rec_out = out_path(dir, &format!("{tag}-record.json"));
-    let rec = spawn_role(&n.a, "record", &[
-        ("SL_BIND", if spec.is_some() { "10.77.0.1:40003" } else { "10.77.0.1:40013" }.into()),
-        ("SL_PEER", rec_peer.into()),
-        ("SL_SECS", secs.to_string()),
-        ("SL_OUT", rec_out.clone()),
-    ]);
+    let rec = spawn_role(
+        &n.a,
+        "record",
+        &[
+            (
+                "SL_BIND",
+                if spec.is_some() {
+                    "10.77.0.1:40003"
+                } else {
+                    "10.77.0.1:40013"
+                }
+                .into(),
+            ),
+            ("SL_PEER", rec_peer.into()),
+            ("SL_SECS", secs.to_string()),
+            ("SL_OUT", rec_out.clone()),
+        ],
+    );
     wait(rec, Duration::from_secs(secs + 20), "recorder");
     wait(echo, Duration::from_secs(secs + 20), "echo");
     let counters = proxy_child.map(|p| {
         wait(p, Duration::from_secs(secs + 20), "proxy");
-        serde_json::from_str(&std::fs::read_to_string(out_path(dir, &format!("{tag}-proxy.json"))).unwrap()).unwrap()
+        serde_json::from_str(
+            &std::fs::read_to_string(out_path(dir, &format!("{tag}-proxy.json"))).unwrap(),
+        )
+        .unwrap()
     });
-    let summary: RecordSummary = serde_json::from_str(&std::fs::read_to_string(&rec_out).unwrap()).unwrap();
+    let summary: RecordSummary =
+        serde_json::from_str(&std::fs::read_to_string(&rec_out).unwrap()).unwrap();
     let trace = TraceFile::read(format!("{rec_out}.trace")).unwrap();
     (trace, summary, counters)
 }
@@ -245,12 +285,17 @@ fn recorder_across_namespaces_recovers_the_proxied_trace() {
     let ctl_steps = ctl.steps() as f64;
     eprintln!(
         "control run ({} steps, no proxy): late {:?}, never arrived {:?}, unreported {:?}",
-        ctl.steps(), cs.late, cs.lost, cs.unknown
+        ctl.steps(),
+        cs.late,
+        cs.lost,
+        cs.unknown
     );
     assert_eq!(cs.lost, [0, 0], "the veth itself must not lose packets");
 
     // Proxy run: 10 s (2000 steps) of bad.trace, into its bad segment (from 5 s).
-    let spec = ChannelSpec::Trace { path: bundled.clone() };
+    let spec = ChannelSpec::Trace {
+        path: bundled.clone(),
+    };
     let (got, s, counters) = recording(&n, &dir, 10, Some(&spec), "proxy");
     let counters = counters.unwrap();
     eprintln!("proxy counters:\n{counters}");
@@ -266,8 +311,15 @@ fn recorder_across_namespaces_recovers_the_proxied_trace() {
             }
             // A trace 0 that was recorded as 1 would be a packet the proxy let through
             // wrongly; a trace 1 recorded as 0 must have arrived (late) to be the machine's.
-            assert!(want[k], "{name} step {k}: the trace drops it, yet it arrived in time");
-            assert_eq!(s.fates[k][l], Fate::Late, "{name} step {k}: passed by the trace, never arrived");
+            assert!(
+                want[k],
+                "{name} step {k}: the trace drops it, yet it arrived in time"
+            );
+            assert_eq!(
+                s.fates[k][l],
+                Fate::Late,
+                "{name} step {k}: passed by the trace, never arrived"
+            );
             machine[l] += 1;
         }
         let zeros = want[..got.steps()].iter().filter(|a| !**a).count();

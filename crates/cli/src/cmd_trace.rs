@@ -11,6 +11,10 @@ use netem::synth::{self, Preset};
 /// `safeloop trace` subcommands.
 #[derive(Clone, Debug, Subcommand)]
 pub enum TraceCmd {
+    /// Record a link's arrival process with a peer running `trace echo` (thesis A.3).
+    Record(crate::cmd_record::RecordArgs),
+    /// Answer a `trace record` on the other host.
+    Echo(crate::cmd_record::EchoArgs),
     /// Blackout statistics of a trace file, per link: loss rate, blackouts > 2, > 10,
     /// > 100 packets, longest, histogram.
     Stats {
@@ -68,6 +72,8 @@ impl From<PresetArg> for Preset {
 /// Runs one `safeloop trace` subcommand.
 pub fn run(cmd: TraceCmd) -> Result<()> {
     match cmd {
+        TraceCmd::Record(a) => crate::cmd_record::run_record(a),
+        TraceCmd::Echo(a) => crate::cmd_record::run_echo(a),
         TraceCmd::Stats { path, json, plot } => stats(&path, json, plot.as_deref()),
         TraceCmd::Synth {
             preset,

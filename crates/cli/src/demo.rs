@@ -11,26 +11,56 @@ use crate::sim::{DisturbanceMode, LoopInfo, Reference, SimConfig, SimError, Step
 
 /// The controllers the demo compares, in table order. Names not (yet) registered in
 /// [`controllers::NAMES`] are skipped, so a newly registered controller joins the demo.
-pub const DEMO_CONTROLLERS: &[&str] = &["none", "rg-event", "rg-rr", "rg-au", "mpc"];
+pub const DEMO_CONTROLLERS: &[&str] = &[
+    "none",
+    "rg-event",
+    "rg-rr",
+    "rg-au",
+    "mpc-tracking",
+    "networked-mpc",
+];
 
-/// The demo's channel on both links: Gilbert-Elliott with long bursts. Good state 1 s on
-/// average (98% arrivals), bad state 0.5 s on average (5% arrivals); 67% arrivals overall.
-pub const DEMO_CHANNEL: &str = "gilbert-elliott:0.01,0.02,0.05,0.98";
+/// The bundled bad channel (both links), compiled into the binary so the demo needs no files:
+/// a synthetic heavy-tailed trace at T = 5 ms, loss 0.7 for 15 s with blackouts over 100
+/// packets (traces/README.md).
+pub const DEMO_TRACE: &str = include_str!("../../../traces/bad.trace");
 
-/// The scenario of one demo row.
+/// How the demo's channel is labelled.
+pub const DEMO_CHANNEL: &str = "trace:traces/bad.trace (bundled)";
+
+/// The scenario of one demo row: the Segway at 5 ms, a 5 m step, disturbances uniform in W.
 pub fn demo_config(controller: &str, seed: u64) -> Result<SimConfig, SimError> {
-    let channel: ChannelSpec = DEMO_CHANNEL
-        .parse()
-        .map_err(|e| SimError::Internal(format!("demo channel: {e}")))?;
     let reference: Reference = "step:5"
         .parse()
         .map_err(|e| SimError::Internal(format!("demo reference: {e}")))?;
-    let mut cfg = SimConfig::new("segway", controller, reference, channel);
-    cfg.period = Some(0.01);
-    cfg.duration = 8.0;
+    // The channel spec is replaced by the embedded trace in `run_one_demo`.
+    let mut cfg = SimConfig::new("segway", controller, reference, ChannelSpec::Perfect);
+    cfg.period = Some(0.005);
+    cfg.duration = 25.0;
     cfg.seed = seed;
     cfg.disturbance = DisturbanceMode::Uniform;
     Ok(cfg)
+}
+
+/// One demo run on the embedded trace.
+fn run_one_demo(
+    cfg: &SimConfig,
+    seed: u64,
+) -> Result<(LoopInfo, crate::sim::RunStats, Vec<StepRecord>), SimError> {
+    let trace = netem::trace::TraceFile::parse(DEMO_TRACE)
+        .map_err(|e| SimError::Internal(format!("bundled trace: {e}")))?;
+    let (mut parts, mut info) = cfg.parts(seed)?;
+    let period = cfg.period.unwrap_or(0.005);
+    let replay = |link| {
+        netem::channel::TraceReplay::from_trace(&trace, "traces/bad.trace", link, period)
+            .map_err(|e| SimError::Internal(format!("bundled trace: {e}")))
+    };
+    parts.uplink = Box::new(replay(netem::channel::Link::Uplink)?);
+    parts.downlink = Box::new(replay(netem::channel::Link::Downlink)?);
+    info.uplink = DEMO_CHANNEL.to_string();
+    info.downlink = DEMO_CHANNEL.to_string();
+    let (stats, records) = crate::sim::Engine::new(parts)?.run(true)?;
+    Ok((info, stats, records))
 }
 
 /// One controller's result.
@@ -62,7 +92,7 @@ pub fn run_demo(seed: u64) -> Result<Vec<DemoRow>, SimError> {
         .into_iter()
         .map(|c| {
             let cfg = demo_config(c, seed)?;
-            let (info, stats, records) = cfg.run_one(seed, true)?;
+            let (info, stats, records) = run_one_demo(&cfg, seed)?;
             let summary = Summary::new(&info, seed, std::slice::from_ref(&stats));
             Ok(DemoRow {
                 summary,

@@ -14,7 +14,7 @@ use netem::channel::ChannelSpec;
 
 use safeloop::controllers::ControllerOptions;
 use safeloop::sim::{self, DisturbanceMode, Reference, SimConfig, SimError};
-use safeloop::{cmd_moas, cmd_trace, demo, plot};
+use safeloop::{cmd_moas, cmd_netem, cmd_trace, demo, plot};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -38,6 +38,8 @@ enum Command {
     Trace(cmd_trace::TraceCmd),
     /// Maximal Output Admissible Sets with packet loss: t_i, rows, admissible steps from rest.
     Moas(cmd_moas::MoasArgs),
+    /// Userspace loss-injection UDP proxy between controller and actuator.
+    Netem(cmd_netem::NetemArgs),
 }
 
 fn parse_channel(s: &str) -> Result<ChannelSpec, String> {
@@ -218,6 +220,7 @@ fn exit_code(err: &anyhow::Error) -> u8 {
             || cause.is::<plant::PlantError>()
             || cause.is::<safeloop::controllers::ControllerError>()
             || cause.is::<governor::GovernorError>()
+            || cause.is::<wire::KeyError>()
             || cause.is::<sim::ParseError>()
     });
     if user { 2 } else { 1 }
@@ -230,6 +233,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => run_demo(args),
         Command::Trace(cmd) => cmd_trace::run(cmd),
         Command::Moas(args) => cmd_moas::run(args),
+        Command::Netem(args) => cmd_netem::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -15,8 +15,11 @@ use crate::{Controller, Diagnostics, GovernorError};
 /// How the worst case over arrival patterns is computed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum WorstCase {
-    /// Polynomial dynamic program (the default).
+    /// Polynomial dynamic program, evaluated lazily: only the rows that decide the admissible
+    /// interval get the exact program (the default).
     DynamicProgram,
+    /// The same dynamic program on every row (the reference for the lazy evaluation).
+    FullDynamicProgram,
     /// Enumeration of all 2^i patterns (the oracle; only for short blackouts).
     BruteForce,
 }
@@ -35,6 +38,8 @@ pub struct RgDesign {
     ab: Vec<DMatrix<f64>>,
     /// tail[l] = Σ_{l' >= l, l' <= POWERS} ||A^l' B||_2, for the cheap bounds of old steps.
     tail: Vec<f64>,
+    /// prefix[l] = Σ_{l' <= l} A^l' B.
+    prefix: Vec<DMatrix<f64>>,
 }
 
 /// Impulse responses precomputed per design; longer blackouts extend them on the fly.
@@ -55,11 +60,20 @@ impl RgDesign {
         for l in (0..=POWERS).rev() {
             tail[l] = tail[l + 1] + ab[l].norm();
         }
+        let mut prefix: Vec<DMatrix<f64>> = Vec::with_capacity(POWERS + 1);
+        for p in &ab {
+            let next = match prefix.last() {
+                Some(last) => last + p,
+                None => p.clone(),
+            };
+            prefix.push(next);
+        }
         Ok(Arc::new(Self {
             model,
             moas,
             ab,
             tail,
+            prefix,
         }))
     }
 
@@ -75,6 +89,23 @@ impl RgDesign {
                 std::borrow::Cow::Owned(p)
             }
         }
+    }
+
+    /// Σ_{l = from..=to} A^l B.
+    fn ab_sum(&self, from: usize, to: usize) -> DMatrix<f64> {
+        if from > to {
+            return DMatrix::zeros(self.model.n(), self.model.m());
+        }
+        let upto = |l: usize| -> DMatrix<f64> {
+            match self.prefix.get(l) {
+                Some(p) => p.clone(),
+                None => (POWERS + 1..=l).fold(self.prefix[POWERS].clone(), |acc, k| {
+                    acc + self.ab(k).as_ref()
+                }),
+            }
+        };
+        let hi = upto(to);
+        if from == 0 { hi } else { hi - upto(from - 1) }
     }
 
     /// An upper bound of Σ_{l = from..=to} ||A^l B||_2 (exact up to POWERS; past it the
@@ -387,7 +418,7 @@ impl ReferenceReset {
         let len = pred.coef.nrows();
         // c_r = b_r - max_Θ (row r at x̂(t, Θ)).
         let c: Vec<f64> = match (core.opts.worst_case, pred.m) {
-            (WorstCase::DynamicProgram, 1) => {
+            (WorstCase::DynamicProgram | WorstCase::FullDynamicProgram, 1) => {
                 let scalars: Vec<Option<f64>> = inputs.iter().map(|v| v.map(|v| v[0])).collect();
                 let mut ws = worst_case::RrScalar::new(&scalars);
                 (0..pred.rows())
@@ -406,8 +437,8 @@ impl ReferenceReset {
                         inputs: &inputs,
                     };
                     let worst = match method {
-                        WorstCase::DynamicProgram => worst_case::rr_worst_case(&row),
                         WorstCase::BruteForce => worst_case::rr_brute_force(&row),
+                        _ => worst_case::rr_worst_case(&row),
                     };
                     pred.rhs[r] - pred.free[r] - worst
                 })
@@ -460,17 +491,33 @@ impl ReferenceReset {
             hi.push(h);
             lo.push(l);
         }
-        let big = h.abs().max(l.abs());
         let recent = i.min(LAZY_EXACT_STEPS);
         let mut near = DMatrix::zeros(model.n(), recent + 1);
         for lag in 0..=recent {
             near.set_column(lag, &design.ab(lag).column(0));
         }
         let near = &set.g_x * near; // R x (recent+1): G_r A^lag B
-        let old_tail = design.tail_sum(recent + 1, i) * big;
+        // Older steps are bounded block by block (lags [a, b], doubling in length): a step of
+        // the block holds one of the candidates of relative steps 0..=i-a, i.e. a value in
+        // [mid - half, mid + half]; the block contributes mid G_r Σ A^l B (exact) plus at most
+        // ||G_r|| half Σ ||A^l B||. Short blocks near the present keep the bound tight.
+        let mut blocks: Vec<(f64, f64, DVector<f64>)> = Vec::new(); // (mid, half·Σ||A^l B||, G Σ A^l B)
+        let mut a = recent + 1;
+        while a <= i {
+            let b = (2 * a).min(i);
+            let j = i - a;
+            let (mid, half) = ((hi[j] + lo[j]) / 2.0, (hi[j] - lo[j]) / 2.0);
+            let sum = (&set.g_x * design.ab_sum(a, b)).column(0).into_owned();
+            blocks.push((mid, half * design.tail_sum(a, b), sum));
+            a = b + 1;
+        }
         let mut slack: Vec<f64> = (0..rows)
             .map(|r| {
-                let mut ub = free[r] + set.g_x.row(r).norm() * old_tail;
+                let gnorm = set.g_x.row(r).norm();
+                let mut ub = free[r];
+                for (mid, spread, sum) in &blocks {
+                    ub += mid * sum[r] + gnorm * spread;
+                }
                 for lag in 0..=recent {
                     let c = near[(r, lag)];
                     let j = i - lag;
@@ -592,7 +639,7 @@ impl AdditiveUpdate {
         let scalars: Vec<Option<f64>> = inputs.iter().map(|v| v.map(|v| v[0])).collect();
         let c: Vec<f64> = (0..pred.rows())
             .map(|r| {
-                let worst = if pred.m == 1 && core.opts.worst_case == WorstCase::DynamicProgram {
+                let worst = if pred.m == 1 && core.opts.worst_case != WorstCase::BruteForce {
                     let coef = &pred.coef.as_slice()[r * len..(r + 1) * len];
                     worst_case::au_scalar_rev(coef, &scalars, pred.g_u[(r, 0)])
                 } else {
@@ -603,8 +650,8 @@ impl AdditiveUpdate {
                     };
                     let extra: Vec<f64> = pred.g_u.row(r).iter().copied().collect();
                     match core.opts.worst_case {
-                        WorstCase::DynamicProgram => worst_case::au_worst_case(&row, &extra),
                         WorstCase::BruteForce => worst_case::au_brute_force(&row, &extra),
+                        _ => worst_case::au_worst_case(&row, &extra),
                     }
                 };
                 pred.rhs[r] - pred.free[r] - worst

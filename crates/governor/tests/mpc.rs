@@ -148,7 +148,10 @@ fn clarabel_matches_an_independent_kkt_solve_on_100_random_instances() {
             let feas = (&data.a * &zk - &data.b)
                 .rows(data.n_eq, data.b.len() - data.n_eq)
                 .max();
-            let dual_ok = lam.rows(data.n_eq, active.len()).iter().all(|l| *l >= -1e-6);
+            let dual_ok = lam
+                .rows(data.n_eq, active.len())
+                .iter()
+                .all(|l| *l >= -1e-6);
             if feas > 1e-9 || !dual_ok {
                 // Degenerate active set guess (a row at 1e-7 that is not binding): skip.
                 skipped[2] += 1;

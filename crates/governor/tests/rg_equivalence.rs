@@ -73,3 +73,66 @@ fn lazy_dynamic_program_decides_like_brute_force() {
         assert!(inputs_sent > 100, "{name}: only {inputs_sent} inputs");
     }
 }
+
+#[test]
+fn lazy_evaluation_equals_every_row_exact_on_long_blackouts() {
+    // Past LAZY_EXACT_STEPS the cheap bounds use norm bounds for old steps; the decisions must
+    // still be those of the full dynamic program on every row.
+    let model = builtin::model("segway", Loop::PreStabilized, None).unwrap();
+    let design = RgDesign::new(
+        model,
+        &MoasOptions {
+            exact_blackouts: 20,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let m = &design.model;
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut inputs_sent = 0;
+    for _ in 0..6 {
+        let u0 = rng.random_range(-30.0..30.0);
+        let xs = m.equilibrium(&DVector::from_element(1, u0)).unwrap();
+        let x0: Vec<f64> = xs
+            .iter()
+            .map(|v| v + rng.random_range(-0.01..0.01) * (1.0 + v.abs()))
+            .collect();
+        let initial = Downlink {
+            step: 0,
+            x: x0,
+            u: vec![u0],
+            s: vec![],
+        };
+        let r = vec![u0 + rng.random_range(-200.0..200.0)];
+        let mk = |w| {
+            ReferenceReset::new(
+                design.clone(),
+                &initial,
+                RgOptions {
+                    max_blackout: 200,
+                    worst_case: w,
+                },
+            )
+            .unwrap()
+        };
+        let (mut fast, mut full) = (
+            mk(WorstCase::DynamicProgram),
+            mk(WorstCase::FullDynamicProgram),
+        );
+        for t in 1..=120u64 {
+            let (a, b) = (fast.compute(t, None, &r), full.compute(t, None, &r));
+            match (&a, &b) {
+                (Command::Input(x), Command::Input(y)) => {
+                    assert!(
+                        (x[0] - y[0]).abs() <= 1e-9 * (1.0 + y[0].abs()),
+                        "t={t}: {a:?} vs {b:?}"
+                    );
+                    inputs_sent += 1;
+                }
+                (Command::Empty, Command::Empty) => {}
+                _ => panic!("t={t}: {a:?} vs {b:?}"),
+            }
+        }
+    }
+    assert!(inputs_sent > 100, "only {inputs_sent} inputs");
+}

@@ -307,6 +307,11 @@ impl PhaseLock {
         }
     }
 
+    /// The period this lock assumes.
+    pub fn period(&self) -> Duration {
+        Duration::from_nanos(self.period_ns)
+    }
+
     /// When the echo should send its probe `step`, half a period after the recorder's
     /// probe `step` arrives at the earliest; `None` before any arrival.
     pub fn send_time_ns(&self, step: u64) -> Option<u64> {
@@ -433,7 +438,7 @@ fn check(cfg: &RecorderConfig) -> Result<(), RecorderError> {
             reason: format!("{:?} not in (0, 10 s]", cfg.period),
         });
     }
-    if cfg.report_bits % 8 != 0 || cfg.report_bits > wire::packet::MAX_REPORT_BITS {
+    if !cfg.report_bits.is_multiple_of(8) || cfg.report_bits > wire::packet::MAX_REPORT_BITS {
         return Err(RecorderError::Param {
             field: "report bits",
             reason: format!(
@@ -467,7 +472,8 @@ fn sleep_until(deadline: Instant, stop: &AtomicBool) {
 struct Shared {
     log: ArrivalLog,
     view: PeerView,
-    lock: PhaseLock,
+    /// Created from the first probe's period: the echo follows the recorder's period.
+    lock: Option<PhaseLock>,
     session: Option<u64>,
     stats: SideStats,
     fin_seen: bool,
@@ -486,6 +492,7 @@ fn receive_loop(
     shared: Arc<Mutex<Shared>>,
     stop: Arc<AtomicBool>,
     adopt_session: bool,
+    fallback_period: Duration,
 ) {
     let mut buf = vec![0u8; 65_536];
     while !stop.load(Ordering::Relaxed) {
@@ -526,8 +533,34 @@ fn receive_loop(
         sh.stats.received += 1;
         sh.last_rx = Some(Instant::now());
         sh.log.on_arrival(p.step, p.sent_ns, now);
-        sh.lock.on_arrival(p.step, now);
+        let period = match p.period_us {
+            0 => fallback_period,
+            us => Duration::from_micros(u64::from(us)),
+        };
+        sh.lock
+            .get_or_insert_with(|| {
+                let window = Duration::from_secs(1).as_nanos() / period.as_nanos().max(1);
+                PhaseLock::new(period, window as u64)
+            })
+            .on_arrival(p.step, now);
         sh.view.apply(&p.report);
+    }
+}
+
+/// One running side: its socket, the shared state and the receiver thread.
+struct SideRt {
+    sock: UdpSocket,
+    shared: Arc<Mutex<Shared>>,
+    rx_stop: Arc<AtomicBool>,
+    rx: std::thread::JoinHandle<()>,
+    clock: Clock,
+}
+
+impl SideRt {
+    fn stop(self) -> Arc<Mutex<Shared>> {
+        self.rx_stop.store(true, Ordering::Relaxed);
+        let _ = self.rx.join();
+        self.shared
     }
 }
 
@@ -536,15 +569,7 @@ fn start_side(
     clock: Clock,
     session: Option<u64>,
     max_steps: usize,
-) -> Result<
-    (
-        UdpSocket,
-        Arc<Mutex<Shared>>,
-        Arc<AtomicBool>,
-        std::thread::JoinHandle<()>,
-    ),
-    RecorderError,
-> {
+) -> Result<SideRt, RecorderError> {
     check(cfg)?;
     let sock = UdpSocket::bind(cfg.bind).map_err(sock_err(format!("bind {}", cfg.bind)))?;
     let rx = sock.try_clone().map_err(sock_err("clone socket"))?;
@@ -553,10 +578,7 @@ fn start_side(
     let shared = Arc::new(Mutex::new(Shared {
         log: ArrivalLog::new(max_steps),
         view: PeerView::new(max_steps),
-        lock: PhaseLock::new(
-            cfg.period,
-            (Duration::from_secs(1).as_nanos() / cfg.period.as_nanos().max(1)) as u64,
-        ),
+        lock: None,
         session,
         stats: SideStats::default(),
         fin_seen: false,
@@ -565,23 +587,31 @@ fn start_side(
     let stop = Arc::new(AtomicBool::new(false));
     let (k, sh, st) = (cfg.key.clone(), shared.clone(), stop.clone());
     let adopt = session.is_none();
+    let period = cfg.period;
     let handle = std::thread::Builder::new()
         .name("trace-rx".into())
-        .spawn(move || receive_loop(rx, k, clock, sh, st, adopt))
+        .spawn(move || receive_loop(rx, k, clock, sh, st, adopt, period))
         .map_err(sock_err("spawn receiver thread"))?;
-    Ok((sock, shared, stop, handle))
+    Ok(SideRt {
+        sock,
+        shared,
+        rx_stop: stop,
+        rx: handle,
+        clock,
+    })
 }
 
+/// Sends probe `step` (due at `due`) with the current report.
 fn send_probe(
-    sock: &UdpSocket,
+    rt: &SideRt,
     cfg: &RecorderConfig,
-    clock: &Clock,
-    shared: &Mutex<Shared>,
+    period: Duration,
     session: u64,
     step: u64,
     flags: u16,
     due: Instant,
 ) {
+    let (sock, clock, shared) = (&rt.sock, &rt.clock, &*rt.shared);
     let Ok(mut sh) = shared.lock() else { return };
     let now = clock.now_ns();
     let report = sh.log.report(step, now, cfg.report_bits, cfg.report_delays);
@@ -590,12 +620,13 @@ fn send_probe(
         Body::Probe(Probe {
             step,
             sent_ns: now,
+            period_us: u32::try_from(period.as_micros()).unwrap_or(u32::MAX),
             report,
         }),
     );
     p.flags = flags;
     sh.log.on_send(step, now);
-    if Instant::now() > due + cfg.period / 2 {
+    if Instant::now() > due + period / 2 {
         sh.stats.sent_late += 1;
     }
     drop(sh);
@@ -633,18 +664,19 @@ pub fn record(
     let clock = Clock::new();
     let session = session_id();
     let max_steps = (steps + tail + 1) as usize;
-    let (sock, shared, rx_stop, rx) = start_side(cfg, clock, Some(session), max_steps)?;
+    let rt = start_side(cfg, clock, Some(session), max_steps)?;
     let started = chrono_like_utc(clock.now_ns());
     let t0 = Instant::now() + Duration::from_millis(20);
     let mut k = 0u64;
     while k < steps + tail && !stop.load(Ordering::Relaxed) {
-        let due = t0 + cfg.period * (k as u32);
+        let due = t0 + Duration::from_nanos((cfg.period.as_nanos() as u64).saturating_mul(k));
         sleep_until(due, &stop);
         let flags = if k >= steps { FLAG_FIN } else { 0 };
-        send_probe(&sock, cfg, &clock, &shared, session, k, flags, due);
+        send_probe(&rt, cfg, cfg.period, session, k, flags, due);
         k += 1;
         if k > steps
-            && shared
+            && rt
+                .shared
                 .lock()
                 .map(|s| s.view.newest_next > steps)
                 .unwrap_or(true)
@@ -654,8 +686,7 @@ pub fn record(
     }
     // A last period for the reply to the final probe.
     std::thread::sleep(cfg.period * 2);
-    rx_stop.store(true, Ordering::Relaxed);
-    let _ = rx.join();
+    let shared = rt.stop();
     let sh = shared.lock().map_err(|_| RecorderError::Param {
         field: "state",
         reason: "receiver thread panicked".into(),
@@ -783,42 +814,46 @@ pub fn echo(cfg: &RecorderConfig, stop: Arc<AtomicBool>) -> Result<EchoSummary, 
     let max_steps = (steps_of(cfg) as usize)
         .saturating_add(1 << 16)
         .min(1 << 26);
-    let (sock, shared, rx_stop, rx) = start_side(cfg, clock, None, max_steps)?;
+    let rt = start_side(cfg, clock, None, max_steps)?;
     let end = Instant::now() + cfg.duration;
     let mut summary = EchoSummary::default();
     let mut next: Option<u64> = None;
     while Instant::now() < end && !stop.load(Ordering::Relaxed) {
         let (plan, session, done) = {
-            let Ok(sh) = shared.lock() else { break };
-            let quiet = sh
-                .last_rx
-                .is_some_and(|t| t.elapsed() > Duration::from_millis(500));
+            let Ok(sh) = rt.shared.lock() else { break };
+            let silent = |d| sh.last_rx.is_some_and(|t| t.elapsed() > d);
+            // After the recorder's closing probes a short silence ends the session; a
+            // recorder that died without closing is given up on after 10 s.
+            let quiet = (sh.fin_seen && silent(Duration::from_millis(500)))
+                || silent(Duration::from_secs(10));
             let first = sh.log.first_arrival();
             let step = next.or(first);
-            let plan = step.and_then(|s| sh.lock.send_time_ns(s).map(|t| (s, t)));
-            (plan, sh.session, sh.fin_seen && quiet)
+            let plan = step.and_then(|s| {
+                let lock = sh.lock.as_ref()?;
+                Some((s, lock.send_time_ns(s)?, lock.period()))
+            });
+            (plan, sh.session, quiet)
         };
         if done {
             break;
         }
-        let (Some((step, t_ns)), Some(session)) = (plan, session) else {
+        let (Some((step, t_ns, period)), Some(session)) = (plan, session) else {
             std::thread::sleep(Duration::from_micros(200));
             continue;
         };
-        let due = clock.instant_of(t_ns);
+        let due = rt.clock.instant_of(t_ns);
         // Re-plan at least every period: an early arrival can move the schedule forward.
-        if due > Instant::now() + cfg.period {
-            std::thread::sleep(cfg.period);
+        if due > Instant::now() + period {
+            std::thread::sleep(period);
             continue;
         }
         sleep_until(due, &stop);
-        send_probe(&sock, cfg, &clock, &shared, session, step, 0, due);
+        send_probe(&rt, cfg, period, session, step, 0, due);
         summary.first_step.get_or_insert(step);
         summary.last_step = Some(step);
         next = Some(step + 1);
     }
-    rx_stop.store(true, Ordering::Relaxed);
-    let _ = rx.join();
+    let shared = rt.stop();
     if let Ok(sh) = shared.lock() {
         summary.side = SideStats {
             duplicates: sh.log.duplicates,
@@ -826,6 +861,29 @@ pub fn echo(cfg: &RecorderConfig, stop: Arc<AtomicBool>) -> Result<EchoSummary, 
         };
     }
     Ok(summary)
+}
+
+/// A flag that SIGINT (Ctrl-C) sets, for [`record`] and [`echo`] run from a command line:
+/// the recorder then stops early and still returns what it recorded.
+pub fn stop_on_sigint() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    let spawned = std::thread::Builder::new()
+        .name("sigint".into())
+        .spawn(move || {
+            let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+            else {
+                return;
+            };
+            if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
+                s.store(true, Ordering::Relaxed);
+            }
+        });
+    // Without the handler Ctrl-C still ends the process, only less gracefully.
+    drop(spawned);
+    stop
 }
 
 /// `YYYY-MM-DD HH:MM:SS UTC` of a Unix-epoch ns timestamp (civil-from-days, no time crate).

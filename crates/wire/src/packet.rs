@@ -104,6 +104,8 @@ pub struct Probe {
     pub step: u64,
     /// Send time, nanoseconds since the Unix epoch on the sender's clock.
     pub sent_ns: u64,
+    /// The sender's probe period in us (the echo adopts the recorder's).
+    pub period_us: u32,
     /// The sender's view of the packets its peer sent.
     pub report: ArrivalReport,
 }
@@ -291,6 +293,7 @@ fn payload(packet: &Packet) -> Result<Vec<u8>, EncodeError> {
                 return Err(EncodeError::Report("too many delays"));
             }
             p.extend_from_slice(&pr.sent_ns.to_le_bytes());
+            p.extend_from_slice(&pr.period_us.to_le_bytes());
             p.extend_from_slice(&r.next.to_le_bytes());
             p.extend_from_slice(&((r.in_time.len() * 8) as u16).to_le_bytes());
             p.extend_from_slice(&r.in_time);
@@ -518,9 +521,10 @@ pub fn decode(datagram: &[u8], key: &Key) -> Result<Packet, DecodeError> {
         }
         Kind::Probe => {
             let sent_ns = c.u64()?;
+            let period_us = c.u32()?;
             let next = c.u64()?;
             let bits = c.u16()? as usize;
-            if bits % 8 != 0 || bits > MAX_REPORT_BITS {
+            if !bits.is_multiple_of(8) || bits > MAX_REPORT_BITS {
                 return Err(DecodeError::Payload("probe bitmap length"));
             }
             let in_time = c.take(bits / 8)?.to_vec();
@@ -533,6 +537,7 @@ pub fn decode(datagram: &[u8], key: &Key) -> Result<Packet, DecodeError> {
             Body::Probe(Probe {
                 step,
                 sent_ns,
+                period_us,
                 report: ArrivalReport {
                     next,
                     in_time,

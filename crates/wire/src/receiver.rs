@@ -163,12 +163,12 @@ impl Receiver {
                 found: p.session,
             });
         }
-        let kind_ok = match (self.role, &p.body) {
-            (Role::Actuator, Body::Uplink(_)) => true,
-            (Role::Controller, Body::Downlink(_)) => true,
-            (Role::Probe, Body::Probe(_)) => true,
-            _ => false,
-        };
+        let kind_ok = matches!(
+            (self.role, &p.body),
+            (Role::Actuator, Body::Uplink(_))
+                | (Role::Controller, Body::Downlink(_))
+                | (Role::Probe, Body::Probe(_))
+        );
         if !kind_ok {
             return Err(Reject::WrongKind);
         }

@@ -84,6 +84,7 @@ fn probe_round_trip_and_fin_flag() {
         Body::Probe(Probe {
             step: 1000,
             sent_ns: 1_765_000_000_123_456_789,
+            period_us: 5000,
             report: ArrivalReport {
                 next: 999,
                 in_time: vec![0xff, 0x0f],
@@ -317,6 +318,7 @@ fn arb_packet() -> impl Strategy<Value = Packet> {
             prop::collection::vec((any::<u64>(), any::<u32>()), 0..4)
         )
             .prop_map(|(step, sent_ns, next, nb, delays)| Body::Probe(Probe {
+                period_us: (step % 10_000) as u32,
                 step,
                 sent_ns,
                 report: ArrivalReport {
@@ -378,4 +380,27 @@ proptest! {
         b.extend_from_slice(&tag[..16]);
         let _ = decode(&b, &key);
     }
+}
+
+/// Found by the fuzzer: an empty sequence declaring a nonzero input dimension decoded to the
+/// same packet as the canonical one. Every packet has exactly one encoding.
+#[test]
+fn non_canonical_empty_sequence_is_rejected() {
+    let key = test_key();
+    let p = Packet::new(
+        1,
+        Body::Uplink(Uplink {
+            step: 2,
+            command: Command::Sequence {
+                q: 1,
+                inputs: vec![],
+            },
+        }),
+    );
+    let mut b = encode(&p, &key);
+    b.truncate(b.len() - 16);
+    b[28 + 10] = 5; // dim = 5 with len = 0
+    let t = tag(&b, &key);
+    b.extend_from_slice(&t);
+    assert!(matches!(decode(&b, &key), Err(DecodeError::Payload(_))));
 }

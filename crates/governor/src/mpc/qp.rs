@@ -226,6 +226,11 @@ impl QpTemplate {
         let hd = &model.h * &model.d;
         for k in 0..nh {
             for l in 0..nq {
+                if k == 0 && hd.row(l).iter().all(|v| *v == 0.0) {
+                    // A row on x(0) alone is data, not a decision: the previous plan already
+                    // kept it, and a solver-tolerance excess (1e-9) would make the QP infeasible.
+                    continue;
+                }
                 let mut r = Vec::new();
                 for j in 0..n {
                     r.push((lay.x(k) + j, hc[(l, j)]));

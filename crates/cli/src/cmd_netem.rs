@@ -1,0 +1,95 @@
+//! `safeloop netem`: the userspace loss-injection UDP proxy between controller and actuator.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use netem::channel::ChannelSpec;
+use netem::proxy::{self, ProxyConfig, ProxyError};
+
+fn parse_channel(s: &str) -> Result<ChannelSpec, String> {
+    s.parse::<ChannelSpec>().map_err(|e| e.to_string())
+}
+
+/// `safeloop netem` arguments.
+#[derive(Args, Debug, Clone)]
+pub struct NetemArgs {
+    /// Where the controller sends its uplink packets (e.g. 0.0.0.0:9000).
+    #[arg(long, value_name = "ADDR")]
+    pub listen: SocketAddr,
+    /// The actuator's address; uplink packets go there.
+    #[arg(long, value_name = "ADDR")]
+    pub forward: SocketAddr,
+    /// Local address of the socket that talks to the actuator: configure the actuator
+    /// to send its downlink there [default: any free port, printed at start].
+    #[arg(long, value_name = "ADDR")]
+    pub forward_bind: Option<SocketAddr>,
+    /// Uplink (controller -> actuator) channel: perfect, bernoulli:P, piecewise:P@T0,...,
+    /// gilbert-elliott:p,r,h,k, trace:PATH (P = arrival probability).
+    #[arg(long, value_parser = parse_channel, default_value = "perfect")]
+    pub uplink: ChannelSpec,
+    /// Downlink (actuator -> controller) channel, same syntax.
+    #[arg(long, value_parser = parse_channel, default_value = "perfect")]
+    pub downlink: ChannelSpec,
+    /// Seed of the random channel models.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Loop period in seconds [default: the trace's period, else 0.005].
+    #[arg(long, value_name = "SECONDS")]
+    pub period: Option<f64>,
+    /// Extra one-way delay per forwarded packet, in ms.
+    #[arg(long, value_name = "MS", default_value_t = 0.0)]
+    pub delay_ms: f64,
+    /// Stop after this many seconds [default: run until SIGINT].
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+    /// Print the final counters as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn secs(what: &str, v: f64) -> Result<Duration> {
+    if !(0.0..=1e9).contains(&v) {
+        bail!("invalid --{what}: {v} is not a non-negative number of seconds");
+    }
+    Ok(Duration::from_secs_f64(v))
+}
+
+/// Runs the proxy until `--duration` passes or SIGINT, then prints the counters.
+pub fn run(args: NetemArgs) -> Result<()> {
+    let period = match args.period {
+        Some(p) => p,
+        None => proxy::trace_period(&[&args.uplink, &args.downlink])?.unwrap_or(0.005),
+    };
+    let mut cfg = ProxyConfig::new(args.listen, args.forward);
+    if let Some(b) = args.forward_bind {
+        cfg.forward_bind = b;
+    }
+    cfg.uplink = args.uplink;
+    cfg.downlink = args.downlink;
+    cfg.seed = args.seed;
+    cfg.period = period;
+    cfg.delay = secs("delay-ms", args.delay_ms / 1000.0)?;
+    cfg.duration = args.duration.map(|d| secs("duration", d)).transpose()?;
+    cfg.stop_on_sigint = true;
+    let spec_text = format!("uplink {} / downlink {}", cfg.uplink, cfg.downlink);
+    let handle = proxy::spawn(cfg).map_err(|e| match e {
+        // Keep the channel error itself in the chain: it is the input's fault (exit code 2).
+        ProxyError::Channel(c) => anyhow::Error::new(c),
+        other => anyhow::Error::new(other),
+    })?;
+    eprintln!(
+        "netem: controller -> {} -> actuator {} (replies from the actuator to {}); {spec_text}; Ctrl-C stops",
+        handle.listen_addr(),
+        args.forward,
+        handle.forward_local_addr()
+    );
+    let counters = handle.join().context("netem proxy")?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&counters)?);
+    } else {
+        print!("{counters}");
+    }
+    Ok(())
+}
