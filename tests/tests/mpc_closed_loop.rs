@@ -335,6 +335,9 @@ fn settling_steps(position: &[f64], target: f64) -> usize {
         .map_or(0, |k| k + 1)
 }
 
+/// Settling steps (Õ∞, x̄) and wheel angle at 2 s (Õ∞, x̄).
+type Outcome = (usize, usize, f64, f64);
+
 #[test]
 fn thesis_4_6_larger_terminal_set_reaches_the_reference_faster() {
     // Arrival 0.25 on both links, 1 m step: S = Õ∞ with N = 50 against x(N) = x̄ with N = 100.
@@ -342,7 +345,7 @@ fn thesis_4_6_larger_terminal_set_reaches_the_reference_faster() {
     let ss = design(100, Terminal::SteadyState, None);
     let target = 1.0 / 0.034;
     let runs = 8u64;
-    let results: Vec<(usize, usize, f64, f64)> = (0..runs)
+    let results: Vec<Outcome> = (0..runs)
         .into_par_iter()
         .map(|seed| {
             let mut out = Vec::new();
@@ -361,9 +364,8 @@ fn thesis_4_6_larger_terminal_set_reaches_the_reference_faster() {
             (out[0].0, out[1].0, out[0].1, out[1].1)
         })
         .collect();
-    let mean = |f: &dyn Fn(&(usize, usize, f64, f64)) -> f64| {
-        results.iter().map(f).sum::<f64>() / results.len() as f64
-    };
+    let mean =
+        |f: &dyn Fn(&Outcome) -> f64| results.iter().map(f).sum::<f64>() / results.len() as f64;
     let (m_settle, s_settle) = (mean(&|r| r.0 as f64 * 0.01), mean(&|r| r.1 as f64 * 0.01));
     let (m_pos, s_pos) = (mean(&|r| r.2 * 0.034), mean(&|r| r.3 * 0.034));
     println!(

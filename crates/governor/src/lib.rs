@@ -75,6 +75,8 @@ pub struct Diagnostics {
     pub ignored_downlinks: u64,
     /// Solver failures (treated as infeasible: nothing is sent).
     pub solver_failures: u64,
+    /// Constraint rows whose worst case was evaluated exactly (the rest were settled by bounds).
+    pub exact_rows: u64,
 }
 
 /// A remote controller g(I_t^C).

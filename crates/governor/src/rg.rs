@@ -40,6 +40,8 @@ pub struct RgDesign {
     tail: Vec<f64>,
     /// prefix[l] = Σ_{l' <= l} A^l' B.
     prefix: Vec<DMatrix<f64>>,
+    /// For a single input: column l is A^l B, l = 0..=POWERS.
+    ab_cols: DMatrix<f64>,
 }
 
 /// Impulse responses precomputed per design; longer blackouts extend them on the fly.
@@ -68,12 +70,14 @@ impl RgDesign {
             };
             prefix.push(next);
         }
+        let ab_cols = DMatrix::from_fn(model.n(), POWERS + 1, |d, l| ab[l][(d, 0)]);
         Ok(Arc::new(Self {
             model,
             moas,
             ab,
             tail,
             prefix,
+            ab_cols,
         }))
     }
 
@@ -529,11 +533,17 @@ impl ReferenceReset {
         let mut exact = vec![false; rows];
         let mut ws = worst_case::RrScalar::new(&scalars);
         let mut coef_rev = vec![0.0; i + 1];
+        // Impulse responses A^l B as the columns of one n x (i+1) matrix, so a row's
+        // coefficients are a single row-times-matrix product.
+        let responses = if i <= POWERS {
+            design.ab_cols.columns(0, i + 1).into_owned()
+        } else {
+            DMatrix::from_fn(model.n(), i + 1, |d, lag| design.ab(lag)[(d, 0)])
+        };
         let mut refine = |r: usize, slack: &mut [f64], exact: &mut [bool]| {
             let g = set.g_x.row(r);
-            for (lag, c) in coef_rev.iter_mut().enumerate() {
-                *c = (g * design.ab(lag).as_ref())[(0, 0)];
-            }
+            let row = g * &responses;
+            coef_rev.copy_from_slice(row.as_slice());
             slack[r] = set.poly.b[r] - free[r] - ws.worst_rev(&coef_rev);
             exact[r] = true;
         };
@@ -567,7 +577,10 @@ impl ReferenceReset {
                 .flatten()
                 .find(|&r| !exact[r]);
             match pending {
-                Some(r) => refine(r, &mut slack, &mut exact),
+                Some(r) => {
+                    refine(r, &mut slack, &mut exact);
+                    core.diag.exact_rows += 1;
+                }
                 None => {
                     if zero_bad.is_some() {
                         core.diag.infeasible += 1;

@@ -136,3 +136,40 @@ fn lazy_evaluation_equals_every_row_exact_on_long_blackouts() {
     }
     assert!(inputs_sent > 100, "only {inputs_sent} inputs");
 }
+
+#[test]
+#[ignore]
+fn print_exact_rows() {
+    let model = builtin::model("segway", Loop::PreStabilized, None).unwrap();
+    let design = RgDesign::new(model, &MoasOptions::default()).unwrap();
+    let r = vec![5.0 / 0.034];
+    let initial = Downlink {
+        step: 0,
+        x: vec![0.0; 4],
+        u: vec![0.0],
+        s: vec![],
+    };
+    let mut rr = ReferenceReset::new(
+        design.clone(),
+        &initial,
+        RgOptions {
+            max_blackout: 2000,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut last = 0;
+    for t in 1..=1001u64 {
+        rr.compute(t, None, &r);
+        if [5u64, 17, 65, 257, 1001].contains(&t) {
+            let d = rr.diagnostics();
+            println!(
+                "i={} exact rows this step {} of {}",
+                t - 1,
+                d.exact_rows - last,
+                design.moas.set((t - 1) as usize).rows()
+            );
+        }
+        last = rr.diagnostics().exact_rows;
+    }
+}
