@@ -447,3 +447,55 @@ fn moas_bad_input_exits_2() {
         &["period", "positive"],
     );
 }
+
+#[test]
+fn plant_files_are_read_and_bad_entries_named() {
+    let good = "period = 0.01\nA = [[0.5]]\nB = [[0.5]]\nC = [[1.0]]\nD = [[0.0]]\nH = [[1.0], [-1.0]]\nh = [1.0, 1.0]\nBw = [[0.01]]\n";
+    let path = tmp("scalar.toml");
+    std::fs::write(&path, good).unwrap();
+    let p = path.to_str().unwrap();
+    let v = json(&safeloop(&[
+        "sim",
+        "--plant",
+        p,
+        "--controller",
+        "rg-rr",
+        "--reference",
+        "step:3",
+        "--channel",
+        "bernoulli:0.5",
+        "--disturbance",
+        "vertices",
+        "--json",
+    ]));
+    // r = 3 is not admissible (|x| <= 1): the governor stops short of it, safely.
+    assert_eq!(v["violations"], 0);
+    let bad = tmp("nan.toml");
+    std::fs::write(&bad, good.replace("A = [[0.5]]", "A = [[nan]]")).unwrap();
+    assert_bad(
+        &[
+            "sim",
+            "--plant",
+            bad.to_str().unwrap(),
+            "--controller",
+            "none",
+            "--reference",
+            "step:1",
+        ],
+        &["field A", "(0, 0)", "NaN"],
+    );
+    let typo = tmp("typo.toml");
+    std::fs::write(&typo, good.replace("period", "periode")).unwrap();
+    assert_bad(
+        &[
+            "sim",
+            "--plant",
+            typo.to_str().unwrap(),
+            "--controller",
+            "none",
+            "--reference",
+            "step:1",
+        ],
+        &["typo.toml", "periode"],
+    );
+}

@@ -70,6 +70,24 @@ pub const DOUBLE_INTEGRATOR_BW: [f64; 2] = [0.05, 0.0];
 /// Inner-loop gains (K, Nr) of u = -K x + Nr v: K is m x n, Nr is m x m.
 pub type InnerLoop = (DMatrix<f64>, DMatrix<f64>);
 
+/// A user model file (`*.toml`, see [`crate::file`]); `--period` must agree with its period.
+fn from_file(path: &str, period: Option<f64>) -> Result<LinearModel, PlantError> {
+    let m = crate::file::read(std::path::Path::new(path))?;
+    if let Some(t) = period
+        && (t - m.period).abs() > 1e-12 * m.period
+    {
+        return Err(PlantError::Invalid {
+            model: m.name,
+            field: "period".into(),
+            reason: format!(
+                "the file is sampled at {} s, --period asks for {t} s (re-sample the file instead)",
+                m.period
+            ),
+        });
+    }
+    Ok(m)
+}
+
 fn unknown(name: &str) -> PlantError {
     PlantError::UnknownPlant {
         name: name.into(),
@@ -281,6 +299,9 @@ fn double_integrator_model(lp: Loop, t: f64) -> Result<LinearModel, PlantError> 
 /// `segway-nonlinear` gives the robot's own linearization (see [`segway_nonlinear_open_loop`]),
 /// which is what its controllers use.
 pub fn model(name: &str, lp: Loop, period: Option<f64>) -> Result<LinearModel, PlantError> {
+    if crate::file::is_model_file(name) {
+        return from_file(name, period);
+    }
     match name {
         "segway" => segway_model(lp, resolve_period(name, period)?, false),
         "segway-nonlinear" => segway_model(lp, resolve_period(name, period)?, true),
@@ -298,6 +319,11 @@ pub fn plant(
     period: Option<f64>,
     seed: u64,
 ) -> Result<Box<dyn Plant>, PlantError> {
+    if crate::file::is_model_file(name) {
+        let m = from_file(name, period)?;
+        let x0 = DVector::zeros(m.n());
+        return Ok(Box::new(LinearPlant::new(m, x0)));
+    }
     match name {
         "segway" | "double-integrator" => {
             let m = model(name, lp, period)?;

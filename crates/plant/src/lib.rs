@@ -2,6 +2,7 @@
 
 pub mod builtin;
 pub mod discretize;
+pub mod file;
 pub mod lqr;
 pub mod model;
 pub mod segway;
@@ -29,6 +30,9 @@ pub enum PlantError {
         col: usize,
         value: f64,
     },
+    /// A model file cannot be read or parsed.
+    #[error("plant file {path}: {reason}")]
+    File { path: String, reason: String },
     /// A field has an invalid value.
     #[error("model `{model}`: field {field}: {reason}")]
     Invalid {
@@ -40,6 +44,6 @@ pub enum PlantError {
     #[error("{operation}: {reason}")]
     Numerical { operation: String, reason: String },
     /// A builtin plant name that does not exist.
-    #[error("unknown plant `{name}`; known plants: {}", .known.join(", "))]
+    #[error("unknown plant `{name}`; known plants: {}, or a model file `*.toml`", .known.join(", "))]
     UnknownPlant { name: String, known: Vec<String> },
 }
