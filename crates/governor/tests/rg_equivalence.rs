@@ -1,5 +1,8 @@
 //! The fast Reference Reset step (cheap bounds, exact dynamic program only where it decides)
-//! takes exactly the decisions of brute-force enumeration over all arrival patterns.
+//! takes exactly the decisions of the reference evaluations: brute-force enumeration over all
+//! arrival patterns for short blackouts, the dynamic program on every row for long ones.
+
+use std::sync::Arc;
 
 use governor::rg::{ReferenceReset, RgDesign, RgOptions, WorstCase};
 use governor::{Controller, MoasOptions};
@@ -9,88 +12,32 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use wire::{Command, Downlink};
 
-#[test]
-fn lazy_dynamic_program_decides_like_brute_force() {
-    for name in ["segway", "double-integrator"] {
-        let model = builtin::model(name, Loop::PreStabilized, None).unwrap();
-        let design = RgDesign::new(
-            model,
-            &MoasOptions {
-                exact_blackouts: 12,
-                ..Default::default()
-            },
-        )
-        .unwrap();
-        let m = &design.model;
-        let mut rng = ChaCha8Rng::seed_from_u64(42);
-        let mut compared = 0;
-        let mut inputs_sent = 0;
-        for _ in 0..60 {
-            // A random admissible-looking start: near an equilibrium of a random input.
-            let u0 = rng.random_range(-30.0..30.0);
-            let xs = m.equilibrium(&DVector::from_element(1, u0)).unwrap();
-            let x0: Vec<f64> = xs
-                .iter()
-                .map(|v| v + rng.random_range(-0.01..0.01) * (1.0 + v.abs()))
-                .collect();
-            let initial = Downlink {
-                step: 0,
-                x: x0,
-                u: vec![u0],
-                s: vec![],
-            };
-            let r = vec![u0 + rng.random_range(-200.0..200.0)];
-            let mk = |w| {
-                ReferenceReset::new(
-                    design.clone(),
-                    &initial,
-                    RgOptions {
-                        max_blackout: 12,
-                        worst_case: w,
-                    },
-                )
-                .unwrap()
-            };
-            let (mut fast, mut slow) = (mk(WorstCase::DynamicProgram), mk(WorstCase::BruteForce));
-            for t in 1..=12u64 {
-                let (a, b) = (fast.compute(t, None, &r), slow.compute(t, None, &r));
-                match (&a, &b) {
-                    (Command::Input(x), Command::Input(y)) => {
-                        assert!(
-                            (x[0] - y[0]).abs() <= 1e-9 * (1.0 + y[0].abs()),
-                            "{name} t={t}: {a:?} vs {b:?}"
-                        );
-                        inputs_sent += 1;
-                    }
-                    (Command::Empty, Command::Empty) => {}
-                    _ => panic!("{name} t={t}: {a:?} vs {b:?}"),
-                }
-                compared += 1;
-            }
-        }
-        assert_eq!(compared, 720);
-        // Enough real decisions, not only empty packets.
-        assert!(inputs_sent > 100, "{name}: only {inputs_sent} inputs");
-    }
-}
-
-#[test]
-fn lazy_evaluation_equals_every_row_exact_on_long_blackouts() {
-    // Past LAZY_EXACT_STEPS the cheap bounds use norm bounds for old steps; the decisions must
-    // still be those of the full dynamic program on every row.
-    let model = builtin::model("segway", Loop::PreStabilized, None).unwrap();
-    let design = RgDesign::new(
+fn design(name: &str) -> Arc<RgDesign> {
+    let model = builtin::model(name, Loop::PreStabilized, None).unwrap();
+    RgDesign::new(
         model,
         &MoasOptions {
             exact_blackouts: 20,
             ..Default::default()
         },
     )
-    .unwrap();
+    .unwrap()
+}
+
+/// Runs `starts` random starts (near an equilibrium of a random input, with a random
+/// reference) through a blackout of `steps` steps with the lazy evaluation and with
+/// `reference`; asserts equal decisions and returns how many were real inputs.
+fn compare(
+    design: &Arc<RgDesign>,
+    seed: u64,
+    starts: usize,
+    steps: u64,
+    reference: WorstCase,
+) -> usize {
     let m = &design.model;
-    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut inputs_sent = 0;
-    for _ in 0..6 {
+    for _ in 0..starts {
         let u0 = rng.random_range(-30.0..30.0);
         let xs = m.equilibrium(&DVector::from_element(1, u0)).unwrap();
         let x0: Vec<f64> = xs
@@ -104,72 +51,44 @@ fn lazy_evaluation_equals_every_row_exact_on_long_blackouts() {
             s: vec![],
         };
         let r = vec![u0 + rng.random_range(-200.0..200.0)];
-        let mk = |w| {
-            ReferenceReset::new(
-                design.clone(),
-                &initial,
-                RgOptions {
-                    max_blackout: 200,
-                    worst_case: w,
-                },
-            )
-            .unwrap()
+        let opts = |w| RgOptions {
+            max_blackout: steps as usize,
+            worst_case: w,
         };
-        let (mut fast, mut full) = (
-            mk(WorstCase::DynamicProgram),
-            mk(WorstCase::FullDynamicProgram),
-        );
-        for t in 1..=120u64 {
-            let (a, b) = (fast.compute(t, None, &r), full.compute(t, None, &r));
+        let mut fast =
+            ReferenceReset::new(design.clone(), &initial, opts(WorstCase::DynamicProgram)).unwrap();
+        let mut slow = ReferenceReset::new(design.clone(), &initial, opts(reference)).unwrap();
+        for t in 1..=steps {
+            let (a, b) = (fast.compute(t, None, &r), slow.compute(t, None, &r));
             match (&a, &b) {
                 (Command::Input(x), Command::Input(y)) => {
                     assert!(
                         (x[0] - y[0]).abs() <= 1e-9 * (1.0 + y[0].abs()),
-                        "t={t}: {a:?} vs {b:?}"
+                        "{}: t={t}: {a:?} vs {b:?}",
+                        m.name
                     );
                     inputs_sent += 1;
                 }
                 (Command::Empty, Command::Empty) => {}
-                _ => panic!("t={t}: {a:?} vs {b:?}"),
+                _ => panic!("{}: t={t}: {a:?} vs {b:?}", m.name),
             }
         }
     }
-    assert!(inputs_sent > 100, "only {inputs_sent} inputs");
+    inputs_sent
 }
 
 #[test]
-#[ignore]
-fn print_exact_rows() {
-    let model = builtin::model("segway", Loop::PreStabilized, None).unwrap();
-    let design = RgDesign::new(model, &MoasOptions::default()).unwrap();
-    let r = vec![5.0 / 0.034];
-    let initial = Downlink {
-        step: 0,
-        x: vec![0.0; 4],
-        u: vec![0.0],
-        s: vec![],
-    };
-    let mut rr = ReferenceReset::new(
-        design.clone(),
-        &initial,
-        RgOptions {
-            max_blackout: 2000,
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    let mut last = 0;
-    for t in 1..=1001u64 {
-        rr.compute(t, None, &r);
-        if [5u64, 17, 65, 257, 1001].contains(&t) {
-            let d = rr.diagnostics();
-            println!(
-                "i={} exact rows this step {} of {}",
-                t - 1,
-                d.exact_rows - last,
-                design.moas.set((t - 1) as usize).rows()
-            );
-        }
-        last = rr.diagnostics().exact_rows;
+fn lazy_dynamic_program_decides_like_brute_force() {
+    for name in ["segway", "double-integrator"] {
+        let sent = compare(&design(name), 42, 60, 12, WorstCase::BruteForce);
+        // Enough real decisions, not only empty packets.
+        assert!(sent > 100, "{name}: only {sent} inputs");
     }
+}
+
+#[test]
+fn lazy_evaluation_equals_every_row_exact_on_long_blackouts() {
+    // Past the recent steps the cheap bounds use block norm bounds for old steps.
+    let sent = compare(&design("segway"), 7, 6, 120, WorstCase::FullDynamicProgram);
+    assert!(sent > 100, "only {sent} inputs");
 }

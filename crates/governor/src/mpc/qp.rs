@@ -360,11 +360,6 @@ fn settings() -> DefaultSettings<f64> {
         // neither the iteration count nor the solutions (checked to 1e-6 against a dense KKT
         // solve in tests/mpc.rs), so it is off.
         .iterative_refinement_enable(false)
-            std::env::var("IR_MAX")
-                .ok()
-                .and_then(|s| s.parse().ok())
-                .unwrap_or(10),
-        )
         .build()
         .expect("static Clarabel settings are valid")
 }
