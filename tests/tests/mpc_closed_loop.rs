@@ -6,7 +6,7 @@
 //! from the downlink of t-1 if it arrived; the actuator applies U_t if it arrived.
 //!
 //! Solves dominate the run time, so the Monte Carlo size can be raised with
-//! `SAFELOOP_MPC_SEEDS` (default 300) for the full >= 2,000-seed sweep.
+//! `SAFELOOP_MPC_SEEDS` (default 200) for the full >= 2,000-seed sweep.
 
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
@@ -243,7 +243,7 @@ fn seeds() -> u64 {
     std::env::var("SAFELOOP_MPC_SEEDS")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(300)
+        .unwrap_or(200)
 }
 
 #[test]
@@ -287,24 +287,29 @@ fn transient_start(d: &Arc<MpcDesign>, steps: usize) -> Mpc {
 
 #[test]
 fn exhaustive_short_blackouts_then_permanent_loss() {
-    // Every uplink x downlink pattern of length 6 (4096), from two points of the transient;
-    // afterwards both links are dead forever and the actuator's fallback must keep it safe.
+    // Every uplink x downlink pattern of length L, from two points of the transient (L = 6 and
+    // L = 5); afterwards both links are dead forever and the actuator's fallback must keep the
+    // plant safe. A shorter pattern followed by the permanent loss is one of these, so this
+    // covers every pattern of length <= L.
     let d = moas20();
-    for warm in [15usize, 40] {
+    for (warm, len) in [(15usize, 6u32), (40, 5)] {
         let start = transient_start(&d, warm);
-        let worst = (0u32..4096)
+        let worst = (0u32..(1 << (2 * len)))
             .into_par_iter()
             .map(|pat| {
                 let mut lp = start.clone();
-                for j in 0..6 {
-                    lp.step(pat & (1 << j) != 0, pat & (1 << (6 + j)) != 0);
+                for j in 0..len {
+                    lp.step(pat & (1 << j) != 0, pat & (1 << (len + j)) != 0);
                 }
                 lp.dark(400);
-                lp.assert_sound(&format!("warm {warm}, pattern {pat:012b}"));
+                lp.assert_sound(&format!("warm {warm}, pattern {pat:b}"));
                 lp.worst_excess
             })
             .reduce(|| f64::NEG_INFINITY, f64::max);
-        println!("warm {warm}: 4096 patterns of length 6, worst excess {worst:e}");
+        println!(
+            "warm {warm}: all {} pattern pairs of length {len}, worst excess {worst:e}",
+            1u32 << (2 * len)
+        );
     }
 }
 

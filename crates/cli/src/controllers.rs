@@ -49,6 +49,8 @@ pub struct ControllerOptions {
     pub tau: usize,
     /// MPC solve deadline: a later solution is sent as no packet.
     pub deadline: Option<std::time::Duration>,
+    /// MPC relative constraint margin (robustness to a nonlinear plant), in [0, 1).
+    pub margin: f64,
 }
 
 impl Default for ControllerOptions {
@@ -62,6 +64,7 @@ impl Default for ControllerOptions {
             terminal: Terminal::Moas,
             tau: 30,
             deadline: None,
+            margin: 0.0,
         }
     }
 }
@@ -138,7 +141,7 @@ pub fn mpc_design(
 ) -> Result<Arc<MpcDesign>, governor::GovernorError> {
     static CACHE: OnceLock<Mutex<HashMap<String, Arc<MpcDesign>>>> = OnceLock::new();
     let key = format!(
-        "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{}|{}|{}|{:?}|{:?}",
+        "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{}|{}|{}|{:?}|{:?}|{}",
         model.name,
         model.a,
         model.b,
@@ -150,7 +153,8 @@ pub fn mpc_design(
         opts.epsilon,
         opts.horizon,
         terminal,
-        opts.deadline
+        opts.deadline,
+        opts.margin
     );
     let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
     if let Some(d) = cache
@@ -170,6 +174,7 @@ pub fn mpc_design(
         terminal,
         epsilon: opts.epsilon,
         deadline: opts.deadline,
+        margin: opts.margin,
         ..base
     };
     let design = MpcDesign::new(model, &mpc)?;

@@ -68,6 +68,9 @@ pub struct MpcOptions {
     pub epsilon: f64,
     /// A solve slower than this is not sent (it becomes a lost packet); `None` = never late.
     pub deadline: Option<Duration>,
+    /// Relative tightening of every bound h used in the design, in [0, 1): robustness margin for
+    /// a plant that is not the linear model (the guarantees are for the model only).
+    pub margin: f64,
 }
 
 impl Default for MpcOptions {
@@ -80,6 +83,7 @@ impl Default for MpcOptions {
             offset_weight: 10.0,
             epsilon: 0.01,
             deadline: None,
+            margin: 0.0,
         }
     }
 }
@@ -235,6 +239,12 @@ impl MpcDesign {
                 opts.offset_weight
             )));
         }
+        if !(opts.margin.is_finite() && (0.0..1.0).contains(&opts.margin)) {
+            return Err(invalid(format!(
+                "constraint margin {} must lie in [0, 1)",
+                opts.margin
+            )));
+        }
         let (n, m) = (model.n(), model.m());
         let q = opts.q.clone().unwrap_or_else(|| DMatrix::identity(n, n));
         let r = opts.r.clone().unwrap_or_else(|| DMatrix::identity(m, m));
@@ -275,7 +285,9 @@ impl MpcDesign {
             .map_err(|e| invalid(e.to_string()))?;
         let t_off = &p * opts.offset_weight;
         let mut model = model.clone();
-        model.h_rhs = model.h_rhs.map(|h| h - BACKOFF * h.abs().max(1.0));
+        model.h_rhs = model
+            .h_rhs
+            .map(|h| h * (1.0 - opts.margin) - BACKOFF * h.abs().max(1.0));
         let model = &model;
         let terminal_rows = match opts.terminal {
             Terminal::Moas => Some(tracking_moas(model, &k, opts.epsilon)?),

@@ -42,6 +42,51 @@ pub struct RgDesign {
     prefix: Vec<DMatrix<f64>>,
     /// For a single input: column l is A^l B, l = 0..=POWERS.
     ab_cols: DMatrix<f64>,
+    /// Per set (the exact ones, then the tail): coefficient tables, built on first use.
+    tables: Vec<std::sync::OnceLock<CoefTable>>,
+}
+
+/// Lags covered by the coefficient table of the tail set (longer blackouts bound the rest).
+const TABLE_LAGS: usize = 1024;
+
+/// Row coefficients c_{r,l} = G_r A^l B of one set (single input), with prefix sums of their
+/// positive and negative parts over l: the sign-aware bounds of a block of lags cost O(1).
+/// Stored lag-major (one contiguous column per row), the order the exact evaluation reads.
+#[derive(Debug)]
+struct CoefTable {
+    /// lags x rows: c[(l, r)].
+    c: DMatrix<f64>,
+    /// pos[(l, r)] = Σ_{l' < l} max(c_{r,l'}, 0); (lags + 1) x rows.
+    pos: DMatrix<f64>,
+    /// neg[(l, r)] = Σ_{l' < l} min(c_{r,l'}, 0).
+    neg: DMatrix<f64>,
+}
+
+impl CoefTable {
+    fn new(g_x: &DMatrix<f64>, ab_cols: &DMatrix<f64>, lags: usize) -> Self {
+        let c = ab_cols.columns(0, lags).transpose() * g_x.transpose();
+        let rows = c.ncols();
+        let mut pos = DMatrix::zeros(lags + 1, rows);
+        let mut neg = DMatrix::zeros(lags + 1, rows);
+        for r in 0..rows {
+            for l in 0..lags {
+                let v = c[(l, r)];
+                pos[(l + 1, r)] = pos[(l, r)] + v.max(0.0);
+                neg[(l + 1, r)] = neg[(l, r)] + v.min(0.0);
+            }
+        }
+        Self { c, pos, neg }
+    }
+
+    fn lags(&self) -> usize {
+        self.c.nrows()
+    }
+
+    /// c_{r,l} for l = 0..lags, contiguous.
+    fn row(&self, r: usize) -> &[f64] {
+        let n = self.c.nrows();
+        &self.c.as_slice()[r * n..(r + 1) * n]
+    }
 }
 
 /// Impulse responses precomputed per design; longer blackouts extend them on the fly.
@@ -71,7 +116,11 @@ impl RgDesign {
             prefix.push(next);
         }
         let ab_cols = DMatrix::from_fn(model.n(), POWERS + 1, |d, l| ab[l][(d, 0)]);
+        let tables = (0..moas.sets.len() + 1)
+            .map(|_| std::sync::OnceLock::new())
+            .collect();
         Ok(Arc::new(Self {
+            tables,
             model,
             moas,
             ab,
@@ -79,6 +128,16 @@ impl RgDesign {
             prefix,
             ab_cols,
         }))
+    }
+
+    /// The coefficient table of the set used for blackout `i` (single input only).
+    fn table(&self, i: usize) -> &CoefTable {
+        let (slot, set, lags) = if i < self.moas.sets.len() {
+            (i, &self.moas.sets[i], i + 1)
+        } else {
+            (self.moas.sets.len(), &self.moas.tail, TABLE_LAGS + 1)
+        };
+        self.tables[slot].get_or_init(|| CoefTable::new(&set.g_x, &self.ab_cols, lags))
     }
 
     /// A^l B.
@@ -495,35 +554,42 @@ impl ReferenceReset {
             hi.push(h);
             lo.push(l);
         }
+        let table = design.table(i);
+        let in_table = i.min(table.lags() - 1);
         let recent = i.min(LAZY_EXACT_STEPS);
-        let mut near = DMatrix::zeros(model.n(), recent + 1);
-        for lag in 0..=recent {
-            near.set_column(lag, &design.ab(lag).column(0));
-        }
-        let near = &set.g_x * near; // R x (recent+1): G_r A^lag B
-        // Older steps are bounded block by block (lags [a, b], doubling in length): a step of
-        // the block holds one of the candidates of relative steps 0..=i-a, i.e. a value in
-        // [mid - half, mid + half]; the block contributes mid G_r Σ A^l B (exact) plus at most
-        // ||G_r|| half Σ ||A^l B||. Short blocks near the present keep the bound tight.
-        let mut blocks: Vec<(f64, f64, DVector<f64>)> = Vec::new(); // (mid, half·Σ||A^l B||, G Σ A^l B)
+        // Older lags are bounded block by block ([a, b], doubling in length): a step of the
+        // block holds a candidate of relative steps 0..=i-a, a value in [lo, hi], so the block
+        // adds at most hi Σ c⁺ + lo Σ c⁻ (prefix sums of the table). Lags past the table (only
+        // for blackouts longer than TABLE_LAGS) get mid G_r Σ A^l B + ||G_r|| half Σ ||A^l B||.
+        let mut blocks: Vec<(usize, usize, f64, f64)> = Vec::new(); // (a, b, lo, hi)
         let mut a = recent + 1;
-        while a <= i {
-            let b = (2 * a).min(i);
+        while a <= in_table {
+            let b = (2 * a).min(in_table);
             let j = i - a;
-            let (mid, half) = ((hi[j] + lo[j]) / 2.0, (hi[j] - lo[j]) / 2.0);
-            let sum = (&set.g_x * design.ab_sum(a, b)).column(0).into_owned();
-            blocks.push((mid, half * design.tail_sum(a, b), sum));
+            blocks.push((a, b, lo[j], hi[j]));
             a = b + 1;
         }
+        let beyond = (in_table < i).then(|| {
+            let j = i - in_table - 1;
+            let (mid, half) = ((hi[j] + lo[j]) / 2.0, (hi[j] - lo[j]) / 2.0);
+            let sum = (&set.g_x * design.ab_sum(in_table + 1, i))
+                .column(0)
+                .into_owned();
+            (mid, half * design.tail_sum(in_table + 1, i), sum)
+        });
         let mut slack: Vec<f64> = (0..rows)
             .map(|r| {
-                let gnorm = set.g_x.row(r).norm();
                 let mut ub = free[r];
-                for (mid, spread, sum) in &blocks {
-                    ub += mid * sum[r] + gnorm * spread;
+                for &(a, b, lo_b, hi_b) in &blocks {
+                    ub += hi_b * (table.pos[(b + 1, r)] - table.pos[(a, r)])
+                        + lo_b * (table.neg[(b + 1, r)] - table.neg[(a, r)]);
                 }
+                if let Some((mid, spread, sum)) = &beyond {
+                    ub += mid * sum[r] + set.g_x.row(r).norm() * spread;
+                }
+                let coefs = table.row(r);
                 for lag in 0..=recent {
-                    let c = near[(r, lag)];
+                    let c = coefs[lag];
                     let j = i - lag;
                     ub += (c * hi[j]).max(c * lo[j]);
                 }
@@ -533,17 +599,18 @@ impl ReferenceReset {
         let mut exact = vec![false; rows];
         let mut ws = worst_case::RrScalar::new(&scalars);
         let mut coef_rev = vec![0.0; i + 1];
-        // Impulse responses A^l B as the columns of one n x (i+1) matrix, so a row's
-        // coefficients are a single row-times-matrix product.
-        let responses = if i <= POWERS {
-            design.ab_cols.columns(0, i + 1).into_owned()
-        } else {
-            DMatrix::from_fn(model.n(), i + 1, |d, lag| design.ab(lag)[(d, 0)])
-        };
+        // Lags past the table (very long blackouts) come from the impulse responses.
+        let responses = (in_table < i).then(|| {
+            DMatrix::from_fn(model.n(), i - in_table, |d, k| {
+                design.ab(in_table + 1 + k)[(d, 0)]
+            })
+        });
         let mut refine = |r: usize, slack: &mut [f64], exact: &mut [bool]| {
-            let g = set.g_x.row(r);
-            let row = g * &responses;
-            coef_rev.copy_from_slice(row.as_slice());
+            coef_rev[..=in_table].copy_from_slice(&table.row(r)[..=in_table]);
+            if let Some(resp) = &responses {
+                let row = set.g_x.row(r) * resp;
+                coef_rev[in_table + 1..].copy_from_slice(row.as_slice());
+            }
             slack[r] = set.poly.b[r] - free[r] - ws.worst_rev(&coef_rev);
             exact[r] = true;
         };
@@ -604,8 +671,8 @@ impl ReferenceReset {
     }
 }
 
-/// Steps of a blackout whose coefficients enter the cheap bounds exactly (older steps are
-/// bounded by norms).
+/// Steps of a blackout whose coefficients enter the cheap bounds one by one, with the candidate
+/// range of their own step (older steps are bounded by blocks).
 const LAZY_EXACT_STEPS: usize = 24;
 
 impl Controller for ReferenceReset {

@@ -154,10 +154,10 @@ impl LiChao {
         if lo == hi {
             return;
         }
-        if line.at(xl) >= cur.at(xl) {
+        if line.at(xl) > cur.at(xl) {
             self.insert_at(2 * node, lo, mid, line);
         }
-        if line.at(xr) >= cur.at(xr) {
+        if line.at(xr) > cur.at(xr) {
             self.insert_at(2 * node + 1, mid + 1, hi, line);
         }
     }

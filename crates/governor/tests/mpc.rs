@@ -107,9 +107,15 @@ fn kkt(data: &governor::mpc::QpData, active: &[usize]) -> Option<(DVector<f64>, 
 #[test]
 fn clarabel_matches_an_independent_kkt_solve_on_100_random_instances() {
     let model = segway();
-    for terminal in [Terminal::Moas, Terminal::SteadyState] {
+    for terminal in [Terminal::Moas, Terminal::SteadyState, Terminal::None] {
         let d = MpcDesign::new(&model, &opts(20, terminal)).unwrap();
-        let mut qp = d.qp(Variant::Tracking).unwrap();
+        // Terminal::None stands for the Networked MPC problem (θ fixed to the set-point).
+        let variant = if terminal == Terminal::None {
+            Variant::NetworkedHard
+        } else {
+            Variant::Tracking
+        };
+        let mut qp = d.qp(variant).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(42);
         let (mut checked, mut with_active, mut tries) = (0, 0, 0);
         let mut worst = 0.0f64;

@@ -345,7 +345,7 @@ pub struct QpSolution {
     pub z: Vec<f64>,
 }
 
-fn settings() -> DefaultSettings<f64> {
+fn settings(terminal: Terminal) -> DefaultSettings<f64> {
     DefaultSettingsBuilder::default()
         .verbose(false)
         .presolve_enable(false)
@@ -356,10 +356,10 @@ fn settings() -> DefaultSettings<f64> {
         .tol_gap_rel(1e-11)
         .tol_feas(1e-9)
         .max_iter(100)
-        // Iterative refinement of every KKT solve costs 2-3x the solve time here and changed
-        // neither the iteration count nor the solutions (checked to 1e-6 against a dense KKT
-        // solve in tests/mpc.rs), so it is off.
-        .iterative_refinement_enable(false)
+        // Iterative refinement of every KKT solve costs 2-3x the solve time here; without it
+        // the solutions still match a dense KKT solve to 1e-8 (tests/mpc.rs), except with the
+        // equality terminal x(N) = x̄, whose KKT system is worse conditioned (errors 1e-5).
+        .iterative_refinement_enable(terminal == Terminal::SteadyState)
         .build()
         .expect("static Clarabel settings are valid")
 }
@@ -399,8 +399,15 @@ impl TrackingQp {
             cones.push(ZeroConeT(tpl.n_eq));
         }
         cones.push(NonnegativeConeT(tpl.b0.len() - tpl.n_eq));
-        let solver = DefaultSolver::new(&tpl.p, &tpl.q0, &tpl.a, &tpl.b0, &cones, settings())
-            .map_err(|e| GovernorError::Solver(e.to_string()))?;
+        let solver = DefaultSolver::new(
+            &tpl.p,
+            &tpl.q0,
+            &tpl.a,
+            &tpl.b0,
+            &cones,
+            settings(tpl.layout.terminal),
+        )
+        .map_err(|e| GovernorError::Solver(e.to_string()))?;
         debug_assert_eq!(tpl.q0.len(), nz);
         Ok(Self {
             q: tpl.q0.clone(),

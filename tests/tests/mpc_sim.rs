@@ -1,0 +1,63 @@
+//! `mpc-tracking` and `networked-mpc` through the registry and the `safeloop sim` engine.
+
+use safeloop::controllers::{self, ControllerOptions, Family};
+use safeloop::sim::{SimConfig, run_batch};
+
+fn config(controller: &str, channel: &str, seconds: f64) -> SimConfig {
+    let mut cfg = SimConfig::new(
+        "segway",
+        controller,
+        "step:1".parse().unwrap(),
+        channel.parse().unwrap(),
+    );
+    cfg.duration = seconds;
+    cfg.options = ControllerOptions {
+        horizon: 20,
+        ..ControllerOptions::default()
+    };
+    cfg
+}
+
+#[test]
+fn registry_knows_the_mpc_family() {
+    for name in ["mpc-tracking", "networked-mpc"] {
+        assert!(controllers::NAMES.contains(&name));
+        assert_eq!(controllers::family(name).unwrap(), Family::Mpc);
+    }
+}
+
+#[test]
+fn mpc_tracking_in_the_engine_is_safe_at_025_arrivals() {
+    let cfg = config("mpc-tracking", "bernoulli:0.25", 2.0);
+    let batch = run_batch(&cfg, 4, &|| {}).unwrap();
+    assert_eq!(batch.summary.violations, 0, "{:?}", batch.summary);
+    assert_eq!(batch.summary.fallen, 0);
+    // It moved toward the 1 m target.
+    let last = batch.first.last().unwrap();
+    assert!(last.tracked[0] > 0.2, "{:?}", last.tracked);
+}
+
+#[test]
+fn networked_mpc_in_the_engine_tracks_on_a_perfect_channel() {
+    let mut cfg = config("networked-mpc", "perfect", 5.0);
+    cfg.options.tau = 5;
+    let batch = run_batch(&cfg, 1, &|| {}).unwrap();
+    assert_eq!(batch.summary.violations, 0);
+    let last = batch.first.last().unwrap();
+    assert!((last.tracked[0] - 1.0).abs() < 0.05, "{:?}", last.tracked);
+}
+
+#[test]
+fn an_infeasible_start_is_a_design_error_naming_the_controller() {
+    let mut cfg = config("mpc-tracking", "perfect", 1.0);
+    cfg.x0 = Some(vec![0.0, 0.5, 0.0, 0.0]);
+    let err = cfg.run_one(1, false).unwrap_err().to_string();
+    assert!(
+        err.contains("mpc-tracking") && err.contains("infeasible initial state"),
+        "{err}"
+    );
+    let mut cfg = config("mpc-tracking", "perfect", 1.0);
+    cfg.options.horizon = 0;
+    let err = cfg.run_one(1, false).unwrap_err().to_string();
+    assert!(err.contains("horizon"), "{err}");
+}
