@@ -587,9 +587,7 @@ impl ReferenceReset {
                 if let Some((mid, spread, sum)) = &beyond {
                     ub += mid * sum[r] + set.g_x.row(r).norm() * spread;
                 }
-                let coefs = table.row(r);
-                for lag in 0..=recent {
-                    let c = coefs[lag];
+                for (lag, c) in table.row(r).iter().enumerate().take(recent + 1) {
                     let j = i - lag;
                     ub += (c * hi[j]).max(c * lo[j]);
                 }
