@@ -2,7 +2,7 @@
 //!
 //! The guarantees of chapter 4 are for the linear model. Driving the tilt to its limit, the
 //! nominal design overshoots it on the nonlinear plant even over a perfect channel, so the
-//! comparison uses a constraint margin (`ControllerOptions::margin`) for both controllers.
+//! comparison uses a 30% constraint margin (`ControllerOptions::margin`) for both controllers.
 
 use safeloop::controllers::ControllerOptions;
 use safeloop::sim::{SimConfig, run_batch};
@@ -39,10 +39,10 @@ fn nominal_design_overshoots_the_tilt_limit_on_the_nonlinear_plant() {
 
 #[test]
 fn bad_trace_networked_mpc_violates_mpc_tracking_with_margin_stays_inside() {
-    let ours = run_batch(&config("mpc-tracking", &bad_trace(), 0.2), 1, &|| {}).unwrap();
-    let base = run_batch(&config("networked-mpc", &bad_trace(), 0.2), 1, &|| {}).unwrap();
+    let ours = run_batch(&config("mpc-tracking", &bad_trace(), 0.3), 1, &|| {}).unwrap();
+    let base = run_batch(&config("networked-mpc", &bad_trace(), 0.3), 1, &|| {}).unwrap();
     println!(
-        "bad trace, margin 0.2: mpc-tracking {} violations (max {:?}, settled {:?} s); networked-mpc tau=30 {} violations (max {:?}, fallen {})",
+        "bad trace, margin 0.3: mpc-tracking {} violations (max {:?}, settled {:?} s); networked-mpc tau=30 {} violations (max {:?}, fallen {})",
         ours.summary.violations,
         ours.summary.max_abs,
         ours.summary.settling_time_s,

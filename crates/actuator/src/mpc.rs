@@ -16,7 +16,7 @@ struct Buffer {
     inputs: Vec<Vec<f64>>,
 }
 
-/// Why a packet for the current step was not used.
+/// The time stamp and sequence carried by `uplink` if it is for step `t` and well formed.
 fn sequence_for_step<'a>(
     t: u64,
     uplink: Option<&'a Uplink>,

@@ -346,6 +346,11 @@ pub struct QpSolution {
 }
 
 fn settings(terminal: Terminal) -> DefaultSettings<f64> {
+    let ir_tol = if terminal == Terminal::SteadyState {
+        1e-13
+    } else {
+        1e-9
+    };
     DefaultSettingsBuilder::default()
         .verbose(false)
         .presolve_enable(false)
@@ -356,10 +361,14 @@ fn settings(terminal: Terminal) -> DefaultSettings<f64> {
         .tol_gap_rel(1e-11)
         .tol_feas(1e-9)
         .max_iter(100)
-        // Iterative refinement of every KKT solve costs 2-3x the solve time here; without it
-        // the solutions still match a dense KKT solve to 1e-8 (tests/mpc.rs), except with the
-        // equality terminal x(N) = x̄, whose KKT system is worse conditioned (errors 1e-5).
-        .iterative_refinement_enable(terminal == Terminal::SteadyState)
+        // Iterative refinement stays on: without it the solutions lose accuracy (1e-5 against a
+        // dense KKT solve with x(N) = x̄), and on the nonlinear Segway the less accurate solves
+        // failed often enough to make the robot fall over a perfect channel. Its default
+        // tolerances (1e-13) cost ~2x the solve time, though; 1e-9 keeps the tests/mpc.rs
+        // cross-check at 1e-8 and the nonlinear runs unchanged, except for the badly
+        // conditioned equality terminal, which keeps the defaults.
+        .iterative_refinement_reltol(ir_tol)
+        .iterative_refinement_abstol(ir_tol)
         .build()
         .expect("static Clarabel settings are valid")
 }

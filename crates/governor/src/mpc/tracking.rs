@@ -190,7 +190,7 @@ impl MpcTracking {
         Some((th, xr))
     }
 
-    /// Advances x̂ to step `t` (eq. 4.16-4.18); returns whether a fresh downlink was used.
+    /// Advances x̂ to step `t` (eq. 4.16-4.18) from the downlink of t-1 if it is usable.
     fn estimate_to(&mut self, t: u64, downlink: Option<&Downlink>) {
         let design = self.design.clone();
         let (n, m) = (design.n(), design.m());
