@@ -28,7 +28,10 @@ pub const DEMO_TRACE: &str = include_str!("../../../traces/bad.trace");
 /// How the demo's channel is labelled.
 pub const DEMO_CHANNEL: &str = "trace:traces/bad.trace (bundled)";
 
-/// The scenario of one demo row: the Segway at 5 ms, a 5 m step, disturbances uniform in W.
+/// The scenario of one demo row: the Segway at 5 ms, a 5 m step, no disturbance realized (the
+/// governors still plan for W). MPC for Tracking (thesis ch. 4) is a nominal design: with
+/// disturbances drawn in W it rides its limits and exceeds them slightly, so the demo compares
+/// every controller on the nominal plant; `safeloop sim --disturbance uniform` shows the rest.
 pub fn demo_config(controller: &str, seed: u64) -> Result<SimConfig, SimError> {
     let reference: Reference = "step:5"
         .parse()
@@ -38,7 +41,7 @@ pub fn demo_config(controller: &str, seed: u64) -> Result<SimConfig, SimError> {
     cfg.period = Some(0.005);
     cfg.duration = 25.0;
     cfg.seed = seed;
-    cfg.disturbance = DisturbanceMode::Uniform;
+    cfg.disturbance = DisturbanceMode::None;
     Ok(cfg)
 }
 
@@ -131,7 +134,14 @@ pub fn table(rows: &[DemoRow]) -> String {
     for row in rows {
         let s = &row.summary;
         let mut cells = vec![s.controller.clone(), s.violations.to_string()];
-        cells.extend(s.outputs.iter().map(|o| format!("{:.4}", o.max_abs)));
+        // A diverging baseline reaches absurd magnitudes: keep the column readable.
+        cells.extend(s.outputs.iter().map(|o| {
+            if o.max_abs.abs() < 1e6 {
+                format!("{:.4}", o.max_abs)
+            } else {
+                format!("{:.3e}", o.max_abs)
+            }
+        }));
         cells.push(match s.settling_time_s {
             Some(t) => format!("{t:.2} s"),
             None if s.fallen > 0 => "fell".to_string(),

@@ -149,15 +149,23 @@ pub fn plot_runs(
     {
         let mut lo = f64::INFINITY;
         let mut hi = f64::NEG_INFINITY;
+        let (mut r_lo, mut r_hi) = (f64::INFINITY, f64::NEG_INFINITY);
         for run in runs {
             for rec in run.records {
+                for v in &rec.r {
+                    r_lo = r_lo.min(*v);
+                    r_hi = r_hi.max(*v);
+                }
                 for v in rec.tracked.iter().chain(&rec.r) {
                     lo = lo.min(*v);
                     hi = hi.max(*v);
                 }
             }
         }
-        let (lo, hi) = padded(lo, hi);
+        // A diverging run must not flatten the others: keep the axis within a few reference
+        // spans (lines leaving it are clipped at the edge).
+        let span = (r_hi - r_lo).abs().max(r_hi.abs()).max(1e-9);
+        let (lo, hi) = padded(lo.max(r_lo - 2.0 * span), hi.min(r_hi + 2.0 * span));
         let mut chart = builder(&areas[0], false)
             .build_cartesian_2d(0.0..t_end, lo..hi)
             .map_err(|e| draw_err(&e))?;
