@@ -54,6 +54,13 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
     sim::parse_seconds(s).map_err(|e| e.to_string())
 }
 
+fn parse_margin(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if (0.0..1.0).contains(&v) => Ok(v),
+        _ => Err(format!("`{s}` is not a margin in [0, 1)")),
+    }
+}
+
 fn parse_finite(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() => Ok(v),
@@ -117,6 +124,10 @@ struct SimArgs {
     /// Networked MPC fictitious delay τ (steps).
     #[arg(long, default_value_t = ControllerOptions::default().tau)]
     tau: usize,
+    /// MPC relative constraint margin in [0, 1): tightens the limits the MPC plans with, for
+    /// plants the linear model only approximates (e.g. 0.3 for segway-nonlinear).
+    #[arg(long, value_parser = parse_margin, default_value_t = ControllerOptions::default().margin)]
+    margin: f64,
 }
 
 #[derive(Args, Debug)]
@@ -160,6 +171,7 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         horizon: args.horizon,
         terminal: args.terminal,
         tau: args.tau,
+        margin: args.margin,
         ..ControllerOptions::default()
     };
     let runs = args.runs as usize;

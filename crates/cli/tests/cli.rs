@@ -499,3 +499,21 @@ fn plant_files_are_read_and_bad_entries_named() {
         &["typo.toml", "periode"],
     );
 }
+
+#[test]
+fn mpc_margin_outside_unit_interval_exits_2() {
+    bad("--margin", "1.5", &["--margin", "[0, 1)"]);
+    assert_bad(
+        &[
+            "sim",
+            "--plant",
+            "segway",
+            "--controller",
+            "none",
+            "--reference",
+            "step:5",
+            "--margin=-0.1",
+        ],
+        &["--margin", "[0, 1)"],
+    );
+}
