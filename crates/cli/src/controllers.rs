@@ -91,15 +91,32 @@ pub fn family(name: &str) -> Result<Family, ControllerError> {
     }
 }
 
-/// The MOAS family of a model, built once per (model, options) and shared by every run: a
-/// Monte Carlo sweep of thousands of runs must not rebuild it each time.
-pub fn rg_design(
-    model: &LinearModel,
-    opts: &ControllerOptions,
-) -> Result<Arc<RgDesign>, governor::GovernorError> {
-    static CACHE: OnceLock<Mutex<HashMap<String, Arc<RgDesign>>>> = OnceLock::new();
-    let key = format!(
-        "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{}|{}|{}",
+/// The designs built so far, by key: a Monte Carlo sweep of thousands of runs must not
+/// rebuild a MOAS or an MPC terminal set each time.
+fn cached<T: Send + Sync + 'static>(
+    cache: &'static OnceLock<Mutex<HashMap<String, Arc<T>>>>,
+    key: String,
+    build: impl FnOnce() -> Result<Arc<T>, governor::GovernorError>,
+) -> Result<Arc<T>, governor::GovernorError> {
+    let cache = cache.get_or_init(|| Mutex::new(HashMap::new()));
+    if let Some(d) = cache
+        .lock()
+        .map_err(|_| governor::GovernorError::Invalid("design cache poisoned".into()))?
+        .get(&key)
+    {
+        return Ok(d.clone());
+    }
+    let design = build()?;
+    if let Ok(mut c) = cache.lock() {
+        c.insert(key, design.clone());
+    }
+    Ok(design)
+}
+
+/// Everything of a model a design depends on, as a cache key.
+fn model_key(model: &LinearModel) -> String {
+    format!(
+        "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{}",
         model.name,
         model.a,
         model.b,
@@ -108,28 +125,30 @@ pub fn rg_design(
         model.h,
         model.h_rhs,
         model.bw,
-        model.period,
+        model.period
+    )
+}
+
+/// The MOAS family of a model, built once per (model, options) and shared by every run.
+pub fn rg_design(
+    model: &LinearModel,
+    opts: &ControllerOptions,
+) -> Result<Arc<RgDesign>, governor::GovernorError> {
+    static CACHE: OnceLock<Mutex<HashMap<String, Arc<RgDesign>>>> = OnceLock::new();
+    let key = format!(
+        "{}|{}|{}",
+        model_key(model),
         opts.epsilon,
         opts.exact_blackouts
     );
-    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
-    if let Some(d) = cache
-        .lock()
-        .map_err(|_| governor::GovernorError::Invalid("design cache poisoned".into()))?
-        .get(&key)
-    {
-        return Ok(d.clone());
-    }
-    let moas = MoasOptions {
-        epsilon: opts.epsilon,
-        exact_blackouts: opts.exact_blackouts,
-        ..MoasOptions::default()
-    };
-    let design = RgDesign::new(model.clone(), &moas)?;
-    if let Ok(mut c) = cache.lock() {
-        c.insert(key, design.clone());
-    }
-    Ok(design)
+    cached(&CACHE, key, || {
+        let moas = MoasOptions {
+            epsilon: opts.epsilon,
+            exact_blackouts: opts.exact_blackouts,
+            ..MoasOptions::default()
+        };
+        RgDesign::new(model.clone(), &moas)
+    })
 }
 
 /// The MPC design of a model (open loop), cached like [`rg_design`]; the Segway gets the weights
@@ -141,47 +160,30 @@ pub fn mpc_design(
 ) -> Result<Arc<MpcDesign>, governor::GovernorError> {
     static CACHE: OnceLock<Mutex<HashMap<String, Arc<MpcDesign>>>> = OnceLock::new();
     let key = format!(
-        "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{}|{}|{}|{:?}|{:?}|{}",
-        model.name,
-        model.a,
-        model.b,
-        model.c,
-        model.d,
-        model.h,
-        model.h_rhs,
-        model.period,
+        "{}|{}|{}|{:?}|{:?}|{}",
+        model_key(model),
         opts.epsilon,
         opts.horizon,
         terminal,
         opts.deadline,
         opts.margin
     );
-    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
-    if let Some(d) = cache
-        .lock()
-        .map_err(|_| governor::GovernorError::Invalid("design cache poisoned".into()))?
-        .get(&key)
-    {
-        return Ok(d.clone());
-    }
-    let base = if model.name == "segway" {
-        MpcOptions::segway()
-    } else {
-        MpcOptions::default()
-    };
-    let mpc = MpcOptions {
-        horizon: opts.horizon,
-        terminal,
-        epsilon: opts.epsilon,
-        deadline: opts.deadline,
-        margin: opts.margin,
-        ..base
-    };
-    let design = MpcDesign::new(model, &mpc)?;
-    if let Ok(mut c) = cache.lock() {
-        c.insert(key, design.clone());
-    }
-    Ok(design)
+    cached(&CACHE, key, || {
+        let base = if model.name == "segway" {
+            MpcOptions::segway()
+        } else {
+            MpcOptions::default()
+        };
+        let mpc = MpcOptions {
+            horizon: opts.horizon,
+            terminal,
+            epsilon: opts.epsilon,
+            deadline: opts.deadline,
+            margin: opts.margin,
+            ..base
+        };
+        MpcDesign::new(model, &mpc)
+    })
 }
 
 /// A remote controller paired with the smart actuator it is designed for.
