@@ -401,3 +401,27 @@ fn tracking_moas(
         b: poly.b,
     })
 }
+
+/// The steady-state parameter θ (and x̄_r = M_x θ) of the last reference seen: references
+/// rarely change between steps, and the least-squares solve behind them is not free.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct ThetaCache(Option<(Vec<f64>, DVector<f64>, DVector<f64>)>);
+
+impl ThetaCache {
+    /// (θ, x̄_r) for reference `r`, or `None` when `r` has no steady state.
+    pub(crate) fn get(
+        &mut self,
+        design: &MpcDesign,
+        r: &[f64],
+    ) -> Option<(DVector<f64>, DVector<f64>)> {
+        if let Some((raw, th, xr)) = &self.0
+            && raw.as_slice() == r
+        {
+            return Some((th.clone(), xr.clone()));
+        }
+        let th = design.theta_for(r)?;
+        let xr = &design.m_x * &th;
+        self.0 = Some((r.to_vec(), th.clone(), xr.clone()));
+        Some((th, xr))
+    }
+}

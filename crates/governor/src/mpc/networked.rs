@@ -45,7 +45,7 @@ pub struct NetworkedMpc {
     /// v_k^{k-τ} by step k (steps after the newest measurement only).
     committed: BTreeMap<u64, DVector<f64>>,
     last_step: u64,
-    theta_cache: Option<(Vec<f64>, DVector<f64>, DVector<f64>)>,
+    theta_cache: crate::mpc::ThetaCache,
     diag: Diagnostics,
     stats: MpcStats,
 }
@@ -88,7 +88,7 @@ impl NetworkedMpc {
             meas: (initial.step, DVector::from_column_slice(&initial.x), u0),
             committed,
             last_step: initial.step,
-            theta_cache: None,
+            theta_cache: crate::mpc::ThetaCache::default(),
             diag: Diagnostics::default(),
             stats: MpcStats::default(),
             design,
@@ -110,15 +110,7 @@ impl NetworkedMpc {
     }
 
     fn theta_for(&mut self, r: &[f64]) -> Option<(DVector<f64>, DVector<f64>)> {
-        if let Some((raw, th, xr)) = &self.theta_cache
-            && raw.as_slice() == r
-        {
-            return Some((th.clone(), xr.clone()));
-        }
-        let th = self.design.theta_for(r)?;
-        let xr = &self.design.m_x * &th;
-        self.theta_cache = Some((r.to_vec(), th.clone(), xr.clone()));
-        Some((th, xr))
+        self.theta_cache.get(&self.design, r)
     }
 }
 

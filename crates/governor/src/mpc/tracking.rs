@@ -67,7 +67,7 @@ pub struct MpcTracking {
     plan: Plan,
     /// Sequences computed, by start step, to follow the actuator's s_t.
     history: VecDeque<Plan>,
-    theta_cache: Option<(Vec<f64>, DVector<f64>, DVector<f64>)>,
+    theta_cache: crate::mpc::ThetaCache,
     diag: Diagnostics,
     stats: MpcStats,
 }
@@ -154,7 +154,7 @@ impl MpcTracking {
             q_stamp: initial.step,
             history: VecDeque::from([plan.clone()]),
             plan,
-            theta_cache: None,
+            theta_cache: crate::mpc::ThetaCache::default(),
             diag: Diagnostics::default(),
             stats: MpcStats::default(),
             design,
@@ -179,15 +179,7 @@ impl MpcTracking {
     }
 
     fn theta_for(&mut self, r: &[f64]) -> Option<(DVector<f64>, DVector<f64>)> {
-        if let Some((raw, th, xr)) = &self.theta_cache
-            && raw.as_slice() == r
-        {
-            return Some((th.clone(), xr.clone()));
-        }
-        let th = self.design.theta_for(r)?;
-        let xr = &self.design.m_x * &th;
-        self.theta_cache = Some((r.to_vec(), th.clone(), xr.clone()));
-        Some((th, xr))
+        self.theta_cache.get(&self.design, r)
     }
 
     /// Advances x̂ to step `t` (eq. 4.16-4.18) from the downlink of t-1 if it is usable.
