@@ -5,7 +5,9 @@
 //! This crate must stay free of solvers (it runs on small plant-side boards).
 
 pub mod mpc;
+pub mod spec;
 pub use mpc::{MpcActuator, SequenceBuffer};
+pub use spec::ActuatorSpec;
 
 use wire::{Command, Uplink};
 

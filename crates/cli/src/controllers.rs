@@ -1,189 +1,42 @@
-//! The controller registry: a name on the command line becomes a remote controller state
-//! machine and the smart actuator it is designed for.
+//! A controller name paired with the smart actuator it is designed for. The registry itself
+//! (names, options, cached designs) lives in [`governor::registry`], where the controller daemon
+//! finds it too.
 
-use std::collections::HashMap;
-use std::sync::{Arc, Mutex, OnceLock};
-
-use actuator::{Integrator, MpcActuator, SequenceBuffer, SmartActuator, ZeroOrderHold};
-use governor::mpc::{MpcDesign, MpcOptions, MpcTracking, NetworkedMpc, NetworkedOptions, Terminal};
-use governor::rg::{AdditiveUpdate, EventRg, ReferenceReset, RgDesign, RgOptions, WorstCase};
-use governor::{Controller, MoasOptions, Naive};
+use actuator::{ActuatorSpec, SmartActuator};
+use governor::Controller;
 use plant::LinearModel;
 use wire::Downlink;
 
-/// Which plant-side configuration a controller family expects.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Family {
-    /// Reference Governor family: the plant is pre-stabilized by its inner loop.
-    ReferenceGovernor,
-    /// MPC family: the plant runs open loop, the actuator carries the fallback law.
-    Mpc,
-}
+pub use governor::registry::{
+    ControllerError, ControllerOptions, Family, NAMES, family, mpc_design, rg_design,
+};
 
-/// Names accepted by `--controller`.
-pub const NAMES: &[&str] = &[
-    "none",
-    "rg-event",
-    "rg-rr",
-    "rg-au",
-    "mpc-tracking",
-    "networked-mpc",
-];
-
-/// Tuning shared by the controllers; each uses the fields that concern it.
-#[derive(Debug, Clone)]
-pub struct ControllerOptions {
-    /// Longest downlink blackout L the governor handles; past it, empty packets.
-    pub max_blackout: usize,
-    /// Steady-state margin epsilon of O_eps (eq. 3.13).
-    pub epsilon: f64,
-    /// Õ∞(i) is computed exactly up to this blackout length; longer ones use the tail set.
-    pub exact_blackouts: usize,
-    /// Evaluate the worst case over arrival patterns by enumeration (oracle; short L only).
-    pub brute_force: bool,
-    /// MPC prediction horizon N.
-    pub horizon: usize,
-    /// MPC for Tracking terminal condition.
-    pub terminal: Terminal,
-    /// Networked MPC fictitious delay τ.
-    pub tau: usize,
-    /// MPC solve deadline: a later solution is sent as no packet.
-    pub deadline: Option<std::time::Duration>,
-    /// MPC relative constraint margin (robustness to a nonlinear plant), in [0, 1).
-    pub margin: f64,
-}
-
-impl Default for ControllerOptions {
-    fn default() -> Self {
-        Self {
-            max_blackout: 1000,
-            epsilon: 0.01,
-            exact_blackouts: 20,
-            brute_force: false,
-            horizon: 50,
-            terminal: Terminal::Moas,
-            tau: 30,
-            deadline: None,
-            margin: 0.0,
-        }
-    }
-}
-
-/// Errors raised while building a controller.
-#[derive(Debug, thiserror::Error)]
-pub enum ControllerError {
-    /// The name is not one of [`NAMES`].
-    #[error("unknown controller `{name}` (known: {})", NAMES.join(", "))]
-    Unknown { name: String },
-    /// The controller could not be designed for this plant.
-    #[error("controller `{name}`: {reason}")]
-    Design { name: String, reason: String },
-}
-
-/// The family a controller name belongs to, so the right plant variant can be built first.
-pub fn family(name: &str) -> Result<Family, ControllerError> {
+/// The plant-side actuator that controller `name` is designed for. For `mpc-tracking` this
+/// builds the MPC design (its terminal gain K goes to the actuator).
+pub fn actuator_spec(
+    name: &str,
+    model: &LinearModel,
+    opts: &ControllerOptions,
+) -> Result<ActuatorSpec, ControllerError> {
     match name {
-        "none" | "rg-event" | "rg-rr" | "rg-au" => Ok(Family::ReferenceGovernor),
-        "mpc-tracking" | "networked-mpc" => Ok(Family::Mpc),
+        "none" | "rg-event" | "rg-rr" => Ok(ActuatorSpec::ZeroOrderHold {}),
+        "rg-au" => Ok(ActuatorSpec::Integrator {}),
+        "mpc-tracking" => {
+            let design = mpc_design(model, opts, opts.terminal).map_err(|e| {
+                ControllerError::Design {
+                    name: name.to_string(),
+                    reason: e.to_string(),
+                }
+            })?;
+            Ok(ActuatorSpec::Mpc {
+                gain: design.gain_rows(),
+            })
+        }
+        "networked-mpc" => Ok(ActuatorSpec::SequenceBuffer {}),
         _ => Err(ControllerError::Unknown {
             name: name.to_string(),
         }),
     }
-}
-
-/// The designs built so far, by key: a Monte Carlo sweep of thousands of runs must not
-/// rebuild a MOAS or an MPC terminal set each time.
-fn cached<T: Send + Sync + 'static>(
-    cache: &'static OnceLock<Mutex<HashMap<String, Arc<T>>>>,
-    key: String,
-    build: impl FnOnce() -> Result<Arc<T>, governor::GovernorError>,
-) -> Result<Arc<T>, governor::GovernorError> {
-    let cache = cache.get_or_init(|| Mutex::new(HashMap::new()));
-    if let Some(d) = cache
-        .lock()
-        .map_err(|_| governor::GovernorError::Invalid("design cache poisoned".into()))?
-        .get(&key)
-    {
-        return Ok(d.clone());
-    }
-    let design = build()?;
-    if let Ok(mut c) = cache.lock() {
-        c.insert(key, design.clone());
-    }
-    Ok(design)
-}
-
-/// Everything of a model a design depends on, as a cache key.
-fn model_key(model: &LinearModel) -> String {
-    format!(
-        "{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{}",
-        model.name,
-        model.a,
-        model.b,
-        model.c,
-        model.d,
-        model.h,
-        model.h_rhs,
-        model.bw,
-        model.period
-    )
-}
-
-/// The MOAS family of a model, built once per (model, options) and shared by every run.
-pub fn rg_design(
-    model: &LinearModel,
-    opts: &ControllerOptions,
-) -> Result<Arc<RgDesign>, governor::GovernorError> {
-    static CACHE: OnceLock<Mutex<HashMap<String, Arc<RgDesign>>>> = OnceLock::new();
-    let key = format!(
-        "{}|{}|{}",
-        model_key(model),
-        opts.epsilon,
-        opts.exact_blackouts
-    );
-    cached(&CACHE, key, || {
-        let moas = MoasOptions {
-            epsilon: opts.epsilon,
-            exact_blackouts: opts.exact_blackouts,
-            ..MoasOptions::default()
-        };
-        RgDesign::new(model.clone(), &moas)
-    })
-}
-
-/// The MPC design of a model (open loop), cached like [`rg_design`]; the Segway gets the weights
-/// of thesis sec. 4.6-4.7. The Networked MPC never uses a terminal set, so it skips building one.
-pub fn mpc_design(
-    model: &LinearModel,
-    opts: &ControllerOptions,
-    terminal: Terminal,
-) -> Result<Arc<MpcDesign>, governor::GovernorError> {
-    static CACHE: OnceLock<Mutex<HashMap<String, Arc<MpcDesign>>>> = OnceLock::new();
-    let key = format!(
-        "{}|{}|{}|{:?}|{:?}|{}",
-        model_key(model),
-        opts.epsilon,
-        opts.horizon,
-        terminal,
-        opts.deadline,
-        opts.margin
-    );
-    cached(&CACHE, key, || {
-        let base = if model.name == "segway" {
-            MpcOptions::segway()
-        } else {
-            MpcOptions::default()
-        };
-        let mpc = MpcOptions {
-            horizon: opts.horizon,
-            terminal,
-            epsilon: opts.epsilon,
-            deadline: opts.deadline,
-            margin: opts.margin,
-            ..base
-        };
-        MpcDesign::new(model, &mpc)
-    })
 }
 
 /// A remote controller paired with the smart actuator it is designed for.
@@ -197,57 +50,13 @@ pub fn build(
     initial: &Downlink,
     opts: &ControllerOptions,
 ) -> Result<Pair, ControllerError> {
-    let design_err = |reason: String| ControllerError::Design {
-        name: name.to_string(),
-        reason,
-    };
-    let hold = || ZeroOrderHold::new(initial.u.clone()).map_err(|e| design_err(e.to_string()));
-    let rg_opts = RgOptions {
-        max_blackout: opts.max_blackout,
-        worst_case: if opts.brute_force {
-            WorstCase::BruteForce
-        } else {
-            WorstCase::DynamicProgram
-        },
-    };
-    let design = || rg_design(model, opts).map_err(|e| design_err(e.to_string()));
-    match name {
-        "none" => Ok((Box::new(Naive), Box::new(hold()?))),
-        "rg-event" => {
-            let c = EventRg::new(design()?, initial).map_err(|e| design_err(e.to_string()))?;
-            Ok((Box::new(c), Box::new(hold()?)))
-        }
-        "rg-rr" => {
-            let c = ReferenceReset::new(design()?, initial, rg_opts)
-                .map_err(|e| design_err(e.to_string()))?;
-            Ok((Box::new(c), Box::new(hold()?)))
-        }
-        "rg-au" => {
-            let c = AdditiveUpdate::new(design()?, initial, rg_opts)
-                .map_err(|e| design_err(e.to_string()))?;
-            let integ =
-                Integrator::new(initial.u.clone()).map_err(|e| design_err(e.to_string()))?;
-            Ok((Box::new(c), Box::new(integ)))
-        }
-        "mpc-tracking" => {
-            let design =
-                mpc_design(model, opts, opts.terminal).map_err(|e| design_err(e.to_string()))?;
-            let act = MpcActuator::new(design.gain_rows(), &initial.x, initial.u.clone())
-                .map_err(|e| design_err(e.to_string()))?;
-            let c = MpcTracking::new(design, initial).map_err(|e| design_err(e.to_string()))?;
-            Ok((Box::new(c), Box::new(act)))
-        }
-        "networked-mpc" => {
-            let design =
-                mpc_design(model, opts, Terminal::None).map_err(|e| design_err(e.to_string()))?;
-            let c = NetworkedMpc::new(design, initial, NetworkedOptions { tau: opts.tau })
-                .map_err(|e| design_err(e.to_string()))?;
-            let buf =
-                SequenceBuffer::new(initial.u.clone()).map_err(|e| design_err(e.to_string()))?;
-            Ok((Box::new(c), Box::new(buf)))
-        }
-        _ => Err(ControllerError::Unknown {
+    let spec = actuator_spec(name, model, opts)?;
+    let controller = governor::registry::controller(name, model, initial, opts)?;
+    let actuator = spec
+        .build(&initial.x, initial.u.clone())
+        .map_err(|e| ControllerError::Design {
             name: name.to_string(),
-        }),
-    }
+            reason: e.to_string(),
+        })?;
+    Ok((controller, actuator))
 }

@@ -17,8 +17,9 @@
 //! Step 0 is the known initial condition: both sides know (x_0, u_0), so theta_0 = gamma_0 = 1.
 //! The channels are still asked for a flag at step 0 so that row k of a trace is step k.
 
-pub mod reference;
 pub mod summary;
+
+pub use governor::reference;
 
 use nalgebra::{DMatrix, DVector};
 use netem::NetemError;
@@ -35,7 +36,7 @@ use governor::Controller;
 
 use crate::controllers::{self, ControllerError, ControllerOptions, Family};
 
-pub use reference::{ParseError, Reference, parse_seconds};
+pub use reference::{ParseError, Reference, ReferenceMap, parse_seconds};
 pub use summary::{LoopInfo, PerLink, RunStats, Summary};
 
 /// Everything that can stop a simulation from being set up or run; each names the input at fault.
@@ -247,24 +248,6 @@ pub struct Parts {
     pub steps: u64,
     /// The run's seed (reported only).
     pub seed: u64,
-}
-
-/// How the reference in output units becomes what the controller is handed.
-#[derive(Debug, Clone, PartialEq)]
-pub enum ReferenceMap {
-    /// As is (MPC family: it tracks the output target itself).
-    Identity,
-    /// Multiplied by this matrix (RG family: the input whose equilibrium has C_out x = r).
-    Matrix(DMatrix<f64>),
-}
-
-impl ReferenceMap {
-    fn apply(&self, r: &[f64]) -> Vec<f64> {
-        match self {
-            ReferenceMap::Identity => r.to_vec(),
-            ReferenceMap::Matrix(m) => (m * DVector::from_column_slice(r)).as_slice().to_vec(),
-        }
-    }
 }
 
 /// One closed loop in progress.
@@ -715,23 +698,11 @@ impl SimConfig {
         let (controller, actuator) =
             controllers::build(&self.controller, &model, &initial, &self.options)?;
 
-        let reference_map = match family {
-            Family::Mpc => ReferenceMap::Identity,
-            Family::ReferenceGovernor => {
-                let map = model
-                    .tracking_gain()
-                    .and_then(|g| g.pseudo_inverse(1e-12).ok())
-                    .filter(|m| m.iter().all(|v| v.is_finite()))
-                    .ok_or_else(|| SimError::Reference {
-                        spec: self.reference.to_string(),
-                        reason: format!(
-                            "plant `{}` has no steady-state gain from input to tracked output",
-                            self.plant
-                        ),
-                    })?;
-                ReferenceMap::Matrix(map)
-            }
-        };
+        let reference_map =
+            ReferenceMap::for_family(family, &model).map_err(|reason| SimError::Reference {
+                spec: self.reference.to_string(),
+                reason,
+            })?;
         let info = LoopInfo {
             plant: self.plant.clone(),
             controller: self.controller.clone(),

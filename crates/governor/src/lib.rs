@@ -10,6 +10,8 @@ pub mod moas;
 pub mod mpc;
 pub mod naive;
 pub mod polytope;
+pub mod reference;
+pub mod registry;
 pub mod rg;
 pub mod worst_case;
 

@@ -1,4 +1,5 @@
-//! Desired references r_t and the small text formats of the command line (`step:5@1`, `5ms`).
+//! Desired references r_t, how they map to a controller's input, and the small text formats of
+//! the command line and the configuration files (`step:5@1`, `5ms`).
 
 use std::fmt;
 use std::str::FromStr;
@@ -170,6 +171,48 @@ pub fn parse_seconds(s: &str) -> Result<f64, ParseError> {
         return Err(parse_error(s, "must be a positive finite time"));
     }
     Ok(secs)
+}
+
+/// How a reference in tracked-output units becomes what a controller is handed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ReferenceMap {
+    /// As is (MPC family: it tracks the output target itself).
+    Identity,
+    /// Multiplied by this matrix (RG family: the input whose equilibrium has C_out x = r).
+    Matrix(nalgebra::DMatrix<f64>),
+}
+
+impl ReferenceMap {
+    /// The map a controller family needs on `model`; `Err` says why the RG family cannot track.
+    pub fn for_family(
+        family: crate::registry::Family,
+        model: &plant::LinearModel,
+    ) -> Result<Self, String> {
+        match family {
+            crate::registry::Family::Mpc => Ok(ReferenceMap::Identity),
+            crate::registry::Family::ReferenceGovernor => model
+                .tracking_gain()
+                .and_then(|g| g.pseudo_inverse(1e-12).ok())
+                .filter(|m| m.iter().all(|v| v.is_finite()))
+                .map(ReferenceMap::Matrix)
+                .ok_or_else(|| {
+                    format!(
+                        "plant `{}` has no steady-state gain from input to tracked output",
+                        model.name
+                    )
+                }),
+        }
+    }
+
+    /// The controller's reference for the tracked-output reference `r`.
+    pub fn apply(&self, r: &[f64]) -> Vec<f64> {
+        match self {
+            ReferenceMap::Identity => r.to_vec(),
+            ReferenceMap::Matrix(m) => (m * nalgebra::DVector::from_column_slice(r))
+                .as_slice()
+                .to_vec(),
+        }
+    }
 }
 
 #[cfg(test)]

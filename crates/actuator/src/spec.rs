@@ -1,0 +1,87 @@
+//! Which smart actuator to run, as a configuration file or the controller registry names it.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{ActuatorError, Integrator, MpcActuator, SequenceBuffer, SmartActuator, ZeroOrderHold};
+
+/// A smart actuator by kind, with the parameters its law needs (`kind = "zero-order-hold"`, ...).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ActuatorSpec {
+    /// Zero-order hold (eq. 3.20), for Reference Reset and the event-based RG.
+    ZeroOrderHold {},
+    /// Integrator (eq. 3.21), for Additive Update.
+    Integrator {},
+    /// MPC sequence buffer with mismatch detection and the auxiliary law (sec. 4.4).
+    Mpc {
+        /// Terminal gain K, one row per input (u = ū + K (x - x̄)); it must be the gain the
+        /// remote MPC was designed with.
+        gain: Vec<Vec<f64>>,
+    },
+    /// The Networked MPC baseline's buffer: applies the sequence, holds its last entry.
+    SequenceBuffer {},
+}
+
+impl ActuatorSpec {
+    /// The kind as written in a configuration file.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            ActuatorSpec::ZeroOrderHold {} => "zero-order-hold",
+            ActuatorSpec::Integrator {} => "integrator",
+            ActuatorSpec::Mpc { .. } => "mpc",
+            ActuatorSpec::SequenceBuffer {} => "sequence-buffer",
+        }
+    }
+
+    /// The actuator, started at step 0 with measured state `x0` and applied input `u0`.
+    pub fn build(&self, x0: &[f64], u0: Vec<f64>) -> Result<Box<dyn SmartActuator>, ActuatorError> {
+        Ok(match self {
+            ActuatorSpec::ZeroOrderHold {} => Box::new(ZeroOrderHold::new(u0)?),
+            ActuatorSpec::Integrator {} => Box::new(Integrator::new(u0)?),
+            ActuatorSpec::Mpc { gain } => Box::new(MpcActuator::new(gain.clone(), x0, u0)?),
+            ActuatorSpec::SequenceBuffer {} => Box::new(SequenceBuffer::new(u0)?),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_forms_round_trip_and_unknown_fields_are_refused() {
+        #[derive(Deserialize)]
+        struct W {
+            actuator: ActuatorSpec,
+        }
+        let w: W = toml::from_str("[actuator]\nkind = \"mpc\"\ngain = [[1.0, 2.0]]\n").unwrap();
+        assert_eq!(
+            w.actuator,
+            ActuatorSpec::Mpc {
+                gain: vec![vec![1.0, 2.0]]
+            }
+        );
+        let w: W = toml::from_str("[actuator]\nkind = \"zero-order-hold\"\n").unwrap();
+        assert_eq!(w.actuator.kind(), "zero-order-hold");
+        let err = toml::from_str::<W>("[actuator]\nkind = \"integrator\"\ngain = 1\n")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("gain"), "{err}");
+        let err = toml::from_str::<W>("[actuator]\nkind = \"magic\"\n")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("magic"), "{err}");
+    }
+
+    #[test]
+    fn built_actuators_start_at_u0_and_check_dimensions() {
+        let a = ActuatorSpec::Integrator {}.build(&[0.0, 0.0], vec![0.5]).unwrap();
+        assert_eq!(a.current(), &[0.5]);
+        let bad = ActuatorSpec::Mpc {
+            gain: vec![vec![1.0]],
+        };
+        assert!(bad.build(&[0.0, 0.0], vec![0.0]).is_err());
+    }
+}
