@@ -84,6 +84,20 @@ pub struct RejectCounters {
 }
 
 impl RejectCounters {
+    /// The sum of two sets of counters (e.g. a socket thread's and a control thread's).
+    pub fn merged(&self, o: &RejectCounters) -> RejectCounters {
+        RejectCounters {
+            accepted: self.accepted + o.accepted,
+            malformed: self.malformed + o.malformed,
+            bad_tag: self.bad_tag + o.bad_tag,
+            other_session: self.other_session + o.other_session,
+            wrong_kind: self.wrong_kind + o.wrong_kind,
+            duplicate: self.duplicate + o.duplicate,
+            late: self.late + o.late,
+            early: self.early + o.early,
+        }
+    }
+
     /// All rejections together.
     pub fn rejected(&self) -> u64 {
         self.malformed
@@ -106,6 +120,17 @@ impl RejectCounters {
             Reject::Early { .. } => &mut self.early,
         };
         *c += 1;
+    }
+}
+
+fn step_check(p: Packet, applying: u64) -> Result<Packet, Reject> {
+    let step = p.step();
+    if step < applying {
+        Err(Reject::Late { step, applying })
+    } else if step > applying {
+        Err(Reject::Early { step, applying })
+    } else {
+        Ok(p)
     }
 }
 
@@ -152,6 +177,15 @@ impl Receiver {
         self.last = None;
     }
 
+    fn kind_ok(&self, body: &Body) -> bool {
+        matches!(
+            (self.role, body),
+            (Role::Actuator, Body::Uplink(_))
+                | (Role::Controller, Body::Downlink(_))
+                | (Role::Probe, Body::Probe(_))
+        )
+    }
+
     fn check_common(&self, datagram: &[u8]) -> Result<Packet, Reject> {
         let p = decode(datagram, &self.key).map_err(|e| match e {
             DecodeError::BadTag => Reject::BadTag,
@@ -163,13 +197,7 @@ impl Receiver {
                 found: p.session,
             });
         }
-        let kind_ok = matches!(
-            (self.role, &p.body),
-            (Role::Actuator, Body::Uplink(_))
-                | (Role::Controller, Body::Downlink(_))
-                | (Role::Probe, Body::Probe(_))
-        );
-        if !kind_ok {
+        if !self.kind_ok(&p.body) {
             return Err(Reject::WrongKind);
         }
         if let Some(last) = self.last
@@ -196,16 +224,50 @@ impl Receiver {
 
     /// Actuator side: accepts only a packet for exactly `applying`, the step about to be applied.
     pub fn accept_for_step(&mut self, datagram: &[u8], applying: u64) -> Result<Packet, Reject> {
-        let r = self.check_common(datagram).and_then(|p| {
-            let step = p.step();
-            if step < applying {
-                Err(Reject::Late { step, applying })
-            } else if step > applying {
-                Err(Reject::Early { step, applying })
-            } else {
-                Ok(p)
-            }
-        });
+        let r = self
+            .check_common(datagram)
+            .and_then(|p| step_check(p, applying));
+        self.finish(r)
+    }
+
+    /// The stateless half of [`Receiver::accept_for_step`]: well-formed, authentic, this session,
+    /// this end's kind. A socket thread runs it so that junk never reaches the control thread;
+    /// only these rejections are counted here.
+    pub fn authenticate(&mut self, datagram: &[u8]) -> Result<Packet, Reject> {
+        let r = decode(datagram, &self.key)
+            .map_err(|e| match e {
+                DecodeError::BadTag => Reject::BadTag,
+                other => Reject::Malformed(other),
+            })
+            .and_then(|p| {
+                if p.session != self.session {
+                    Err(Reject::OtherSession {
+                        expected: self.session,
+                        found: p.session,
+                    })
+                } else if !self.kind_ok(&p.body) {
+                    Err(Reject::WrongKind)
+                } else {
+                    Ok(p)
+                }
+            });
+        if let Err(e) = &r {
+            self.counters.count(e);
+        }
+        r
+    }
+
+    /// The stateful half of [`Receiver::accept_for_step`], for a packet that passed
+    /// [`Receiver::authenticate`] (in another receiver of the same session): not a duplicate, and
+    /// for exactly `applying`.
+    pub fn admit_for_step(&mut self, packet: Packet, applying: u64) -> Result<Packet, Reject> {
+        let r = match self.last {
+            Some(last) if packet.step() <= last => Err(Reject::Duplicate {
+                step: packet.step(),
+                last,
+            }),
+            _ => step_check(packet, applying),
+        };
         self.finish(r)
     }
 

@@ -229,6 +229,46 @@ fn actuator_receiver_rejects_and_counts_each_reason() {
     assert_eq!(c.rejected(), 8);
 }
 
+/// The two-thread split (socket thread authenticates, control thread admits) must decide and
+/// count exactly as the one-call filter, on every mix of good, forged, foreign, junk, duplicate,
+/// late and early datagrams.
+#[test]
+fn split_receiver_matches_the_one_call_filter() {
+    let key = test_key();
+    let other_key = Key::from_bytes([7u8; 32]);
+    let mut state = 0x1234_5678_u64;
+    let mut rnd = |n: u64| {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 33) % n
+    };
+    for _trial in 0..200 {
+        let mut one = Receiver::new(key.clone(), SESSION, Role::Actuator);
+        let mut auth = Receiver::new(key.clone(), SESSION, Role::Actuator);
+        let mut admit = Receiver::new(key.clone(), SESSION, Role::Actuator);
+        let mut applying = 1u64;
+        for _ in 0..60 {
+            let step = (applying as i64 + rnd(5) as i64 - 2).max(0) as u64;
+            let d = match rnd(6) {
+                0 => uplink(step, SESSION, &other_key),
+                1 => uplink(step, SESSION + 1, &key),
+                2 => vec![0u8; rnd(40) as usize],
+                _ => uplink(step, SESSION, &key),
+            };
+            let a = one.accept_for_step(&d, applying);
+            let b = auth
+                .authenticate(&d)
+                .and_then(|p| admit.admit_for_step(p, applying));
+            assert_eq!(a, b);
+            if rnd(3) == 0 {
+                applying += 1;
+            }
+        }
+        assert_eq!(one.counters(), auth.counters().merged(&admit.counters()));
+    }
+}
+
 #[test]
 fn controller_receiver_takes_only_newer_downlinks() {
     let key = test_key();
