@@ -5,6 +5,7 @@
 //! This crate must stay free of solvers (it runs on small plant-side boards).
 
 pub mod mpc;
+pub mod node;
 pub mod spec;
 pub use mpc::{MpcActuator, SequenceBuffer};
 pub use spec::ActuatorSpec;

@@ -9,6 +9,7 @@ pub mod lp;
 pub mod moas;
 pub mod mpc;
 pub mod naive;
+pub mod node;
 pub mod polytope;
 pub mod reference;
 pub mod registry;

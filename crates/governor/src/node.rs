@@ -1,0 +1,287 @@
+//! The remote side of the loop as a sans-IO state machine: which downlink packets are taken,
+//! when the command for the next step is computed, and whether it can still be sent in time.
+//!
+//! The controller daemon is a thin shell around [`ControllerNode`]; time is handed in as
+//! nanoseconds of a monotonic clock, so tests drive it with a script.
+//!
+//! Timing model (docs/architecture.md): the actuator ticks step t at `epoch + t T` and sends the
+//! downlink of t right after; the uplink for t+1 must arrive before tick t+1. The node estimates
+//! `epoch` as the smallest `arrival - step T` over recent packets (network delay only adds), waits
+//! for the downlink of t until `epoch + t T + wait T`, then computes step t+1 with whatever
+//! arrived. A command is sent only if it is ready before `epoch + (t+1) T - guard T`; otherwise
+//! nothing is sent, which the actuator sees as a loss and the guarantees cover. The controller
+//! follows the actuator's steps: it starts or restarts from the first packet it receives.
+
+use std::collections::VecDeque;
+
+use wire::{Body, Command, Downlink, Key, Receiver, Reject, RejectCounters, Role};
+
+use crate::Controller;
+
+/// Timing parameters of the node, as fractions of the period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NodeTiming {
+    /// Period T in nanoseconds.
+    pub period_ns: u64,
+    /// How long after its tick the downlink of a step is waited for, in periods.
+    pub wait: f64,
+    /// How long before the actuator's tick a command must be ready to be sent, in periods.
+    pub guard: f64,
+    /// A silent session is given up for another authentic one after this many nanoseconds.
+    pub session_timeout_ns: u64,
+}
+
+impl NodeTiming {
+    /// The defaults for period `period_ns`: wait 0.3 T for the downlink, keep 0.1 T as guard.
+    pub fn new(period_ns: u64) -> Self {
+        NodeTiming {
+            period_ns,
+            wait: 0.3,
+            guard: 0.1,
+            session_timeout_ns: 1_000_000_000,
+        }
+    }
+}
+
+/// Builds the controller of a new session from its first downlink packet.
+pub type Factory = Box<dyn FnMut(&Downlink) -> Result<Box<dyn Controller>, String> + Send>;
+
+/// What the node did with an accepted datagram.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Accepted {
+    /// A downlink of the current session.
+    Downlink(u64),
+    /// The first packet of a new session: the controller was (re)built from it.
+    NewSession {
+        /// The session id.
+        session: u64,
+        /// The packet the controller started from.
+        initial: Downlink,
+    },
+}
+
+/// One computed step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepOutput {
+    /// The step the command is for.
+    pub step: u64,
+    /// The downlink handed to the controller (the newest since the previous step), if any.
+    pub downlink: Option<Downlink>,
+    /// The reference handed to the controller (controller units).
+    pub r: Vec<f64>,
+    /// The command.
+    pub command: Command,
+    /// The latest monotonic time at which sending it is still useful.
+    pub send_by_ns: u64,
+    /// The session the command belongs to.
+    pub session: u64,
+}
+
+/// Errors that stop the node from building a controller for a session.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NodeError {
+    /// The factory refused the initial packet.
+    #[error("session {session:#x}: cannot start the controller from step {step}: {reason}")]
+    Start {
+        /// The session.
+        session: u64,
+        /// The step of the initial packet.
+        step: u64,
+        /// Why.
+        reason: String,
+    },
+}
+
+const EPOCH_WINDOW: usize = 256;
+
+/// The remote side of one loop, across actuator sessions.
+pub struct ControllerNode {
+    timing: NodeTiming,
+    factory: Factory,
+    reference: Box<dyn FnMut(u64) -> Vec<f64> + Send>,
+    rx: Receiver,
+    /// The current session, once a packet arrived.
+    session: Option<u64>,
+    controller: Option<Box<dyn Controller>>,
+    /// The step whose command is computed next.
+    next: u64,
+    /// Newest downlink not yet handed to the controller.
+    pending: Option<Downlink>,
+    /// (step, arrival - step T) of recent packets.
+    offsets: VecDeque<i128>,
+    last_arrival_ns: u64,
+    /// A session just started: its first step is computed at once.
+    started: bool,
+}
+
+impl ControllerNode {
+    /// A node with no session yet. `reference(t)` gives r_t in controller units.
+    pub fn new(
+        key: Key,
+        timing: NodeTiming,
+        factory: Factory,
+        reference: Box<dyn FnMut(u64) -> Vec<f64> + Send>,
+    ) -> Self {
+        ControllerNode {
+            timing,
+            factory,
+            reference,
+            rx: Receiver::new(key, 0, Role::Controller),
+            session: None,
+            controller: None,
+            next: 0,
+            pending: None,
+            offsets: VecDeque::with_capacity(EPOCH_WINDOW),
+            last_arrival_ns: 0,
+            started: false,
+        }
+    }
+
+    /// The current session.
+    pub fn session(&self) -> Option<u64> {
+        self.session
+    }
+
+    /// The step computed next.
+    pub fn next_step(&self) -> u64 {
+        self.next
+    }
+
+    /// Receive counters of the current and earlier sessions.
+    pub fn counters(&self) -> RejectCounters {
+        self.rx.counters()
+    }
+
+    /// The controller of the current session.
+    pub fn controller(&self) -> Option<&dyn Controller> {
+        self.controller.as_deref()
+    }
+
+    fn epoch(&self) -> Option<i128> {
+        self.offsets.iter().copied().min()
+    }
+
+    /// A datagram arrived at monotonic time `now_ns`.
+    pub fn on_datagram(
+        &mut self,
+        now_ns: u64,
+        datagram: &[u8],
+    ) -> Result<Result<Accepted, Reject>, NodeError> {
+        let (packet, new_session) = match self.rx.accept_newest(datagram) {
+            Ok(p) => (p, self.session.is_none()),
+            Err(Reject::OtherSession { expected, found }) => {
+                let silent = now_ns.saturating_sub(self.last_arrival_ns)
+                    > self.timing.session_timeout_ns;
+                // Session ids grow with the actuator's start time: a newer one is a restart; an
+                // older one (a replay) is taken only if the current session went silent.
+                let adopt = match self.session {
+                    None => true,
+                    Some(cur) => found > cur || silent,
+                };
+                if !adopt {
+                    return Ok(Err(Reject::OtherSession { expected, found }));
+                }
+                self.rx.reset(found);
+                match self.rx.accept_newest(datagram) {
+                    Ok(p) => (p, true),
+                    Err(e) => return Ok(Err(e)),
+                }
+            }
+            Err(e) => return Ok(Err(e)),
+        };
+        let Body::Downlink(d) = packet.body else {
+            return Ok(Err(Reject::WrongKind));
+        };
+        let period = i128::from(self.timing.period_ns);
+        let offset = i128::from(now_ns) - i128::from(d.step) * period;
+        if new_session {
+            let session = packet.session;
+            self.offsets.clear();
+            self.session = Some(session);
+            self.pending = None;
+            self.controller = None;
+            let c = (self.factory)(&d).map_err(|reason| NodeError::Start {
+                session,
+                step: d.step,
+                reason,
+            })?;
+            self.controller = Some(c);
+            self.next = d.step + 1;
+            self.offsets.push_back(offset);
+            self.last_arrival_ns = now_ns;
+            self.started = true;
+            return Ok(Ok(Accepted::NewSession {
+                session,
+                initial: d,
+            }));
+        }
+        if self.offsets.len() == EPOCH_WINDOW {
+            self.offsets.pop_front();
+        }
+        self.offsets.push_back(offset);
+        self.last_arrival_ns = now_ns;
+        let step = d.step;
+        self.pending = Some(d);
+        Ok(Ok(Accepted::Downlink(step)))
+    }
+
+    fn tick_ns(&self, step: u64) -> Option<i128> {
+        self.epoch()
+            .map(|e| e + i128::from(step) * i128::from(self.timing.period_ns))
+    }
+
+    fn frac_ns(&self, f: f64) -> i128 {
+        (f * self.timing.period_ns as f64) as i128
+    }
+
+    /// When the next step must be computed even if its downlink has not arrived (`None`: no
+    /// session yet, wait for a packet).
+    pub fn compute_at_ns(&self) -> Option<u64> {
+        self.controller.as_ref()?;
+        if self.started || self.pending.as_ref().is_some_and(|d| d.step + 1 >= self.next) {
+            return Some(0);
+        }
+        let at = self.tick_ns(self.next - 1)? + self.frac_ns(self.timing.wait);
+        Some(at.max(0) as u64)
+    }
+
+    /// Computes the next step if it is due at `now_ns`. Steps whose send deadline already passed
+    /// are not computed: for the controller they are steps nothing was sent for.
+    pub fn poll(&mut self, now_ns: u64) -> Option<StepOutput> {
+        let due = self.compute_at_ns()?;
+        if now_ns < due {
+            return None;
+        }
+        let guard = self.frac_ns(self.timing.guard);
+        // The actuator is already past `next`: follow its step index.
+        if let Some(d) = &self.pending
+            && d.step >= self.next
+        {
+            self.next = d.step + 1;
+        }
+        // Skip to the first step whose command can still arrive in time.
+        loop {
+            let send_by = self.tick_ns(self.next)? - guard;
+            if i128::from(now_ns) < send_by {
+                break;
+            }
+            self.next += 1;
+        }
+        let step = self.next;
+        let send_by_ns = (self.tick_ns(step)? - guard).max(0) as u64;
+        let downlink = self.pending.take();
+        self.started = false;
+        let r = (self.reference)(step);
+        let controller = self.controller.as_mut()?;
+        let command = controller.compute(step, downlink.as_ref(), &r);
+        self.next = step + 1;
+        Some(StepOutput {
+            step,
+            downlink,
+            r,
+            command,
+            send_by_ns,
+            session: self.session?,
+        })
+    }
+}
