@@ -51,6 +51,11 @@ impl ActuatorNode {
         self.actuator.current()
     }
 
+    /// The actuator status s that goes on the downlink (s_0 before the first step).
+    pub fn status(&self) -> Vec<f64> {
+        self.actuator.status()
+    }
+
     /// Counters of the step filter (duplicates, late, early, accepted).
     pub fn counters(&self) -> RejectCounters {
         self.admit.counters()

@@ -25,6 +25,10 @@ pub struct NetemArgs {
     /// to send its downlink there [default: any free port, printed at start].
     #[arg(long, value_name = "ADDR")]
     pub forward_bind: Option<SocketAddr>,
+    /// The controller's address, for downlink packets that arrive before it has sent anything
+    /// (a controller daemon waits for its first downlink) [default: learnt from its uplink].
+    #[arg(long, value_name = "ADDR")]
+    pub controller: Option<SocketAddr>,
     /// Uplink (controller -> actuator) channel: perfect, bernoulli:P, piecewise:P@T0,...,
     /// gilbert-elliott:p,r,h,k, trace:PATH (P = arrival probability).
     #[arg(long, value_parser = parse_channel, default_value = "perfect")]
@@ -66,6 +70,7 @@ pub fn run(args: NetemArgs) -> Result<()> {
     if let Some(b) = args.forward_bind {
         cfg.forward_bind = b;
     }
+    cfg.controller = args.controller;
     cfg.uplink = args.uplink;
     cfg.downlink = args.downlink;
     cfg.seed = args.seed;

@@ -3,6 +3,8 @@
 pub mod cmd_moas;
 pub mod cmd_netem;
 pub mod cmd_record;
+pub mod cmd_replay;
+pub mod cmd_setup;
 pub mod cmd_trace;
 pub mod controllers;
 pub mod demo;

@@ -14,7 +14,7 @@ use netem::channel::ChannelSpec;
 
 use safeloop::controllers::ControllerOptions;
 use safeloop::sim::{self, DisturbanceMode, Reference, SimConfig, SimError};
-use safeloop::{cmd_moas, cmd_netem, cmd_trace, demo, plot};
+use safeloop::{cmd_moas, cmd_netem, cmd_replay, cmd_setup, cmd_trace, demo, plot};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -40,6 +40,10 @@ enum Command {
     Moas(cmd_moas::MoasArgs),
     /// Userspace loss-injection UDP proxy between controller and actuator.
     Netem(cmd_netem::NetemArgs),
+    /// Feed a recorded MCAP log to the state machines again; fails if any output differs.
+    Replay(cmd_replay::ReplayArgs),
+    /// Write a key and the three daemons' configuration files for one loop.
+    Setup(cmd_setup::SetupArgs),
 }
 
 fn parse_channel(s: &str) -> Result<ChannelSpec, String> {
@@ -103,6 +107,9 @@ struct SimArgs {
     /// Write a PNG of the first run.
     #[arg(long, value_name = "PNG")]
     plot: Option<PathBuf>,
+    /// Write the first run as an MCAP log (Foxglove opens it; `safeloop replay` checks it).
+    #[arg(long, value_name = "MCAP")]
+    log: Option<PathBuf>,
     /// Sampling period (5ms, 0.005, 0.01s); default: the plant's own.
     #[arg(long, value_parser = parse_seconds)]
     period: Option<f64>,
@@ -165,6 +172,7 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     cfg.period = args.period;
     cfg.seed = args.seed;
     cfg.disturbance = args.disturbance;
+    cfg.log = args.log.clone();
     cfg.options = ControllerOptions {
         max_blackout: args.max_blackout,
         epsilon: args.epsilon,
@@ -246,6 +254,8 @@ fn main() -> ExitCode {
         Command::Trace(cmd) => cmd_trace::run(cmd),
         Command::Moas(args) => cmd_moas::run(args),
         Command::Netem(args) => cmd_netem::run(args),
+        Command::Replay(args) => cmd_replay::run(args),
+        Command::Setup(args) => cmd_setup::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

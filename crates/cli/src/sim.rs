@@ -14,19 +14,19 @@
 //! (d) the downlink packet (t, x_meas_t, u_t, s_t) is sent and gamma_t drawn;
 //! (e) w_t is drawn and the plant advances (unless it has fallen).
 //!
-//! Step 0 is the known initial condition: both sides know (x_0, u_0), so theta_0 = gamma_0 = 1.
+//! Step 0 is the known initial condition: both sides know (x_0, u_0), so theta_0 = gamma_0 = 1;
+//! u_0 is applied during step 0 (the plant advances to x_1 before step 1).
 //! The channels are still asked for a flag at step 0 so that row k of a trace is step k.
 
+pub mod log;
 pub mod summary;
 
 pub use governor::reference;
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DVector;
 use netem::NetemError;
 use netem::channel::{ArrivalProcess, ChannelSpec, Link};
 use plant::{LinearModel, Loop, Plant, PlantError};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 use wire::{Command, Downlink, Uplink};
@@ -79,6 +79,14 @@ pub enum SimError {
         /// Why.
         reason: String,
     },
+    /// The run log could not be written.
+    #[error("--log `{path}`: {reason}")]
+    Log {
+        /// The file.
+        path: String,
+        /// Why.
+        reason: String,
+    },
     /// A part of the loop broke the interface contract (a bug, not a user error).
     #[error("internal: {0}")]
     Internal(String),
@@ -93,79 +101,11 @@ impl From<ControllerError> for SimError {
 impl SimError {
     /// Whether the error comes from the user's input (exit code 2) rather than a bug.
     pub fn is_user_error(&self) -> bool {
-        !matches!(self, SimError::Internal(_))
+        !matches!(self, SimError::Internal(_) | SimError::Log { .. })
     }
 }
 
-/// How the disturbance w_t = Bw w̄_t is drawn.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum DisturbanceMode {
-    /// w = 0.
-    #[default]
-    None,
-    /// w̄ uniform in [-1, 1]^d.
-    Uniform,
-    /// w̄ at a random vertex of [-1, 1]^d (each coordinate ±1): the worst case for linear rows.
-    Vertices,
-}
-
-impl std::str::FromStr for DisturbanceMode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.trim() {
-            "none" => Ok(Self::None),
-            "uniform" => Ok(Self::Uniform),
-            "vertices" => Ok(Self::Vertices),
-            other => Err(format!(
-                "unknown disturbance `{other}`: expected none, uniform or vertices"
-            )),
-        }
-    }
-}
-
-impl std::fmt::Display for DisturbanceMode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Self::None => "none",
-            Self::Uniform => "uniform",
-            Self::Vertices => "vertices",
-        })
-    }
-}
-
-/// Seeded disturbance source for one run.
-pub struct Disturbance {
-    mode: DisturbanceMode,
-    bw: DMatrix<f64>,
-    rng: ChaCha8Rng,
-}
-
-impl Disturbance {
-    /// A source drawing Bw w̄ with w̄ as `mode` says.
-    pub fn new(mode: DisturbanceMode, bw: DMatrix<f64>, seed: u64) -> Self {
-        Self {
-            mode,
-            bw,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-        }
-    }
-
-    /// The next w_t, in state coordinates.
-    pub fn draw(&mut self) -> DVector<f64> {
-        let d = self.bw.ncols();
-        let wbar = match self.mode {
-            DisturbanceMode::None => return DVector::zeros(self.bw.nrows()),
-            DisturbanceMode::Uniform => {
-                DVector::from_fn(d, |_, _| self.rng.random_range(-1.0..=1.0))
-            }
-            DisturbanceMode::Vertices => {
-                DVector::from_fn(d, |_, _| if self.rng.random::<bool>() { 1.0 } else { -1.0 })
-            }
-        };
-        &self.bw * wbar
-    }
-}
+pub use plant::disturbance::{Disturbance, DisturbanceMode};
 
 /// What the controller handed to the uplink at a step.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -262,6 +202,7 @@ pub struct Engine {
     r_cache: Option<(Vec<f64>, Vec<f64>)>,
     stats: summary::StatsAccumulator,
     initial: Option<StepRecord>,
+    log: Option<log::SimLog>,
 }
 
 fn finite(v: &[f64]) -> bool {
@@ -341,6 +282,12 @@ impl Engine {
             fallen: parts.plant.fallen(),
         };
         rec.violation = stats.observe(&rec, excess.as_slice());
+        // u_0 is applied during step 0 like any input: x_1 = f(x_0, u_0, w_0), as on the
+        // daemons' lock-step plant (and as the controllers' predictions from step 0 assume).
+        let w0 = parts.disturbance.draw();
+        if !parts.plant.fallen() {
+            parts.plant.step(&u0, &w0);
+        }
         let last_downlink = Downlink {
             step: 0,
             x: parts.x0.clone(),
@@ -358,7 +305,14 @@ impl Engine {
             r_cache: None,
             stats,
             initial: Some(rec),
+            log: None,
         })
+    }
+
+    /// Logs every step from now on (call before the first step).
+    pub fn attach_log(&mut self, log: log::SimLog) {
+        log.start(&self.last_downlink);
+        self.log = Some(log);
     }
 
     /// The design model of the plant.
@@ -401,7 +355,10 @@ impl Engine {
         // (a) controller, from the downlink packet of t-1 if it arrived.
         let bo_down = if self.gamma_prev { 0 } else { self.bo_down + 1 };
         let packet = self.gamma_prev.then_some(&self.last_downlink);
+        let solve_start = self.log.as_ref().map(|_| std::time::Instant::now());
         let command = self.parts.controller.compute(t, packet, &rc);
+        let solve_us = solve_start.map_or(0.0, |s| s.elapsed().as_secs_f64() * 1e6);
+        let handed = self.log.as_ref().and(packet.cloned());
         let sent = match &command {
             Command::Empty => Sent::Empty,
             Command::Input(v) => Sent::Input(v.clone()),
@@ -471,6 +428,25 @@ impl Engine {
             fallen,
         };
         rec.violation = self.stats.observe(&rec, excess.as_slice());
+        if let Some(l) = &self.log {
+            l.step(log::StepLog {
+                t,
+                handed: handed.as_ref(),
+                r: &rc,
+                command: &uplink.command,
+                solve_us,
+                uplink: theta.then_some(&uplink),
+                x: &rec.x,
+                x_meas: &rec.x_meas,
+                u: &rec.u,
+                s: &self.last_downlink.s,
+                y: &rec.y,
+                max_excess: excess.max(),
+                violation: rec.violation,
+                gamma,
+                fallen,
+            });
+        }
         self.t = t;
         self.gamma_prev = gamma;
         self.bo_up = bo_up;
@@ -489,6 +465,13 @@ impl Engine {
             if keep {
                 records.push(rec);
             }
+        }
+        if let Some(log) = self.log.take() {
+            let path = log.path().display().to_string();
+            log.finish().map_err(|e| SimError::Log {
+                path,
+                reason: e.to_string(),
+            })?;
         }
         Ok((self.finish(), records))
     }
@@ -527,6 +510,8 @@ pub struct SimConfig {
     pub x0: Option<Vec<f64>>,
     /// Initial input; `None` = zero.
     pub u0: Option<Vec<f64>>,
+    /// Write the first run as an MCAP log here (`safeloop replay` checks it).
+    pub log: Option<std::path::PathBuf>,
 }
 
 impl SimConfig {
@@ -545,6 +530,42 @@ impl SimConfig {
             options: ControllerOptions::default(),
             x0: None,
             u0: None,
+            log: None,
+        }
+    }
+
+    /// The controller as a daemon's `[controller]` section would name it (what a replay of a
+    /// simulated run rebuilds it from).
+    pub fn controller_section(&self) -> governor::daemon::ControllerSection {
+        let o = &self.options;
+        let plant = if plant::file::is_model_file(&self.plant) {
+            let p = std::path::Path::new(&self.plant);
+            std::path::absolute(p)
+                .unwrap_or_else(|_| p.to_path_buf())
+                .display()
+                .to_string()
+        } else {
+            self.plant.clone()
+        };
+        governor::daemon::ControllerSection {
+            name: self.controller.clone(),
+            plant,
+            reference: self.reference.to_string(),
+            max_blackout: Some(o.max_blackout),
+            epsilon: Some(o.epsilon),
+            exact_blackouts: Some(o.exact_blackouts),
+            horizon: Some(o.horizon),
+            terminal: Some(
+                match o.terminal {
+                    governor::mpc::Terminal::Moas => "moas",
+                    governor::mpc::Terminal::SteadyState | governor::mpc::Terminal::None => {
+                        "steady-state"
+                    }
+                }
+                .to_string(),
+            ),
+            tau: Some(o.tau),
+            margin: Some(o.margin),
         }
     }
 }
@@ -741,7 +762,29 @@ impl SimConfig {
         keep: bool,
     ) -> Result<(LoopInfo, RunStats, Vec<StepRecord>), SimError> {
         let (parts, info) = self.parts(seed)?;
-        let (stats, records) = Engine::new(parts)?.run(keep)?;
+        let mut engine = Engine::new(parts)?;
+        let log_path = self.log.as_ref().filter(|_| keep);
+        if let Some(path) = log_path {
+            let model = engine.model().clone();
+            let spec = controllers::actuator_spec(&self.controller, &model, &self.options)?;
+            let description = format!(
+                "safeloop sim --plant {} --controller {} --reference {} --uplink {} --downlink {} --seed {seed}",
+                self.plant, self.controller, self.reference, self.uplink, self.downlink
+            );
+            let log = log::SimLog::create(
+                path,
+                &self.controller_section(),
+                model.period,
+                &spec,
+                &description,
+            )
+            .map_err(|e| SimError::Log {
+                path: path.display().to_string(),
+                reason: e.to_string(),
+            })?;
+            engine.attach_log(log);
+        }
+        let (stats, records) = engine.run(keep)?;
         Ok((info, stats, records))
     }
 }

@@ -167,6 +167,13 @@ impl ControllerNode {
         now_ns: u64,
         datagram: &[u8],
     ) -> Result<Result<Accepted, Reject>, NodeError> {
+        if self.session.is_none()
+            && let Some(h) = wire::peek_header(datagram)
+            && h.session != self.rx.session()
+        {
+            // Nothing to compare with yet: take the claimed session, authentication decides.
+            self.rx.reset(h.session);
+        }
         let (packet, new_session) = match self.rx.accept_newest(datagram) {
             Ok(p) => (p, self.session.is_none()),
             Err(Reject::OtherSession { expected, found }) => {

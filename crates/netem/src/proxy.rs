@@ -210,6 +210,9 @@ pub struct ProxyConfig {
     /// Local address of the forward-side socket (the actuator's "controller address");
     /// port 0 = any free port.
     pub forward_bind: SocketAddr,
+    /// Where downlink packets go before the controller has sent anything (a controller daemon
+    /// speaks only after its first downlink); later, the source of the latest uplink packet.
+    pub controller: Option<SocketAddr>,
     /// Controller -> actuator channel.
     pub uplink: ChannelSpec,
     /// Actuator -> controller channel.
@@ -238,6 +241,7 @@ impl ProxyConfig {
             listen,
             forward,
             forward_bind,
+            controller: None,
             uplink: ChannelSpec::Perfect,
             downlink: ChannelSpec::Perfect,
             seed: 1,
@@ -401,7 +405,7 @@ async fn serve(
         }
     };
     tokio::pin!(sigint);
-    let mut controller: Option<SocketAddr> = None;
+    let mut controller: Option<SocketAddr> = cfg.controller;
     let mut buf_up = vec![0u8; 65_536];
     let mut buf_down = vec![0u8; 65_536];
     // A constant delay keeps FIFO order, so one queue with the head's deadline suffices.

@@ -1,14 +1,20 @@
 //! Plant models for safeloop.
 
 pub mod builtin;
+#[cfg(feature = "daemon")]
+pub mod daemon;
 pub mod discretize;
+pub mod disturbance;
 pub mod file;
 pub mod lqr;
 pub mod model;
+pub mod process;
 pub mod segway;
 
 pub use builtin::Loop;
+pub use disturbance::{Disturbance, DisturbanceMode};
 pub use model::{LinearModel, LinearPlant, Plant};
+pub use process::PlantProcess;
 
 /// Errors raised while building or validating a plant model.
 #[derive(Debug, thiserror::Error)]

@@ -1,0 +1,106 @@
+//! A [`RunLog`] written on its own thread, so that serializing, compressing and flushing never
+//! delay a control step: the control thread only moves the record into a channel.
+
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crate::log::{Level, LogError, Record, RunLog};
+
+type Job = Box<dyn FnOnce(&mut RunLog) -> Result<(), LogError> + Send>;
+
+/// How often the log thread flushes, so that a killed daemon loses at most this much.
+pub const FLUSH_EVERY: Duration = Duration::from_millis(500);
+
+/// A run log owned by a background thread.
+pub struct Background {
+    tx: Option<Sender<Job>>,
+    handle: Option<JoinHandle<Result<(), LogError>>>,
+}
+
+fn serve(mut log: RunLog, rx: Receiver<Job>) -> Result<(), LogError> {
+    let mut last_flush = Instant::now();
+    let mut first_error = None;
+    loop {
+        match rx.recv_timeout(FLUSH_EVERY) {
+            Ok(job) => {
+                // After the first error the log is probably unusable (disk full): keep draining
+                // so the control thread never blocks, and report that error at the end.
+                if first_error.is_none()
+                    && let Err(e) = job(&mut log)
+                {
+                    first_error = Some(e);
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if last_flush.elapsed() >= FLUSH_EVERY {
+            last_flush = Instant::now();
+            if first_error.is_none()
+                && let Err(e) = log.flush()
+            {
+                first_error = Some(e);
+            }
+        }
+    }
+    match first_error {
+        Some(e) => Err(e),
+        None => log.finish(),
+    }
+}
+
+impl Background {
+    /// Moves `log` to a new thread.
+    pub fn spawn(log: RunLog) -> Result<Self, LogError> {
+        let (tx, rx) = channel::<Job>();
+        let handle = std::thread::Builder::new()
+            .name("run-log".into())
+            .spawn(move || serve(log, rx))
+            .map_err(|e| LogError::Thread(e.to_string()))?;
+        Ok(Background {
+            tx: Some(tx),
+            handle: Some(handle),
+        })
+    }
+
+    fn send(&self, job: Job) {
+        if let Some(tx) = &self.tx {
+            // The thread ends only when this handle does: a send cannot fail before that.
+            let _ = tx.send(job);
+        }
+    }
+
+    /// Queues `rec` on `topic`.
+    pub fn write<T: Record + Send + 'static>(&self, topic: &'static str, log_time_ns: u64, rec: T) {
+        self.send(Box::new(move |l: &mut RunLog| {
+            l.write(topic, log_time_ns, &rec)
+        }));
+    }
+
+    /// Queues an event on `/events`.
+    pub fn event(&self, log_time_ns: u64, level: Level, message: String) {
+        self.send(Box::new(move |l: &mut RunLog| {
+            l.event(log_time_ns, level, &message)
+        }));
+    }
+
+    /// Writes everything queued, finishes the file and reports the first error, if any.
+    pub fn finish(mut self) -> Result<(), LogError> {
+        self.tx = None;
+        match self.handle.take().map(|h| h.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(LogError::Thread("the log thread panicked".into())),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for Background {
+    fn drop(&mut self) {
+        self.tx = None;
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}

@@ -1,0 +1,345 @@
+//! Runs the real daemons (`safeloop-plant`, `safeloop-actuator`, `safeloop-controller`) and the
+//! loss proxy (`safeloop netem`) as processes on loopback, for the loopback tests.
+//!
+//! The binaries are built on first use with `cargo build --bins` into the test's own target
+//! directory (a workspace test run does not build other packages' binaries by itself). Each
+//! loop gets its own directory, ports, key and iceoryx2 service, so loops never see each other;
+//! every wait is bounded and every child is killed when the [`Daemons`] value is dropped.
+
+use std::io::Read as _;
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+/// The repository root.
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
+}
+
+fn bin_dir() -> PathBuf {
+    // target/<profile>/deps/<test exe> -> target/<profile>
+    let exe = std::env::current_exe().expect("current exe");
+    exe.parent().and_then(Path::parent).expect("target dir").to_path_buf()
+}
+
+/// Builds the daemons once per test process and returns the directory holding them.
+pub fn binaries() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = bin_dir();
+        let target = dir.parent().expect("target root").to_path_buf();
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let status = Command::new(cargo)
+            .args(["build", "--bins", "-p", "actuator", "-p", "governor", "-p", "plant", "-p", "safeloop"])
+            .arg("--target-dir")
+            .arg(&target)
+            .current_dir(repo())
+            .status()
+            .expect("run cargo build");
+        assert!(status.success(), "cargo build --bins failed");
+        target.join("debug")
+    })
+}
+
+/// One daemon loop at a time: they share two cores, and timing is judged per run.
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A free UDP port on loopback (bound and released: a small race, acceptable in tests).
+pub fn free_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .map(|a| a.port())
+        .expect("free port")
+}
+
+/// What a loop runs.
+#[derive(Debug, Clone)]
+pub struct LoopSpec {
+    /// Plant name.
+    pub plant: String,
+    /// Controller name.
+    pub controller: String,
+    /// Period, ms.
+    pub period_ms: f64,
+    /// Reference spec.
+    pub reference: String,
+    /// Steps the actuator runs.
+    pub steps: u64,
+    /// Uplink channel spec of the proxy (`None`: no proxy, direct).
+    pub uplink: Option<String>,
+    /// Downlink channel spec of the proxy.
+    pub downlink: Option<String>,
+    /// Extra `safeloop setup` arguments.
+    pub setup_args: Vec<String>,
+}
+
+impl LoopSpec {
+    /// The RG on the pre-stabilized Segway at 5 ms, 5 m step, through the bundled bad trace.
+    pub fn rg_bad_trace(steps: u64) -> Self {
+        let trace = format!("trace:{}", repo().join("traces/bad.trace").display());
+        LoopSpec {
+            plant: "segway".into(),
+            controller: "rg-rr".into(),
+            period_ms: 5.0,
+            reference: "step:5".into(),
+            steps,
+            uplink: Some(trace.clone()),
+            downlink: Some(trace),
+            setup_args: Vec::new(),
+        }
+    }
+}
+
+/// The addresses of one loop.
+#[derive(Debug, Clone, Copy)]
+pub struct Ports {
+    /// The actuator listens here.
+    pub actuator: u16,
+    /// The controller listens here.
+    pub controller: u16,
+    /// The proxy listens here (the controller sends to it).
+    pub proxy_listen: u16,
+    /// The proxy's actuator-side socket (the actuator sends downlinks to it).
+    pub proxy_forward: u16,
+}
+
+/// The running processes of one loop.
+pub struct Daemons {
+    /// The loop's directory (configs, key, logs).
+    pub dir: PathBuf,
+    /// Its ports.
+    pub ports: Ports,
+    /// The spec.
+    pub spec: LoopSpec,
+    /// Plant process.
+    pub plant: Option<Child>,
+    /// Actuator process.
+    pub actuator: Option<Child>,
+    /// Controller process.
+    pub controller: Option<Child>,
+    /// Proxy process.
+    pub proxy: Option<Child>,
+}
+
+static SEQ: AtomicU32 = AtomicU32::new(0);
+
+fn spawn(cmd: &mut Command) -> Child {
+    cmd.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("spawn {cmd:?}: {e}"))
+}
+
+/// Output of a finished child.
+#[derive(Debug)]
+pub struct Finished {
+    /// Exit code (None: killed by a signal).
+    pub code: Option<i32>,
+    /// Standard output.
+    pub stdout: String,
+    /// Standard error.
+    pub stderr: String,
+}
+
+impl Finished {
+    /// The last stdout line parsed as JSON (the daemons' summary).
+    pub fn summary(&self) -> serde_json::Value {
+        let line = self.stdout.lines().rev().find(|l| l.starts_with('{')).unwrap_or_else(|| {
+            panic!("no JSON summary on stdout:\n{}\nstderr:\n{}", self.stdout, self.stderr)
+        });
+        serde_json::from_str(line).expect("summary is JSON")
+    }
+}
+
+/// Waits for `child` to exit within `timeout`, else kills it; returns its output.
+pub fn wait_for(mut child: Child, timeout: Duration) -> Finished {
+    let start = Instant::now();
+    let status = loop {
+        match child.try_wait() {
+            Ok(Some(s)) => break Some(s),
+            Ok(None) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(20)),
+            _ => {
+                let _ = child.kill();
+                break child.wait().ok();
+            }
+        }
+    };
+    let mut stdout = String::new();
+    let mut stderr = String::new();
+    if let Some(mut o) = child.stdout.take() {
+        let _ = o.read_to_string(&mut stdout);
+    }
+    if let Some(mut e) = child.stderr.take() {
+        let _ = e.read_to_string(&mut stderr);
+    }
+    Finished {
+        code: status.and_then(|s| s.code()),
+        stdout,
+        stderr,
+    }
+}
+
+/// Sends SIGTERM (the daemons finish their logs and print a summary) and waits.
+pub fn terminate(child: Child, timeout: Duration) -> Finished {
+    // `kill` from the command line keeps this crate free of unsafe libc calls.
+    let _ = Command::new("kill")
+        .arg("-TERM")
+        .arg(child.id().to_string())
+        .status();
+    wait_for(child, timeout)
+}
+
+/// SIGKILL, no chance to clean up.
+pub fn kill9(mut child: Child) -> Finished {
+    let _ = child.kill();
+    wait_for(child, Duration::from_secs(5))
+}
+
+impl Daemons {
+    /// Writes the loop's configuration with `safeloop setup` and starts the plant and the
+    /// proxy (not yet the actuator or the controller).
+    pub fn prepare(spec: LoopSpec) -> Daemons {
+        let bins = binaries();
+        let n = SEQ.fetch_add(1, Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("safeloop-loop-{}-{n}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("loop dir");
+        let ports = Ports {
+            actuator: free_port(),
+            controller: free_port(),
+            proxy_listen: free_port(),
+            proxy_forward: free_port(),
+        };
+        let service = format!("safeloop-test/{}-{n}", std::process::id());
+        let out = Command::new(bins.join("safeloop"))
+            .arg("setup")
+            .arg(&dir)
+            .args(["--plant", &spec.plant, "--controller", &spec.controller])
+            .args(["--period-ms", &spec.period_ms.to_string(), "--reference", &spec.reference])
+            .args(["--actuator-port", &ports.actuator.to_string()])
+            .args(["--controller-port", &ports.controller.to_string()])
+            .args(["--service", &service])
+            .args(&spec.setup_args)
+            .output()
+            .expect("safeloop setup");
+        assert!(
+            out.status.success(),
+            "safeloop setup: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut d = Daemons {
+            dir,
+            ports,
+            spec,
+            plant: None,
+            actuator: None,
+            controller: None,
+            proxy: None,
+        };
+        d.plant = Some(spawn(
+            Command::new(bins.join("safeloop-plant")).arg("--config").arg(d.dir.join("plant.toml")),
+        ));
+        if d.spec.uplink.is_some() || d.spec.downlink.is_some() {
+            let p = &d.ports;
+            let mut cmd = Command::new(bins.join("safeloop"));
+            cmd.arg("netem")
+                .args(["--listen", &format!("127.0.0.1:{}", p.proxy_listen)])
+                .args(["--forward", &format!("127.0.0.1:{}", p.actuator)])
+                .args(["--forward-bind", &format!("127.0.0.1:{}", p.proxy_forward)])
+                .args(["--controller", &format!("127.0.0.1:{}", p.controller)])
+                .args(["--uplink", d.spec.uplink.as_deref().unwrap_or("perfect")])
+                .args(["--downlink", d.spec.downlink.as_deref().unwrap_or("perfect")])
+                .args(["--period", &(d.spec.period_ms / 1000.0).to_string()])
+                .arg("--json");
+            d.proxy = Some(spawn(&mut cmd));
+        }
+        d
+    }
+
+    /// Where the controller sends (the proxy, if any).
+    pub fn controller_target(&self) -> String {
+        let port = if self.proxy.is_some() { self.ports.proxy_listen } else { self.ports.actuator };
+        format!("127.0.0.1:{port}")
+    }
+
+    /// Where the actuator sends its downlinks (the proxy, if any).
+    pub fn actuator_target(&self) -> String {
+        let port = if self.proxy.is_some() { self.ports.proxy_forward } else { self.ports.controller };
+        format!("127.0.0.1:{port}")
+    }
+
+    /// Starts the actuator (it refuses to start without the plant, which is already up).
+    pub fn start_actuator(&mut self) {
+        let bins = binaries();
+        self.actuator = Some(spawn(
+            Command::new(bins.join("safeloop-actuator"))
+                .arg("--config")
+                .arg(self.dir.join("actuator.toml"))
+                .args(["--controller", &self.actuator_target()])
+                .args(["--steps", &self.spec.steps.to_string()]),
+        ));
+    }
+
+    /// Starts (or restarts) the controller; `log` names its MCAP file in the loop directory.
+    pub fn start_controller(&mut self, log: &str) {
+        let bins = binaries();
+        self.controller = Some(spawn(
+            Command::new(bins.join("safeloop-controller"))
+                .arg("--config")
+                .arg(self.dir.join("controller.toml"))
+                .args(["--actuator", &self.controller_target()])
+                .arg("--log")
+                .arg(self.dir.join(log)),
+        ));
+    }
+
+    /// Waits for the actuator to finish its steps (bounded), then stops the others and returns
+    /// (actuator, controller, plant, proxy) outputs.
+    pub fn finish(&mut self) -> LoopOutput {
+        let budget = Duration::from_secs_f64(self.spec.steps as f64 * self.spec.period_ms / 1000.0 * 2.0 + 20.0);
+        let actuator = self.actuator.take().map(|c| wait_for(c, budget));
+        let controller = self.controller.take().map(|c| terminate(c, Duration::from_secs(10)));
+        let plant = self.plant.take().map(|c| terminate(c, Duration::from_secs(10)));
+        let proxy = self.proxy.take().map(|c| terminate(c, Duration::from_secs(10)));
+        LoopOutput {
+            actuator,
+            controller,
+            plant,
+            proxy,
+        }
+    }
+}
+
+impl Drop for Daemons {
+    fn drop(&mut self) {
+        for c in [&mut self.actuator, &mut self.controller, &mut self.plant, &mut self.proxy]
+            .into_iter()
+            .flatten()
+        {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// The outputs of a finished loop.
+#[derive(Debug)]
+pub struct LoopOutput {
+    /// The actuator.
+    pub actuator: Option<Finished>,
+    /// The controller.
+    pub controller: Option<Finished>,
+    /// The plant.
+    pub plant: Option<Finished>,
+    /// The proxy.
+    pub proxy: Option<Finished>,
+}

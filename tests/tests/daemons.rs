@@ -1,0 +1,410 @@
+//! The three daemons and the loss proxy as real processes on loopback: the Reference Governor
+//! over the bundled bad trace, a controller killed and restarted, a 60 s uplink blackout,
+//! forged / replayed / duplicated packets and a junk flood at the actuator, the 1 ms loop, and
+//! the MPC path. Violations are judged on the plant process's TRUE state (its MCAP log).
+//!
+//! The loops run one at a time (`serial()`): they share two cores, and the timing checks
+//! compare a loop with a bare sleep loop measured during the same run.
+
+use std::net::UdpSocket;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use daemon::log::{ActuatorTick, ControllerStep, PlantState, read_log};
+use safeloop_tests::daemons::{Daemons, LoopSpec, binaries, kill9, serial, wait_for};
+use wire::{Body, Command, Key, Packet, Uplink, encode};
+
+/// The plant's log: every step's true state, and the tracked output (wheel position, m).
+fn plant_log(dir: &Path) -> Vec<PlantState> {
+    let c = read_log(&dir.join("plant.mcap")).expect("plant log");
+    c.records::<PlantState>("/plant/state")
+        .expect("plant records")
+        .into_iter()
+        .map(|(_, r)| r)
+        .collect()
+}
+
+fn tracked(plant: &str, loop_: plant::Loop, period_s: f64, x: &[f64]) -> f64 {
+    let m = plant::builtin::model(plant, loop_, Some(period_s)).unwrap();
+    (&m.c_out * nalgebra::DVector::from_column_slice(x))[0]
+}
+
+fn replay(log: &Path) -> (bool, String) {
+    let out = std::process::Command::new(binaries().join("safeloop"))
+        .arg("replay")
+        .arg(log)
+        .output()
+        .expect("safeloop replay");
+    (
+        out.status.success(),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ),
+    )
+}
+
+fn violations(states: &[PlantState]) -> (usize, f64) {
+    let v = states.iter().filter(|s| s.violation).count();
+    let worst = states.iter().map(|s| s.max_excess).fold(f64::NEG_INFINITY, f64::max);
+    (v, worst)
+}
+
+#[test]
+fn rg_over_the_bad_trace_is_safe_reaches_the_reference_and_replays() {
+    let _g = serial();
+    // 25 s: the RG needs ~22 s to settle within 2 % of a 5 m step on this trace (the demo).
+    let mut d = Daemons::prepare(LoopSpec::rg_bad_trace(5000));
+    d.start_actuator();
+    d.start_controller("controller.mcap");
+    let out = d.finish();
+    let act = out.actuator.expect("actuator ran");
+    assert_eq!(act.code, Some(0), "actuator: {}", act.stderr);
+    let a = act.summary();
+    let c = out.controller.expect("controller ran").summary();
+    let p = out.plant.expect("plant ran");
+    let proxy = out.proxy.expect("proxy ran");
+    eprintln!("actuator {a}\ncontroller {c}\nplant {}\nproxy {}", p.stdout, proxy.stdout);
+
+    let states = plant_log(&d.dir);
+    assert!(states.len() >= 5000, "{} plant steps", states.len());
+    let (v, worst) = violations(&states);
+    assert_eq!(v, 0, "violations in the true state (worst excess {worst})");
+    let pos = |k: usize| tracked("segway", plant::Loop::PreStabilized, 0.005, &states[k].x);
+    let at10 = pos(2000);
+    let end = pos(states.len() - 1);
+    eprintln!("position at 10 s {at10:.3} m, at 25 s {end:.3} m; worst excess {worst:.3e}");
+    assert!((end - 5.0).abs() < 0.1, "reference not reached: {end} m after 25 s");
+    assert!(a["applied"].as_u64().unwrap() > 1000, "too few packets applied: {a}");
+    // The proxy replayed the trace: a large share of packets was dropped on each link.
+    assert_eq!(a["rejections"]["bad_tag"], 0);
+
+    for log in ["controller.mcap", "actuator.mcap"] {
+        let (ok, text) = replay(&d.dir.join(log));
+        assert!(ok, "replay of {log} failed:\n{text}");
+        assert!(text.contains("identical"), "{text}");
+        eprintln!("{text}");
+    }
+}
+
+#[test]
+fn controller_killed_at_3s_and_restarted_at_5s_stays_safe_and_resumes() {
+    let _g = serial();
+    let mut d = Daemons::prepare(LoopSpec::rg_bad_trace(3000));
+    d.start_actuator();
+    let t0 = Instant::now();
+    d.start_controller("controller-1.mcap");
+    std::thread::sleep(Duration::from_secs(3).saturating_sub(t0.elapsed()));
+    let first = kill9(d.controller.take().unwrap());
+    assert_eq!(first.code, None, "killed by a signal");
+    std::thread::sleep(Duration::from_secs(5).saturating_sub(t0.elapsed()));
+    d.start_controller("controller-2.mcap");
+    let out = d.finish();
+    let a = out.actuator.expect("actuator").summary();
+    let c2 = out.controller.expect("second controller").summary();
+    eprintln!("actuator {a}\nsecond controller {c2}");
+    assert_eq!(c2["sessions"], 1, "the restarted controller follows the running session");
+    assert!(c2["sent"].as_u64().unwrap() > 500);
+
+    let states = plant_log(&d.dir);
+    let (v, worst) = violations(&states);
+    assert_eq!(v, 0, "violations (worst excess {worst})");
+    let pos = |k: usize| tracked("segway", plant::Loop::PreStabilized, 0.005, &states[k].x);
+    // Tracking resumes: the wheel moves on toward 5 m after the restart.
+    let (at5, end) = (pos(1000), pos(states.len() - 1));
+    eprintln!("position at 5 s {at5:.3} m, at 15 s {end:.3} m");
+    assert!(end > at5 + 0.5, "no progress after the restart: {at5} -> {end}");
+    // The killed controller's log was cut short, yet what it flushed replays identically.
+    for log in ["controller-1.mcap", "controller-2.mcap", "actuator.mcap"] {
+        let (ok, text) = replay(&d.dir.join(log));
+        assert!(ok, "replay of {log} failed:\n{text}");
+        eprintln!("{text}");
+    }
+}
+
+#[test]
+fn a_60s_uplink_blackout_is_safe_and_the_loop_converges_after_it() {
+    let _g = serial();
+    // Uplink: arrives for 1 s, nothing for 60 s, then arrives again; downlink perfect.
+    let mut spec = LoopSpec::rg_bad_trace(0);
+    spec.reference = "step:2".into();
+    spec.uplink = Some("piecewise:1@0,0@1,1@61".into());
+    spec.downlink = Some("perfect".into());
+    let secs = 61.0 + 20.0;
+    spec.steps = (secs / 0.005) as u64;
+    let mut d = Daemons::prepare(spec);
+    d.start_actuator();
+    d.start_controller("controller.mcap");
+    let out = d.finish();
+    let a = out.actuator.expect("actuator").summary();
+    eprintln!("actuator {a}");
+    let states = plant_log(&d.dir);
+    let (v, worst) = violations(&states);
+    assert_eq!(v, 0, "violations (worst excess {worst})");
+    let pos = |k: usize| tracked("segway", plant::Loop::PreStabilized, 0.005, &states[k].x);
+    let (before, after) = (pos(61 * 200), pos(states.len() - 1));
+    eprintln!("position at the end of the blackout {before:.3} m, 20 s later {after:.3} m");
+    assert!((after - 2.0).abs() < 0.04, "did not converge after the blackout: {after}");
+    assert!(before < 1.9, "the blackout should have held the robot short of the target");
+}
+
+/// A relay between controller and actuator that also attacks: every genuine uplink is
+/// forwarded twice (a duplicate), old genuine packets are replayed, forged packets (wrong key)
+/// for the coming steps and junk are sent. Returns (forwarded, duplicates, replays, forged).
+struct Attacker {
+    stop: Arc<AtomicBool>,
+    counts: Arc<[AtomicU64; 4]>,
+    handle: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Attacker {
+    fn start(listen: UdpSocket, actuator: String, period: Duration) -> Attacker {
+        let stop = Arc::new(AtomicBool::new(false));
+        let counts: Arc<[AtomicU64; 4]> = Arc::new(Default::default());
+        let (s, c) = (stop.clone(), counts.clone());
+        listen.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+        let handle = std::thread::spawn(move || {
+            let forged_key = Key::from_bytes([0xEE; 32]);
+            let mut seen: Vec<Vec<u8>> = Vec::new();
+            let mut buf = vec![0u8; 65_536];
+            let mut k = 0u64;
+            while !s.load(Ordering::Relaxed) {
+                let Ok((n, _)) = listen.recv_from(&mut buf) else { continue };
+                let pkt = buf[..n].to_vec();
+                let step = wire::peek_step(&pkt).unwrap_or(0);
+                let session = wire::peek_header(&pkt).map_or(0, |h| h.session);
+                listen.send_to(&pkt, &actuator).unwrap();
+                c[0].fetch_add(1, Ordering::Relaxed);
+                listen.send_to(&pkt, &actuator).unwrap();
+                c[1].fetch_add(1, Ordering::Relaxed);
+                if seen.len() > 50 {
+                    listen.send_to(&seen[seen.len() - 50], &actuator).unwrap();
+                    c[2].fetch_add(1, Ordering::Relaxed);
+                }
+                let forged = encode(
+                    &Packet::new(
+                        session,
+                        Body::Uplink(Uplink {
+                            step: step + 1,
+                            command: Command::Input(vec![1e3]),
+                        }),
+                    ),
+                    &forged_key,
+                );
+                listen.send_to(&forged, &actuator).unwrap();
+                c[3].fetch_add(1, Ordering::Relaxed);
+                seen.push(pkt);
+                k += 1;
+                let _ = (k, period);
+            }
+        });
+        Attacker {
+            stop,
+            counts,
+            handle: Some(handle),
+        }
+    }
+
+    fn stop(mut self) -> [u64; 4] {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            h.join().unwrap();
+        }
+        std::array::from_fn(|i| self.counts[i].load(Ordering::Relaxed))
+    }
+}
+
+#[test]
+fn forged_replayed_and_duplicate_packets_are_rejected_and_counted_the_plant_unaffected() {
+    let _g = serial();
+    let mut spec = LoopSpec::rg_bad_trace(2000);
+    spec.uplink = None;
+    spec.downlink = None;
+    let mut d = Daemons::prepare(spec);
+    let relay = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let relay_addr = relay.local_addr().unwrap();
+    let attacker = Attacker::start(
+        relay,
+        format!("127.0.0.1:{}", d.ports.actuator),
+        Duration::from_millis(5),
+    );
+    d.start_actuator();
+    // The controller sends to the relay instead of the actuator.
+    d.controller = Some(
+        std::process::Command::new(binaries().join("safeloop-controller"))
+            .arg("--config")
+            .arg(d.dir.join("controller.toml"))
+            .args(["--actuator", &relay_addr.to_string()])
+            .arg("--log")
+            .arg(d.dir.join("controller.mcap"))
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let out = d.finish();
+    let [forwarded, dups, replays, forged] = attacker.stop();
+    let a = out.actuator.expect("actuator").summary();
+    eprintln!("actuator {a}\nrelay: {forwarded} forwarded, {dups} duplicates, {replays} replays, {forged} forged");
+    let r = &a["rejections"];
+    assert_eq!(r["bad_tag"].as_u64().unwrap(), forged, "every forged packet is counted");
+    let refused = r["duplicate"].as_u64().unwrap() + r["late"].as_u64().unwrap();
+    assert_eq!(
+        refused + r["accepted"].as_u64().unwrap(),
+        forwarded + dups + replays,
+        "every genuine copy is accepted once or refused as duplicate/late"
+    );
+    assert!(r["duplicate"].as_u64().unwrap() >= replays.min(dups));
+
+    // Unaffected: every input the actuator applied is a command the controller computed for
+    // that very step, and the true state never left the constraints.
+    let ctrl = read_log(&d.dir.join("controller.mcap")).unwrap();
+    let sent: std::collections::HashMap<u64, Command> = ctrl
+        .records::<ControllerStep>("/controller/step")
+        .unwrap()
+        .into_iter()
+        .filter(|(_, s)| s.sent)
+        .map(|(_, s)| (s.step, s.command))
+        .collect();
+    let ticks = read_log(&d.dir.join("actuator.mcap")).unwrap();
+    let mut applied = 0;
+    for (_, t) in ticks.records::<ActuatorTick>("/actuator/tick").unwrap() {
+        if let Some(up) = t.uplink {
+            assert_eq!(up.step, t.step);
+            assert_eq!(Some(&up.command), sent.get(&t.step), "step {}", t.step);
+            applied += 1;
+        }
+    }
+    assert!(applied > 1000, "{applied} packets applied");
+    let (v, worst) = violations(&plant_log(&d.dir));
+    assert_eq!(v, 0, "violations (worst excess {worst})");
+}
+
+#[test]
+fn a_junk_flood_does_not_raise_the_missed_deadline_fraction_beyond_the_baseline() {
+    let _g = serial();
+    let mut spec = LoopSpec::rg_bad_trace(2000);
+    spec.uplink = None;
+    spec.downlink = None;
+    let mut d = Daemons::prepare(spec);
+    d.start_actuator();
+    d.start_controller("controller.mcap");
+    let target = format!("127.0.0.1:{}", d.ports.actuator);
+    let stop = Arc::new(AtomicBool::new(false));
+    let sent = Arc::new(AtomicU64::new(0));
+    let (s2, n2) = (stop.clone(), sent.clone());
+    let flood = std::thread::spawn(move || {
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut junk = [0u8; 200];
+        let mut x = 0x9e37_79b9_u32;
+        while !s2.load(Ordering::Relaxed) {
+            for b in junk.iter_mut() {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                *b = x as u8;
+            }
+            // Half the junk starts like a packet, so it is parsed further than the magic.
+            if x % 2 == 0 {
+                junk[..4].copy_from_slice(b"SLPK");
+                junk[4] = 1;
+            }
+            if sock.send_to(&junk[..(x as usize % 200)], &target).is_ok() {
+                n2.fetch_add(1, Ordering::Relaxed);
+            }
+            if n2.load(Ordering::Relaxed) % 64 == 0 {
+                std::thread::sleep(Duration::from_micros(500));
+            }
+        }
+    });
+    // The bare sleep loop, measured at the same time on the same machine.
+    let baseline = daemon::ticker::bare_sleep_baseline(Duration::from_millis(5), Duration::from_secs(9));
+    let out = d.finish();
+    stop.store(true, Ordering::Relaxed);
+    flood.join().unwrap();
+    let a = out.actuator.expect("actuator").summary();
+    let junk = sent.load(Ordering::Relaxed);
+    let r = &a["rejections"];
+    let counted = r["malformed"].as_u64().unwrap() + r["bad_tag"].as_u64().unwrap();
+    let frac = a["lateness"]["missed_fraction"].as_f64().unwrap();
+    eprintln!(
+        "junk sent {junk}, counted {counted}; missed fraction actuator {frac:.4} vs bare sleep {:.4} (p99 {:.0} us vs {:.0} us)",
+        baseline.missed_fraction, a["lateness"]["p99_us"], baseline.p99_us
+    );
+    assert!(junk > 50_000, "the flood was too weak: {junk}");
+    // Loopback UDP may drop under a flood (socket buffer): counted <= sent, most of it seen.
+    assert!(counted <= junk && counted * 2 > junk, "{counted} of {junk} counted");
+    assert!(
+        frac <= baseline.missed_fraction + 0.02,
+        "missed fraction {frac} vs baseline {}",
+        baseline.missed_fraction
+    );
+    let (v, _) = violations(&plant_log(&d.dir));
+    assert_eq!(v, 0);
+}
+
+#[test]
+fn the_daemons_keep_a_1ms_period_next_to_the_bare_sleep_baseline() {
+    let _g = serial();
+    let mut spec = LoopSpec::rg_bad_trace(10_000);
+    spec.period_ms = 1.0;
+    spec.uplink = None;
+    spec.downlink = None;
+    spec.plant = "double-integrator".into();
+    spec.reference = "step:1".into();
+    let mut d = Daemons::prepare(spec);
+    d.start_actuator();
+    d.start_controller("controller.mcap");
+    let baseline = daemon::ticker::bare_sleep_baseline(Duration::from_millis(1), Duration::from_secs(10));
+    let out = d.finish();
+    let a = out.actuator.expect("actuator").summary();
+    let c = out.controller.expect("controller").summary();
+    let frac = a["lateness"]["missed_fraction"].as_f64().unwrap();
+    eprintln!(
+        "T = 1 ms, 10 s: actuator missed {frac:.4} (p50 {} us, p99 {} us, max {} us); bare sleep missed {:.4} (p50 {:.0} us, p99 {:.0} us, max {:.0} us); controller sent {} of {} computed, too late {}",
+        a["lateness"]["p50_us"], a["lateness"]["p99_us"], a["lateness"]["max_us"],
+        baseline.missed_fraction, baseline.p50_us, baseline.p99_us, baseline.max_us,
+        c["sent"], c["computed"], c["too_late"]
+    );
+    assert_eq!(a["steps"], 10_000);
+    assert!(frac <= baseline.missed_fraction + 0.02, "{frac} vs {}", baseline.missed_fraction);
+    let applied = a["applied"].as_u64().unwrap();
+    assert!(applied > 9_000, "only {applied} of 10000 commands arrived in time at 1 ms");
+    let (v, _) = violations(&plant_log(&d.dir));
+    assert_eq!(v, 0);
+}
+
+#[test]
+fn the_mpc_runs_across_the_daemons_on_the_nonlinear_segway() {
+    let _g = serial();
+    let trace = format!("trace:{}", safeloop_tests::daemons::repo().join("traces/bad.trace").display());
+    let spec = LoopSpec {
+        plant: "segway-nonlinear".into(),
+        controller: "mpc-tracking".into(),
+        period_ms: 5.0,
+        reference: "step:1".into(),
+        steps: 2000,
+        uplink: Some(trace.clone()),
+        downlink: Some(trace),
+        setup_args: vec!["--margin".into(), "0.3".into()],
+    };
+    let mut d = Daemons::prepare(spec);
+    d.start_actuator();
+    d.start_controller("controller.mcap");
+    let out = d.finish();
+    let a = out.actuator.expect("actuator").summary();
+    let c = out.controller.expect("controller").summary();
+    eprintln!("actuator {a}\ncontroller {c}");
+    let states = plant_log(&d.dir);
+    assert!(!states.iter().any(|s| s.fallen), "the robot fell");
+    let worst_tilt = states.iter().map(|s| s.y[0].abs()).fold(0.0, f64::max);
+    eprintln!("max |tilt| {worst_tilt:.4} rad (limit 0.1); solve us p50/p99/max {}", c["solve_us"]);
+    assert!(worst_tilt < 0.1, "tilt {worst_tilt}");
+    assert!(c["sent"].as_u64().unwrap() > 100, "the MPC sent almost nothing: {c}");
+    let (ok, text) = replay(&d.dir.join("controller.mcap"));
+    assert!(ok, "{text}");
+    let _ = wait_for;
+}
