@@ -1,8 +1,8 @@
 //! Runs the real daemons (`safeloop-plant`, `safeloop-actuator`, `safeloop-controller`) and the
 //! loss proxy (`safeloop netem`) as processes on loopback, for the loopback tests.
 //!
-//! The binaries are built on first use with `cargo build --bins` into the test's own target
-//! directory (a workspace test run does not build other packages' binaries by itself). Each
+//! The binaries are built on first use with `cargo build --profile test --bins` into the test's
+//! own target directory (a workspace test run does not build other packages' binaries by itself). Each
 //! loop gets its own directory, ports, key and iceoryx2 service, so loops never see each other;
 //! every wait is bounded and every child is killed when the [`Daemons`] value is dropped.
 
@@ -11,7 +11,7 @@ use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
-use std::sync::{Mutex, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 /// The repository root.
@@ -25,7 +25,10 @@ pub fn repo() -> PathBuf {
 fn bin_dir() -> PathBuf {
     // target/<profile>/deps/<test exe> -> target/<profile>
     let exe = std::env::current_exe().expect("current exe");
-    exe.parent().and_then(Path::parent).expect("target dir").to_path_buf()
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .to_path_buf()
 }
 
 /// Builds the daemons once per test process and returns the directory holding them.
@@ -36,7 +39,11 @@ pub fn binaries() -> &'static Path {
         let target = dir.parent().expect("target root").to_path_buf();
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            .args(["build", "--bins", "-p", "actuator", "-p", "governor", "-p", "plant", "-p", "safeloop"])
+            // The test profile: optimized like the test binaries, and it reuses their build.
+            .args(["build", "--profile", "test", "--bins"])
+            .args([
+                "-p", "actuator", "-p", "governor", "-p", "plant", "-p", "safeloop",
+            ])
             .arg("--target-dir")
             .arg(&target)
             .current_dir(repo())
@@ -121,22 +128,82 @@ pub struct Daemons {
     /// The spec.
     pub spec: LoopSpec,
     /// Plant process.
-    pub plant: Option<Child>,
+    pub plant: Option<Watched>,
     /// Actuator process.
-    pub actuator: Option<Child>,
+    pub actuator: Option<Watched>,
     /// Controller process.
-    pub controller: Option<Child>,
+    pub controller: Option<Watched>,
     /// Proxy process.
-    pub proxy: Option<Child>,
+    pub proxy: Option<Watched>,
 }
 
 static SEQ: AtomicU32 = AtomicU32::new(0);
 
-fn spawn(cmd: &mut Command) -> Child {
-    cmd.stdout(Stdio::piped())
+/// A child process whose stderr is read as it comes (so a test can wait for a line).
+pub struct Watched {
+    /// The process.
+    pub child: Child,
+    stderr: Arc<Mutex<String>>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Watched {
+    /// Waits until stderr contains `needle` (true) or `timeout` passes or the process exits.
+    pub fn wait_for_line(&mut self, needle: &str, timeout: Duration) -> bool {
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            if self
+                .stderr
+                .lock()
+                .map(|s| s.contains(needle))
+                .unwrap_or(false)
+            {
+                return true;
+            }
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return self
+                    .stderr
+                    .lock()
+                    .map(|s| s.contains(needle))
+                    .unwrap_or(false);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        false
+    }
+
+    /// The process id.
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+}
+
+fn spawn(cmd: &mut Command) -> Watched {
+    let mut child = cmd
+        .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap_or_else(|e| panic!("spawn {cmd:?}: {e}"))
+        .unwrap_or_else(|e| panic!("spawn {cmd:?}: {e}"));
+    let stderr = Arc::new(Mutex::new(String::new()));
+    let reader = child.stderr.take().map(|mut e| {
+        let buf = stderr.clone();
+        std::thread::spawn(move || {
+            let mut chunk = [0u8; 4096];
+            while let Ok(n) = e.read(&mut chunk) {
+                if n == 0 {
+                    break;
+                }
+                if let Ok(mut b) = buf.lock() {
+                    b.push_str(&String::from_utf8_lossy(&chunk[..n]));
+                }
+            }
+        })
+    });
+    Watched {
+        child,
+        stderr,
+        reader,
+    }
 }
 
 /// Output of a finished child.
@@ -153,34 +220,42 @@ pub struct Finished {
 impl Finished {
     /// The last stdout line parsed as JSON (the daemons' summary).
     pub fn summary(&self) -> serde_json::Value {
-        let line = self.stdout.lines().rev().find(|l| l.starts_with('{')).unwrap_or_else(|| {
-            panic!("no JSON summary on stdout:\n{}\nstderr:\n{}", self.stdout, self.stderr)
-        });
+        let line = self
+            .stdout
+            .lines()
+            .rev()
+            .find(|l| l.starts_with('{'))
+            .unwrap_or_else(|| {
+                panic!(
+                    "no JSON summary on stdout:\n{}\nstderr:\n{}",
+                    self.stdout, self.stderr
+                )
+            });
         serde_json::from_str(line).expect("summary is JSON")
     }
 }
 
 /// Waits for `child` to exit within `timeout`, else kills it; returns its output.
-pub fn wait_for(mut child: Child, timeout: Duration) -> Finished {
+pub fn wait_for(mut w: Watched, timeout: Duration) -> Finished {
     let start = Instant::now();
     let status = loop {
-        match child.try_wait() {
+        match w.child.try_wait() {
             Ok(Some(s)) => break Some(s),
             Ok(None) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(20)),
             _ => {
-                let _ = child.kill();
-                break child.wait().ok();
+                let _ = w.child.kill();
+                break w.child.wait().ok();
             }
         }
     };
     let mut stdout = String::new();
-    let mut stderr = String::new();
-    if let Some(mut o) = child.stdout.take() {
+    if let Some(mut o) = w.child.stdout.take() {
         let _ = o.read_to_string(&mut stdout);
     }
-    if let Some(mut e) = child.stderr.take() {
-        let _ = e.read_to_string(&mut stderr);
+    if let Some(r) = w.reader.take() {
+        let _ = r.join();
     }
+    let stderr = w.stderr.lock().map(|s| s.clone()).unwrap_or_default();
     Finished {
         code: status.and_then(|s| s.code()),
         stdout,
@@ -189,7 +264,7 @@ pub fn wait_for(mut child: Child, timeout: Duration) -> Finished {
 }
 
 /// Sends SIGTERM (the daemons finish their logs and print a summary) and waits.
-pub fn terminate(child: Child, timeout: Duration) -> Finished {
+pub fn terminate(child: Watched, timeout: Duration) -> Finished {
     // `kill` from the command line keeps this crate free of unsafe libc calls.
     let _ = Command::new("kill")
         .arg("-TERM")
@@ -198,9 +273,18 @@ pub fn terminate(child: Child, timeout: Duration) -> Finished {
     wait_for(child, timeout)
 }
 
+/// Sends SIGINT (what `safeloop netem` stops on, printing its counters) and waits.
+pub fn interrupt(child: Watched, timeout: Duration) -> Finished {
+    let _ = Command::new("kill")
+        .arg("-INT")
+        .arg(child.id().to_string())
+        .status();
+    wait_for(child, timeout)
+}
+
 /// SIGKILL, no chance to clean up.
-pub fn kill9(mut child: Child) -> Finished {
-    let _ = child.kill();
+pub fn kill9(mut child: Watched) -> Finished {
+    let _ = child.child.kill();
     wait_for(child, Duration::from_secs(5))
 }
 
@@ -224,7 +308,12 @@ impl Daemons {
             .arg("setup")
             .arg(&dir)
             .args(["--plant", &spec.plant, "--controller", &spec.controller])
-            .args(["--period-ms", &spec.period_ms.to_string(), "--reference", &spec.reference])
+            .args([
+                "--period-ms",
+                &spec.period_ms.to_string(),
+                "--reference",
+                &spec.reference,
+            ])
             .args(["--actuator-port", &ports.actuator.to_string()])
             .args(["--controller-port", &ports.controller.to_string()])
             .args(["--service", &service])
@@ -246,7 +335,9 @@ impl Daemons {
             proxy: None,
         };
         d.plant = Some(spawn(
-            Command::new(bins.join("safeloop-plant")).arg("--config").arg(d.dir.join("plant.toml")),
+            Command::new(bins.join("safeloop-plant"))
+                .arg("--config")
+                .arg(d.dir.join("plant.toml")),
         ));
         if d.spec.uplink.is_some() || d.spec.downlink.is_some() {
             let p = &d.ports;
@@ -257,7 +348,10 @@ impl Daemons {
                 .args(["--forward-bind", &format!("127.0.0.1:{}", p.proxy_forward)])
                 .args(["--controller", &format!("127.0.0.1:{}", p.controller)])
                 .args(["--uplink", d.spec.uplink.as_deref().unwrap_or("perfect")])
-                .args(["--downlink", d.spec.downlink.as_deref().unwrap_or("perfect")])
+                .args([
+                    "--downlink",
+                    d.spec.downlink.as_deref().unwrap_or("perfect"),
+                ])
                 .args(["--period", &(d.spec.period_ms / 1000.0).to_string()])
                 .arg("--json");
             d.proxy = Some(spawn(&mut cmd));
@@ -267,13 +361,21 @@ impl Daemons {
 
     /// Where the controller sends (the proxy, if any).
     pub fn controller_target(&self) -> String {
-        let port = if self.proxy.is_some() { self.ports.proxy_listen } else { self.ports.actuator };
+        let port = if self.proxy.is_some() {
+            self.ports.proxy_listen
+        } else {
+            self.ports.actuator
+        };
         format!("127.0.0.1:{port}")
     }
 
     /// Where the actuator sends its downlinks (the proxy, if any).
     pub fn actuator_target(&self) -> String {
-        let port = if self.proxy.is_some() { self.ports.proxy_forward } else { self.ports.controller };
+        let port = if self.proxy.is_some() {
+            self.ports.proxy_forward
+        } else {
+            self.ports.controller
+        };
         format!("127.0.0.1:{port}")
     }
 
@@ -289,27 +391,51 @@ impl Daemons {
         ));
     }
 
-    /// Starts (or restarts) the controller; `log` names its MCAP file in the loop directory.
-    pub fn start_controller(&mut self, log: &str) {
+    /// Starts (or restarts) the controller, sending to `target`; `log` names its MCAP file in
+    /// the loop directory. Returns once it has built its design and listens (bounded).
+    pub fn start_controller_to(&mut self, target: &str, log: &str) {
         let bins = binaries();
-        self.controller = Some(spawn(
+        let mut c = spawn(
             Command::new(bins.join("safeloop-controller"))
                 .arg("--config")
                 .arg(self.dir.join("controller.toml"))
-                .args(["--actuator", &self.controller_target()])
+                .args(["--actuator", target])
                 .arg("--log")
                 .arg(self.dir.join(log)),
-        ));
+        );
+        // An MPC design (terminal set) takes seconds: the loop starts when it is ready.
+        assert!(
+            c.wait_for_line("listening on", Duration::from_secs(120)),
+            "the controller did not start"
+        );
+        self.controller = Some(c);
+    }
+
+    /// [`Daemons::start_controller_to`] the actuator (through the proxy, if any).
+    pub fn start_controller(&mut self, log: &str) {
+        let target = self.controller_target();
+        self.start_controller_to(&target, log);
     }
 
     /// Waits for the actuator to finish its steps (bounded), then stops the others and returns
     /// (actuator, controller, plant, proxy) outputs.
     pub fn finish(&mut self) -> LoopOutput {
-        let budget = Duration::from_secs_f64(self.spec.steps as f64 * self.spec.period_ms / 1000.0 * 2.0 + 20.0);
+        let budget = Duration::from_secs_f64(
+            self.spec.steps as f64 * self.spec.period_ms / 1000.0 * 2.0 + 20.0,
+        );
         let actuator = self.actuator.take().map(|c| wait_for(c, budget));
-        let controller = self.controller.take().map(|c| terminate(c, Duration::from_secs(10)));
-        let plant = self.plant.take().map(|c| terminate(c, Duration::from_secs(10)));
-        let proxy = self.proxy.take().map(|c| terminate(c, Duration::from_secs(10)));
+        let controller = self
+            .controller
+            .take()
+            .map(|c| terminate(c, Duration::from_secs(10)));
+        let plant = self
+            .plant
+            .take()
+            .map(|c| terminate(c, Duration::from_secs(10)));
+        let proxy = self
+            .proxy
+            .take()
+            .map(|c| interrupt(c, Duration::from_secs(10)));
         LoopOutput {
             actuator,
             controller,
@@ -321,12 +447,17 @@ impl Daemons {
 
 impl Drop for Daemons {
     fn drop(&mut self) {
-        for c in [&mut self.actuator, &mut self.controller, &mut self.plant, &mut self.proxy]
-            .into_iter()
-            .flatten()
+        for c in [
+            &mut self.actuator,
+            &mut self.controller,
+            &mut self.plant,
+            &mut self.proxy,
+        ]
+        .into_iter()
+        .flatten()
         {
-            let _ = c.kill();
-            let _ = c.wait();
+            let _ = c.child.kill();
+            let _ = c.child.wait();
         }
     }
 }

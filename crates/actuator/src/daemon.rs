@@ -40,7 +40,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use daemon::background::Background;
-use daemon::log::{ActuatorTick, Arrival, Level, Rejections, RunLog, RunMeta, SessionStart, Timing, now_ns};
+use daemon::log::{
+    ActuatorTick, Arrival, Level, Rejections, RunLog, RunMeta, SessionStart, Timing, now_ns,
+};
 use daemon::plant_link::{ActuatorLink, LinkError};
 use daemon::ticker::{LatenessStats, LatenessSummary, Ticker};
 use serde::{Deserialize, Serialize};
@@ -204,27 +206,55 @@ fn field(path: &str, field: &'static str, reason: impl Into<String>) -> DaemonEr
 }
 
 /// Checks a parsed configuration (`origin`: the file, for messages and relative paths).
-pub fn resolve(config: ActuatorConfig, text: String, origin: &Path) -> Result<Resolved, DaemonError> {
+pub fn resolve(
+    config: ActuatorConfig,
+    text: String,
+    origin: &Path,
+) -> Result<Resolved, DaemonError> {
     let p = origin.display().to_string();
     let t = &config.timing;
     if !(t.period_ms.is_finite() && t.period_ms > 0.0 && t.period_ms <= 10_000.0) {
-        return Err(field(&p, "loop.period_ms", format!("{} is not in (0, 10000]", t.period_ms)));
+        return Err(field(
+            &p,
+            "loop.period_ms",
+            format!("{} is not in (0, 10000]", t.period_ms),
+        ));
     }
     if t.u0.is_empty() || t.u0.iter().any(|v| !v.is_finite()) {
-        return Err(field(&p, "loop.u0", format!("{:?}: expected one finite number per plant input", t.u0)));
+        return Err(field(
+            &p,
+            "loop.u0",
+            format!("{:?}: expected one finite number per plant input", t.u0),
+        ));
     }
     if t.u0.len() > daemon::plant_link::MAX_INPUTS {
-        return Err(field(&p, "loop.u0", format!("{} inputs, the plant link carries at most {}", t.u0.len(), daemon::plant_link::MAX_INPUTS)));
+        return Err(field(
+            &p,
+            "loop.u0",
+            format!(
+                "{} inputs, the plant link carries at most {}",
+                t.u0.len(),
+                daemon::plant_link::MAX_INPUTS
+            ),
+        ));
     }
     if let Some(m) = t.miss_threshold
         && !(m.is_finite() && m > 0.0)
     {
-        return Err(field(&p, "loop.miss_threshold", format!("{m} is not a positive number of periods")));
+        return Err(field(
+            &p,
+            "loop.miss_threshold",
+            format!("{m} is not a positive number of periods"),
+        ));
     }
     if let Some(s) = config.plant.state_timeout
         && !(s.is_finite() && s > 0.0 && s < 1.0)
     {
-        return Err(field(&p, "plant.state_timeout", format!("{s} is not a fraction of the period in (0, 1)")));
+        return Err(field(
+            &p,
+            "plant.state_timeout",
+            format!("{s} is not a fraction of the period in (0, 1)"),
+        ));
     }
     if config.plant.service.trim().is_empty() {
         return Err(field(&p, "plant.service", "empty"));
@@ -232,16 +262,30 @@ pub fn resolve(config: ActuatorConfig, text: String, origin: &Path) -> Result<Re
     if let ActuatorSpec::Mpc { gain } = &config.actuator
         && gain.len() != t.u0.len()
     {
-        return Err(field(&p, "actuator.gain", format!("{} rows, loop.u0 has {} inputs", gain.len(), t.u0.len())));
+        return Err(field(
+            &p,
+            "actuator.gain",
+            format!("{} rows, loop.u0 has {} inputs", gain.len(), t.u0.len()),
+        ));
     }
     let key_path = daemon::config::resolve_relative(origin, &config.network.key_file);
     let key = Key::from_file(&key_path).map_err(|error| DaemonError::Key {
         path: key_path.display().to_string(),
         error,
     })?;
-    let log = config.log.as_ref().map(|l| daemon::config::resolve_relative(origin, &l.path));
+    let log = config
+        .log
+        .as_ref()
+        .map(|l| daemon::config::resolve_relative(origin, &l.path));
     let period = Duration::from_secs_f64(t.period_ms / 1000.0);
-    Ok(Resolved { config, text, key, period, log, origin: origin.to_path_buf() })
+    Ok(Resolved {
+        config,
+        text,
+        key,
+        period,
+        log,
+        origin: origin.to_path_buf(),
+    })
 }
 
 /// Reads and checks a configuration file.
@@ -309,7 +353,11 @@ fn spawn_socket_thread(
             }
         })
         .map_err(DaemonError::Thread)?;
-    Ok(SocketThread { counters, overflow, handle })
+    Ok(SocketThread {
+        counters,
+        overflow,
+        handle,
+    })
 }
 
 fn drain(rx: &Rx<Packet>) -> Vec<Packet> {
@@ -341,7 +389,11 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
     let x0 = link.hello(session, hello_timeout)?;
     let u0 = cfg.timing.u0.clone();
     let actuator = cfg.actuator.build(&x0, u0.clone()).map_err(|e| {
-        field(&r.origin.display().to_string(), "actuator", format!("{e} (the plant reports {} states)", x0.len()))
+        field(
+            &r.origin.display().to_string(),
+            "actuator",
+            format!("{e} (the plant reports {} states)", x0.len()),
+        )
     })?;
     let mut node = ActuatorNode::new(actuator, r.key.clone(), session);
 
@@ -350,10 +402,10 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
             path,
             &RunMeta::new("actuator")
                 .with("config", &r.text)
-                .with("session", &session.to_string())
+                .with("session", session.to_string())
                 .with("actuator", cfg.actuator.kind())
-                .with(META_SPEC, &serde_json::to_string(&cfg.actuator).unwrap_or_default())
-                .with("period_ms", &cfg.timing.period_ms.to_string())
+                .with(META_SPEC, serde_json::to_string(&cfg.actuator).unwrap_or_default())
+                .with("period_ms", cfg.timing.period_ms.to_string())
                 .with("version", env!("CARGO_PKG_VERSION")),
         )?)?),
         None => None,
@@ -366,7 +418,12 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
 
     let (tx, rx) = sync_channel::<Packet>(QUEUE);
     let sock_stop = Arc::new(AtomicBool::new(false));
-    let socket = spawn_socket_thread(sock, Receiver::new(r.key.clone(), session, Role::Actuator), tx, sock_stop.clone())?;
+    let socket = spawn_socket_thread(
+        sock,
+        Receiver::new(r.key.clone(), session, Role::Actuator),
+        tx,
+        sock_stop.clone(),
+    )?;
 
     eprintln!(
         "safeloop-actuator: session {session:#x}, {} at {} ms, plant `{}` ({} states), listening on {}, downlink to {controller}",
@@ -376,7 +433,10 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
         x0.len(),
         cfg.network.listen
     );
-    event(Level::Info, format!("session {session:#x} started, x0 = {x0:?}"));
+    event(
+        Level::Info,
+        format!("session {session:#x} started, x0 = {x0:?}"),
+    );
 
     let period = r.period;
     let key = r.key.clone();
@@ -392,10 +452,27 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
 
     // Step 0: the known initial condition (x_0, u_0); no packet is applied.
     let t0 = ticker.next();
+    // The plant counts its own steps (it only advances on inputs): input k -> state k + 1.
     link.send_input(session, 0, &u0)?;
-    let s0 = Downlink { step: 0, x: x0.clone(), u: u0.clone(), s: node.status() };
+    let mut link_next = 1u64;
+    let mut missing = 0u64;
+    // About a second of silence before the plant counts as gone.
+    let gone_after = (1.0 / period.as_secs_f64()).ceil().max(1.0) as u64;
+    let s0 = Downlink {
+        step: 0,
+        x: x0.clone(),
+        u: u0.clone(),
+        s: node.status(),
+    };
     if let Some(l) = &log {
-        l.write("/actuator/session", now_ns(), SessionStart { session, initial: s0.clone() });
+        l.write(
+            "/actuator/session",
+            now_ns(),
+            SessionStart {
+                session,
+                initial: s0.clone(),
+            },
+        );
     }
     send_downlink(s0);
     lateness.record(t0.lateness);
@@ -403,7 +480,6 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
     let mut steps = 0u64;
     let mut applied = 0u64;
     let mut plant_timeouts = 0u64;
-    let mut plant_ok = true;
     let mut last_rehello = Instant::now();
     let mut last_counters = RejectCounters::default();
     let mut last_periodic = Instant::now();
@@ -414,45 +490,79 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
         steps += 1;
         lateness.record(tick.lateness);
         let arrived = drain(&rx);
-        let x = if plant_ok {
-            match link.wait_state(session, t, state_timeout)? {
-                Some(s) => Some(s.x),
-                None => {
-                    plant_ok = false;
+        let x = match link.wait_state(session, link_next, state_timeout)? {
+            Some(s) => {
+                if missing >= gone_after {
+                    event(Level::Warning, format!("step {t}: the plant answers again"));
+                    eprintln!("safeloop-actuator: step {t}: the plant answers again");
+                }
+                missing = 0;
+                Some(s.x)
+            }
+            None => {
+                missing += 1;
+                if missing == 1 {
+                    event(
+                        Level::Warning,
+                        format!(
+                            "step {t}: no state from the plant within {state_timeout:?}: holding {:?}",
+                            node.current()
+                        ),
+                    );
+                }
+                if missing == gone_after {
+                    event(
+                        Level::Error,
+                        format!("step {t}: the plant has not answered for {gone_after} steps"),
+                    );
+                    eprintln!(
+                        "safeloop-actuator: step {t}: the plant does not answer; holding the input"
+                    );
+                }
+                // A plant that restarted waits for a HELLO: ask again now and then.
+                if missing >= gone_after && last_rehello.elapsed() >= Duration::from_secs(1) {
                     last_rehello = Instant::now();
-                    event(Level::Error, format!("step {t}: the plant did not answer within {state_timeout:?}: holding {:?}", node.current()));
-                    eprintln!("safeloop-actuator: step {t}: the plant does not answer; holding the input");
+                    match link.hello(session, state_timeout) {
+                        Ok(x) => {
+                            link_next = 0;
+                            Some(x)
+                        }
+                        Err(LinkError::NoPlant { .. }) => None,
+                        Err(e) => return Err(e.into()),
+                    }
+                } else {
                     None
                 }
             }
-        } else if last_rehello.elapsed() >= Duration::from_secs(1) {
-            last_rehello = Instant::now();
-            match link.hello(session, state_timeout) {
-                Ok(x) => {
-                    plant_ok = true;
-                    event(Level::Warning, format!("step {t}: the plant answers again"));
-                    eprintln!("safeloop-actuator: step {t}: the plant answers again");
-                    Some(x)
-                }
-                Err(LinkError::NoPlant { .. }) => None,
-                Err(e) => return Err(e.into()),
-            }
-        } else {
-            None
         };
         let Some(x) = x else {
             // No state: the input stays held, nothing is sent; the packets for t are lost.
             plant_timeouts += 1;
             if let Some(l) = &log {
-                l.write("/link/uplink", now_ns(), Arrival { step: t, arrived: false });
+                l.write(
+                    "/link/uplink",
+                    now_ns(),
+                    Arrival {
+                        step: t,
+                        arrived: false,
+                    },
+                );
             }
             continue;
         };
         let out = node.tick(t, arrived, &x);
-        link.send_input(session, t, &out.u)?;
+        link.send_input(session, link_next, &out.u)?;
+        link_next += 1;
         applied += u64::from(out.uplink.is_some());
         if let Some(l) = &log {
-            l.write("/link/uplink", now_ns(), Arrival { step: t, arrived: out.uplink.is_some() });
+            l.write(
+                "/link/uplink",
+                now_ns(),
+                Arrival {
+                    step: t,
+                    arrived: out.uplink.is_some(),
+                },
+            );
             l.write(
                 "/actuator/tick",
                 now_ns(),
@@ -473,7 +583,11 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
             let c = counters(&node, &socket);
             if c != last_counters {
                 if let Some(l) = &log {
-                    l.write("/actuator/rejections", now_ns(), Rejections::from_counters(&c, socket.overflow.load(Ordering::Relaxed)));
+                    l.write(
+                        "/actuator/rejections",
+                        now_ns(),
+                        Rejections::from_counters(&c, socket.overflow.load(Ordering::Relaxed)),
+                    );
                 }
                 last_counters = c;
             }
@@ -495,9 +609,27 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
         plant_timeouts,
     };
     if let Some(l) = log {
-        l.write("/actuator/rejections", now_ns(), Rejections::from_counters(&summary.rejections, summary.overflow));
-        l.write("/actuator/timing", now_ns(), Timing { role: "actuator".into(), lateness: summary.lateness.clone() });
-        l.event(now_ns(), Level::Info, format!("stopped: {}", serde_json::to_string(&summary).unwrap_or_default()));
+        l.write(
+            "/actuator/rejections",
+            now_ns(),
+            Rejections::from_counters(&summary.rejections, summary.overflow),
+        );
+        l.write(
+            "/actuator/timing",
+            now_ns(),
+            Timing {
+                role: "actuator".into(),
+                lateness: summary.lateness.clone(),
+            },
+        );
+        l.event(
+            now_ns(),
+            Level::Info,
+            format!(
+                "stopped: {}",
+                serde_json::to_string(&summary).unwrap_or_default()
+            ),
+        );
         l.finish()?;
     }
     Ok(summary)

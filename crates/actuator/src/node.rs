@@ -133,7 +133,11 @@ mod tests {
         // the duplicate: step 1 <= last accepted 1
         assert_eq!(c.duplicate, 1);
         let out = node.tick(4, vec![up(4, 1.0), up(4, 8.0)], &[0.0]);
-        assert_eq!(out.u, vec![1.0], "the first copy is applied, the second is a duplicate");
+        assert_eq!(
+            out.u,
+            vec![1.0],
+            "the first copy is applied, the second is a duplicate"
+        );
         assert_eq!(node.counters().duplicate, 2);
     }
 }

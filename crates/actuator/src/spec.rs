@@ -77,7 +77,9 @@ mod tests {
 
     #[test]
     fn built_actuators_start_at_u0_and_check_dimensions() {
-        let a = ActuatorSpec::Integrator {}.build(&[0.0, 0.0], vec![0.5]).unwrap();
+        let a = ActuatorSpec::Integrator {}
+            .build(&[0.0, 0.0], vec![0.5])
+            .unwrap();
         assert_eq!(a.current(), &[0.5]);
         let bad = ActuatorSpec::Mpc {
             gain: vec![vec![1.0]],

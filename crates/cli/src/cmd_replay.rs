@@ -65,8 +65,13 @@ pub struct ReplayReport {
 }
 
 fn decode<T: Record>(m: &LoggedMessage, i: usize) -> Result<T> {
-    serde_json::from_value(m.json.clone())
-        .with_context(|| format!("message {i} on `{}` is not a valid {}", m.topic, T::SCHEMA_NAME))
+    serde_json::from_value(m.json.clone()).with_context(|| {
+        format!(
+            "message {i} on `{}` is not a valid {}",
+            m.topic,
+            T::SCHEMA_NAME
+        )
+    })
 }
 
 impl ReplayReport {
@@ -94,7 +99,11 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
     let controller_design = match meta.get(governor::daemon::META_SECTION) {
         Some(json) => {
             let section: ControllerSection = serde_json::from_str(json).with_context(|| {
-                format!("{}: metadata `{}` is not a controller section", path.display(), governor::daemon::META_SECTION)
+                format!(
+                    "{}: metadata `{}` is not a controller section",
+                    path.display(),
+                    governor::daemon::META_SECTION
+                )
             })?;
             let period_s: f64 = meta
                 .get(governor::daemon::META_PERIOD)
@@ -112,7 +121,11 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
     };
     let actuator_spec: Option<ActuatorSpec> = match meta.get(actuator::daemon::META_SPEC) {
         Some(json) => Some(serde_json::from_str(json).with_context(|| {
-            format!("{}: metadata `{}` is not an actuator section", path.display(), actuator::daemon::META_SPEC)
+            format!(
+                "{}: metadata `{}` is not an actuator section",
+                path.display(),
+                actuator::daemon::META_SPEC
+            )
         })?),
         None => None,
     };
@@ -129,18 +142,27 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
     for (i, m) in contents.messages.iter().enumerate() {
         match m.topic.as_str() {
             "/controller/session" => {
-                let Some(d) = &controller_design else { continue };
+                let Some(d) = &controller_design else {
+                    continue;
+                };
                 let s: SessionStart = decode(m, i)?;
                 controller = Some(
-                    governor::registry::controller(&d.section.name, &d.model, &s.initial, &d.options)
-                        .with_context(|| format!("message {i}: session {:#x}", s.session))?,
+                    governor::registry::controller(
+                        &d.section.name,
+                        &d.model,
+                        &s.initial,
+                        &d.options,
+                    )
+                    .with_context(|| format!("message {i}: session {:#x}", s.session))?,
                 );
                 report.controller_sessions += 1;
             }
             "/controller/step" => {
                 let Some(c) = controller.as_mut() else {
                     if controller_design.is_some() {
-                        bail!("message {i}: a controller step before any /controller/session record");
+                        bail!(
+                            "message {i}: a controller step before any /controller/session record"
+                        );
                     }
                     continue;
                 };
@@ -148,7 +170,12 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
                 let cmd = c.compute(s.step, s.downlink.as_ref(), &s.r);
                 report.controller_steps += 1;
                 if cmd != s.command {
-                    report.mismatch("controller", s.step, format!("{:?}", s.command), format!("{cmd:?}"));
+                    report.mismatch(
+                        "controller",
+                        s.step,
+                        format!("{:?}", s.command),
+                        format!("{cmd:?}"),
+                    );
                 }
             }
             "/actuator/session" => {
@@ -203,7 +230,11 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             report.controller_sessions,
             report.actuator_steps,
             report.actuator_sessions,
-            if report.truncated { " from a log cut short" } else { "" },
+            if report.truncated {
+                " from a log cut short"
+            } else {
+                ""
+            },
             if report.mismatch_count == 0 {
                 "identical".to_string()
             } else {
@@ -211,7 +242,10 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             }
         );
         for m in &report.mismatches {
-            println!("  {} step {}: logged {} replayed {}", m.role, m.step, m.logged, m.replayed);
+            println!(
+                "  {} step {}: logged {} replayed {}",
+                m.role, m.step, m.logged, m.replayed
+            );
         }
     }
     if report.mismatch_count > 0 {

@@ -171,7 +171,8 @@ pub fn files(args: &SetupArgs) -> Result<Vec<(&'static str, String)>> {
 /// Runs `safeloop setup`.
 pub fn run(args: SetupArgs) -> Result<()> {
     let files = files(&args)?;
-    std::fs::create_dir_all(&args.dir).with_context(|| format!("creating {}", args.dir.display()))?;
+    std::fs::create_dir_all(&args.dir)
+        .with_context(|| format!("creating {}", args.dir.display()))?;
     let key_path = args.dir.join("safeloop.key");
     if key_path.exists() && !args.force {
         bail!("{} exists (use --force to overwrite)", key_path.display());

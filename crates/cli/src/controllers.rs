@@ -22,12 +22,11 @@ pub fn actuator_spec(
         "none" | "rg-event" | "rg-rr" => Ok(ActuatorSpec::ZeroOrderHold {}),
         "rg-au" => Ok(ActuatorSpec::Integrator {}),
         "mpc-tracking" => {
-            let design = mpc_design(model, opts, opts.terminal).map_err(|e| {
-                ControllerError::Design {
+            let design =
+                mpc_design(model, opts, opts.terminal).map_err(|e| ControllerError::Design {
                     name: name.to_string(),
                     reason: e.to_string(),
-                }
-            })?;
+                })?;
             Ok(ActuatorSpec::Mpc {
                 gain: design.gain_rows(),
             })
@@ -52,11 +51,11 @@ pub fn build(
 ) -> Result<Pair, ControllerError> {
     let spec = actuator_spec(name, model, opts)?;
     let controller = governor::registry::controller(name, model, initial, opts)?;
-    let actuator = spec
-        .build(&initial.x, initial.u.clone())
-        .map_err(|e| ControllerError::Design {
-            name: name.to_string(),
-            reason: e.to_string(),
-        })?;
+    let actuator =
+        spec.build(&initial.x, initial.u.clone())
+            .map_err(|e| ControllerError::Design {
+                name: name.to_string(),
+                reason: e.to_string(),
+            })?;
     Ok((controller, actuator))
 }

@@ -31,7 +31,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use daemon::background::Background;
-use daemon::log::{ControllerStep, Level, Rejections, RunLog, RunMeta, SessionStart, Timing, now_ns};
+use daemon::log::{
+    ControllerStep, Level, Rejections, RunLog, RunMeta, SessionStart, Timing, now_ns,
+};
 use daemon::ticker::LatenessStats;
 use serde::{Deserialize, Serialize};
 use wire::{Body, Command, Key, Packet, Uplink, encode};
@@ -229,16 +231,24 @@ pub fn design(
     let p = origin.display().to_string();
     let c = section;
     if !(period_s.is_finite() && period_s > 0.0 && period_s <= 10.0) {
-        return Err(field(&p, "loop.period_ms", format!("{} ms is not in (0, 10000]", period_s * 1e3)));
+        return Err(field(
+            &p,
+            "loop.period_ms",
+            format!("{} ms is not in (0, 10000]", period_s * 1e3),
+        ));
     }
-    let family = registry::family(&c.name).map_err(|e| field(&p, "controller.name", e.to_string()))?;
+    let family =
+        registry::family(&c.name).map_err(|e| field(&p, "controller.name", e.to_string()))?;
     let lp = match family {
         registry::Family::ReferenceGovernor => plant::Loop::PreStabilized,
         registry::Family::Mpc => plant::Loop::OpenLoop,
     };
     let plant_name = if plant::file::is_model_file(&c.plant) {
         let path = daemon::config::resolve_relative(origin, Path::new(&c.plant));
-        std::path::absolute(&path).unwrap_or(path).display().to_string()
+        std::path::absolute(&path)
+            .unwrap_or(path)
+            .display()
+            .to_string()
     } else {
         c.plant.clone()
     };
@@ -247,7 +257,9 @@ pub fn design(
     let reference: Reference = c
         .reference
         .parse()
-        .map_err(|e: crate::reference::ParseError| field(&p, "controller.reference", e.to_string()))?;
+        .map_err(|e: crate::reference::ParseError| {
+            field(&p, "controller.reference", e.to_string())
+        })?;
     if reference.dim() != model.c_out.nrows() {
         return Err(field(
             &p,
@@ -271,11 +283,19 @@ pub fn design(
     };
     let epsilon = c.epsilon.unwrap_or(d.epsilon);
     if !(epsilon.is_finite() && epsilon >= 0.0) {
-        return Err(field(&p, "controller.epsilon", format!("{epsilon} is not >= 0")));
+        return Err(field(
+            &p,
+            "controller.epsilon",
+            format!("{epsilon} is not >= 0"),
+        ));
     }
     let margin = c.margin.unwrap_or(d.margin);
     if !(margin.is_finite() && (0.0..1.0).contains(&margin)) {
-        return Err(field(&p, "controller.margin", format!("{margin} is not in [0, 1)")));
+        return Err(field(
+            &p,
+            "controller.margin",
+            format!("{margin} is not in [0, 1)"),
+        ));
     }
     let horizon = c.horizon.unwrap_or(d.horizon);
     if horizon == 0 {
@@ -313,11 +333,18 @@ pub fn resolve(
     origin: &Path,
 ) -> Result<Resolved, DaemonError> {
     let p = origin.display().to_string();
-    for (name, v) in [("loop.wait", config.timing.wait), ("loop.guard", config.timing.guard)] {
+    for (name, v) in [
+        ("loop.wait", config.timing.wait),
+        ("loop.guard", config.timing.guard),
+    ] {
         if let Some(v) = v
             && !(v.is_finite() && (0.0..1.0).contains(&v))
         {
-            return Err(field(&p, name, format!("{v} is not a fraction of the period in [0, 1)")));
+            return Err(field(
+                &p,
+                name,
+                format!("{v} is not a fraction of the period in [0, 1)"),
+            ));
         }
     }
     let design = design(&config.controller, config.timing.period_ms / 1000.0, origin)?;
@@ -364,8 +391,57 @@ pub struct RunSummary {
     pub solve_us: [f64; 3],
     /// Receive counters.
     pub rejections: wire::RejectCounters,
+    /// Datagrams dropped because the queue to the control thread was full.
+    pub overflow: u64,
     /// Steps whose controller found no admissible input (an empty packet was sent).
     pub infeasible: u64,
+}
+
+type Arrived = (u64, Vec<u8>);
+
+/// The receive thread: blocking reads, each datagram stamped with its arrival time and queued.
+#[allow(clippy::type_complexity)]
+fn spawn_socket_thread(
+    sock: UdpSocket,
+    mono: impl Fn() -> u64 + Send + 'static,
+    stop: Arc<AtomicBool>,
+) -> Result<
+    (
+        std::sync::mpsc::Receiver<Arrived>,
+        Arc<std::sync::atomic::AtomicU64>,
+        std::thread::JoinHandle<()>,
+    ),
+    DaemonError,
+> {
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Arrived>(1024);
+    let overflow = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let o = overflow.clone();
+    // Only for noticing `stop`: the kernel's coarse timeout does not matter here.
+    let _ = sock.set_read_timeout(Some(Duration::from_millis(100)));
+    let handle = std::thread::Builder::new()
+        .name("controller-rx".into())
+        .spawn(move || {
+            let mut buf = vec![0u8; 65_536];
+            while !stop.load(Ordering::Relaxed) {
+                // Errors (timeouts, ICMP feedback of an earlier send) are transient.
+                let Ok((n, _src)) = sock.recv_from(&mut buf) else {
+                    continue;
+                };
+                match tx.try_send((mono(), buf[..n].to_vec())) {
+                    Ok(()) => {}
+                    Err(std::sync::mpsc::TrySendError::Full(_)) => {
+                        o.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(std::sync::mpsc::TrySendError::Disconnected(_)) => break,
+                }
+            }
+        })
+        .map_err(|e| DaemonError::Socket {
+            what: "receive thread",
+            addr: SocketAddr::from(([0, 0, 0, 0], 0)),
+            error: e,
+        })?;
+    Ok((rx, overflow, handle))
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -423,8 +499,15 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
         u: vec![0.0; r.design.model.m()],
         s: Vec::new(),
     };
-    if let Err(e) = registry::controller(&cfg.controller.name, &r.design.model, &rest, &r.design.options) {
-        eprintln!("safeloop-controller: note: no controller from rest ({e}); it is built per session");
+    if let Err(e) = registry::controller(
+        &cfg.controller.name,
+        &r.design.model,
+        &rest,
+        &r.design.options,
+    ) {
+        eprintln!(
+            "safeloop-controller: note: no controller from rest ({e}); it is built per session"
+        );
     }
     let mut node = ControllerNode::new(r.key.clone(), timing, factory, reference_fn);
     let log = match &r.log {
@@ -434,23 +517,32 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
                 .with("config", &r.text)
                 .with("controller", &cfg.controller.name)
                 .with("plant", &r.design.section.plant)
-                .with(META_SECTION, &serde_json::to_string(&r.design.section).unwrap_or_default())
-                .with("period_ms", &cfg.timing.period_ms.to_string())
-                .with(META_PERIOD, &format!("{:?}", r.design.period_s))
+                .with(META_SECTION, serde_json::to_string(&r.design.section).unwrap_or_default())
+                .with("period_ms", cfg.timing.period_ms.to_string())
+                .with(META_PERIOD, format!("{:?}", r.design.period_s))
                 .with("version", env!("CARGO_PKG_VERSION")),
         )?)?),
         None => None,
     };
     if let Some(l) = &log {
-        l.event(now_ns(), Level::Info, format!("listening on {}, sending to {actuator}", cfg.network.listen));
+        l.event(
+            now_ns(),
+            Level::Info,
+            format!("listening on {}, sending to {actuator}", cfg.network.listen),
+        );
     }
     eprintln!(
         "safeloop-controller: {} on `{}`, listening on {}, uplink to {actuator}",
         cfg.controller.name, cfg.controller.plant, cfg.network.listen
     );
     let start = Instant::now();
-    let mono = || start.elapsed().as_nanos() as u64;
-    let mut buf = vec![0u8; 65_536];
+    let mono = move || start.elapsed().as_nanos() as u64;
+    let send_sock = sock.try_clone().map_err(|error| DaemonError::Socket {
+        what: "network.listen",
+        addr: cfg.network.listen,
+        error,
+    })?;
+    let (rx, overflow, rx_thread) = spawn_socket_thread(sock, mono, stop.clone())?;
     let mut summary = RunSummary::default();
     let mut lateness = LatenessStats::new(Duration::from_nanos(period_ns / 2));
     let mut solve_us: Vec<f64> = Vec::new();
@@ -466,22 +558,28 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
             None => 100_000_000,
         };
         if wait_ns > 0 {
-            // SO_RCVTIMEO of 0 would block forever: keep at least 1 µs.
-            let _ = sock.set_read_timeout(Some(Duration::from_nanos(wait_ns.max(1_000))));
-            match sock.recv_from(&mut buf) {
-                Ok((n, _src)) => {
-                    let at = mono();
+            // A channel, not SO_RCVTIMEO: the kernel rounds socket timeouts up to whole jiffies
+            // (4 ms at HZ = 250), which would miss most wait deadlines of a 5 ms loop.
+            match rx.recv_timeout(Duration::from_nanos(wait_ns)) {
+                Ok((at, datagram)) => {
                     last_arrival = at;
-                    match node.on_datagram(at, &buf[..n]) {
+                    match node.on_datagram(at, &datagram) {
                         Ok(Ok(Accepted::NewSession { session, initial })) => {
                             summary.sessions += 1;
                             if let Some(l) = &log {
                                 l.event(
                                     now_ns(),
                                     Level::Info,
-                                    format!("session {session:#x} started at step {}", initial.step),
+                                    format!(
+                                        "session {session:#x} started at step {}",
+                                        initial.step
+                                    ),
                                 );
-                                l.write("/controller/session", now_ns(), SessionStart { session, initial });
+                                l.write(
+                                    "/controller/session",
+                                    now_ns(),
+                                    SessionStart { session, initial },
+                                );
                             }
                         }
                         Ok(Ok(Accepted::Downlink(_))) | Ok(Err(_)) => {}
@@ -495,9 +593,8 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
                         }
                     }
                 }
-                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
-                // ICMP port unreachable from an earlier send and the like: transient.
-                Err(_) => {}
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
             }
         }
         // Lateness: from the moment the step became computable (its downlink arrived, or its
@@ -526,7 +623,7 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
                         command: out.command.clone(),
                     }),
                 );
-                let _ = sock.send_to(&encode(&pkt, &key), actuator);
+                let _ = send_sock.send_to(&encode(&pkt, &key), actuator);
                 summary.sent += 1;
             } else {
                 summary.too_late += 1;
@@ -557,11 +654,16 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
             if let Some(l) = &log
                 && c != last_rejections
             {
-                l.write("/controller/rejections", now_ns(), Rejections::from_counters(&c, 0));
+                l.write(
+                    "/controller/rejections",
+                    now_ns(),
+                    Rejections::from_counters(&c, overflow.load(Ordering::Relaxed)),
+                );
                 last_rejections = c;
             }
         }
     }
+    let _ = rx_thread.join();
     solve_us.sort_by(f64::total_cmp);
     summary.solve_us = [
         quantile(&solve_us, 0.5),
@@ -569,10 +671,15 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
         solve_us.last().copied().unwrap_or(0.0),
     ];
     summary.rejections = node.counters();
+    summary.overflow = overflow.load(Ordering::Relaxed);
     summary.infeasible = node.controller().map_or(0, |c| c.diagnostics().infeasible);
     summary.lateness = Some(lateness.summary());
     if let Some(l) = log {
-        l.write("/controller/rejections", now_ns(), Rejections::from_counters(&summary.rejections, 0));
+        l.write(
+            "/controller/rejections",
+            now_ns(),
+            Rejections::from_counters(&summary.rejections, summary.overflow),
+        );
         l.write(
             "/controller/timing",
             now_ns(),
@@ -581,7 +688,14 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
                 lateness: lateness.summary(),
             },
         );
-        l.event(now_ns(), Level::Info, format!("stopped: {}", serde_json::to_string(&summary).unwrap_or_default()));
+        l.event(
+            now_ns(),
+            Level::Info,
+            format!(
+                "stopped: {}",
+                serde_json::to_string(&summary).unwrap_or_default()
+            ),
+        );
         l.finish()?;
     }
     Ok(summary)

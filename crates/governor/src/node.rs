@@ -177,8 +177,8 @@ impl ControllerNode {
         let (packet, new_session) = match self.rx.accept_newest(datagram) {
             Ok(p) => (p, self.session.is_none()),
             Err(Reject::OtherSession { expected, found }) => {
-                let silent = now_ns.saturating_sub(self.last_arrival_ns)
-                    > self.timing.session_timeout_ns;
+                let silent =
+                    now_ns.saturating_sub(self.last_arrival_ns) > self.timing.session_timeout_ns;
                 // Session ids grow with the actuator's start time: a newer one is a restart; an
                 // older one (a replay) is taken only if the current session went silent.
                 let adopt = match self.session {
@@ -245,7 +245,12 @@ impl ControllerNode {
     /// session yet, wait for a packet).
     pub fn compute_at_ns(&self) -> Option<u64> {
         self.controller.as_ref()?;
-        if self.started || self.pending.as_ref().is_some_and(|d| d.step + 1 >= self.next) {
+        if self.started
+            || self
+                .pending
+                .as_ref()
+                .is_some_and(|d| d.step + 1 >= self.next)
+        {
             return Some(0);
         }
         let at = self.tick_ns(self.next - 1)? + self.frac_ns(self.timing.wait);

@@ -9,9 +9,11 @@ use wire::{Body, Command, Downlink, Key, Packet, Reject, encode};
 const T: u64 = 1_000_000;
 const LAT: u64 = 50_000;
 
+type Calls = Arc<Mutex<Vec<(u64, Option<u64>)>>>;
+
 /// Records every call; sends the step number as the input.
 struct Probe {
-    calls: Arc<Mutex<Vec<(u64, Option<u64>)>>>,
+    calls: Calls,
 }
 
 impl Controller for Probe {
@@ -19,7 +21,10 @@ impl Controller for Probe {
         "probe"
     }
     fn compute(&mut self, t: u64, downlink: Option<&Downlink>, _r: &[f64]) -> Command {
-        self.calls.lock().unwrap().push((t, downlink.map(|d| d.step)));
+        self.calls
+            .lock()
+            .unwrap()
+            .push((t, downlink.map(|d| d.step)));
         Command::Input(vec![t as f64])
     }
 }
@@ -42,8 +47,6 @@ fn down(session: u64, step: u64, k: &Key) -> Vec<u8> {
         k,
     )
 }
-
-type Calls = Arc<Mutex<Vec<(u64, Option<u64>)>>>;
 
 fn node() -> (ControllerNode, Calls, Arc<Mutex<u32>>) {
     let calls: Calls = Arc::default();
@@ -91,7 +94,9 @@ fn follows_the_actuator_one_command_per_step_in_time() {
     let (mut n, calls, _) = node();
     let k = key();
     let session = 1000;
-    let packets: Vec<_> = (0..50).map(|s| (s * T + LAT, down(session, s, &k))).collect();
+    let packets: Vec<_> = (0..50)
+        .map(|s| (s * T + LAT, down(session, s, &k)))
+        .collect();
     let out = drive(&mut n, 0, 50 * T, packets);
     assert_eq!(out.len(), 50, "{out:?}");
     for (j, (step, at, send_by)) in out.iter().enumerate() {
@@ -101,7 +106,11 @@ fn follows_the_actuator_one_command_per_step_in_time() {
         assert!(at < send_by && *send_by <= step * T + LAT);
     }
     let calls = calls.lock().unwrap();
-    assert_eq!(calls[0], (1, None), "the first packet is the initial condition");
+    assert_eq!(
+        calls[0],
+        (1, None),
+        "the first packet is the initial condition"
+    );
     assert!(calls[1..].iter().all(|(t, d)| *d == Some(t - 1)));
 }
 
@@ -143,7 +152,10 @@ fn after_a_stall_steps_past_their_deadline_are_skipped_not_sent_late() {
     let later: Vec<_> = packets.into_iter().filter(|p| p.0 >= wake).collect();
     out.extend(drive(&mut n, wake, 25 * T, [queued, later].concat()));
     for (step, at, send_by) in &out {
-        assert!(at < send_by, "step {step} computed at {at} after its deadline {send_by}");
+        assert!(
+            at < send_by,
+            "step {step} computed at {at} after its deadline {send_by}"
+        );
     }
     let steps: Vec<u64> = out.iter().map(|o| o.0).collect();
     assert!(!steps.contains(&12), "{steps:?}");
@@ -213,5 +225,8 @@ fn junk_never_panics_and_is_counted() {
         assert!(n.on_datagram(len as u64, &d).unwrap().is_err());
     }
     assert_eq!(n.counters().malformed + n.counters().bad_tag, 400);
-    assert!(n.poll(1_000_000_000).is_none(), "no session, nothing to compute");
+    assert!(
+        n.poll(1_000_000_000).is_none(),
+        "no session, nothing to compute"
+    );
 }

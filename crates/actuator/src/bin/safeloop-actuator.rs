@@ -45,9 +45,8 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let (mut config, text) =
-        daemon::config::load::<actuator::daemon::ActuatorConfig>(&args.config)
-            .map_err(actuator::daemon::DaemonError::from)?;
+    let (mut config, text) = daemon::config::load::<actuator::daemon::ActuatorConfig>(&args.config)
+        .map_err(actuator::daemon::DaemonError::from)?;
     if let Some(a) = args.listen {
         config.network.listen = a;
     }

@@ -70,12 +70,12 @@ impl SimLog {
             .with("plant", &section.plant)
             .with(
                 governor::daemon::META_SECTION,
-                &serde_json::to_string(section).unwrap_or_default(),
+                serde_json::to_string(section).unwrap_or_default(),
             )
-            .with(governor::daemon::META_PERIOD, &format!("{period_s:?}"))
+            .with(governor::daemon::META_PERIOD, format!("{period_s:?}"))
             .with(
                 actuator::daemon::META_SPEC,
-                &serde_json::to_string(spec).unwrap_or_default(),
+                serde_json::to_string(spec).unwrap_or_default(),
             )
             .with("version", env!("CARGO_PKG_VERSION"));
         Ok(SimLog {
