@@ -119,6 +119,15 @@ pub struct Ports {
     pub proxy_forward: u16,
 }
 
+/// Starts `safeloop-plant` with the loop directory's `plant.toml`.
+pub fn spawn_plant(dir: &Path) -> Watched {
+    spawn(
+        Command::new(binaries().join("safeloop-plant"))
+            .arg("--config")
+            .arg(dir.join("plant.toml")),
+    )
+}
+
 /// The running processes of one loop.
 pub struct Daemons {
     /// The loop's directory (configs, key, logs).

@@ -467,3 +467,116 @@ fn the_mpc_runs_across_the_daemons_on_the_nonlinear_segway() {
     assert!(ok, "{text}");
     eprintln!("{text}");
 }
+
+#[test]
+fn the_actuator_refuses_to_start_without_a_plant_and_holds_when_it_goes_away() {
+    let _g = serial();
+    let mut d = Daemons::prepare(LoopSpec {
+        uplink: None,
+        downlink: None,
+        ..LoopSpec::rg_bad_trace(1200)
+    });
+    // (a) No plant: stop the one `prepare` started, shorten the wait, expect a clear refusal.
+    let plant = d.plant.take().unwrap();
+    let _ = safeloop_tests::daemons::terminate(plant, Duration::from_secs(10));
+    let path = d.dir.join("actuator.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let text = text.replacen("[plant]\n", "[plant]\nhello_timeout_ms = 500\n", 1);
+    std::fs::write(&path, text).unwrap();
+    d.start_actuator();
+    let refused =
+        safeloop_tests::daemons::wait_for(d.actuator.take().unwrap(), Duration::from_secs(20));
+    assert_eq!(refused.code, Some(1), "{}", refused.stderr);
+    assert!(
+        refused.stderr.contains("no plant answered on service")
+            && refused.stderr.contains("safeloop-test/"),
+        "{}",
+        refused.stderr
+    );
+
+    // (b) With a plant that is killed after ~2 s: the actuator holds, logs, and keeps ticking.
+    d.plant = Some(safeloop_tests::daemons::spawn_plant(&d.dir));
+    d.start_controller("controller.mcap");
+    d.start_actuator();
+    std::thread::sleep(Duration::from_secs(2));
+    let _ = kill9(d.plant.take().unwrap());
+    let out = d.finish();
+    let act = out.actuator.expect("actuator");
+    assert_eq!(act.code, Some(0), "{}", act.stderr);
+    let a = act.summary();
+    eprintln!("actuator {a}\n{}", act.stderr);
+    assert_eq!(a["steps"], 1200);
+    let timeouts = a["plant_timeouts"].as_u64().unwrap();
+    assert!(timeouts > 500, "{timeouts} steps without the plant");
+    assert!(
+        act.stderr.contains("the plant does not answer"),
+        "{}",
+        act.stderr
+    );
+    // Holding costs the ticker nothing once the plant counts as gone.
+    assert!(
+        a["lateness"]["p90_us"].as_f64().unwrap() < 2500.0,
+        "the actuator fell behind while the plant was gone: {a}"
+    );
+    let log = read_log(&d.dir.join("actuator.mcap")).unwrap();
+    let errors = log
+        .topic("/events")
+        .filter(|m| m.json["level"].as_u64() == Some(4))
+        .count();
+    assert!(errors >= 1, "no error event logged");
+}
+
+#[test]
+fn bad_configuration_fields_are_named_with_exit_code_2() {
+    let bins = binaries();
+    let dir = std::env::temp_dir().join(format!("safeloop-badcfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cases: &[(&str, &str, &str)] = &[
+        (
+            "safeloop-actuator",
+            "[network]\nlisten = \"127.0.0.1:1\"\ncontroller = \"127.0.0.1:2\"\nkey_file = \"k\"\n[loop]\nperiod_ms = -5.0\nu0 = [0.0]\n[actuator]\nkind = \"zero-order-hold\"\n[plant]\nservice = \"s\"\n",
+            "loop.period_ms",
+        ),
+        (
+            "safeloop-actuator",
+            "[network]\nlisten = \"127.0.0.1:1\"\ncontroller = \"127.0.0.1:2\"\nkey_file = \"k\"\n[loop]\nperiod_ms = 5.0\nu0 = [0.0]\n[actuator]\nkind = \"warp-drive\"\n[plant]\nservice = \"s\"\n",
+            "warp-drive",
+        ),
+        (
+            "safeloop-actuator",
+            "[network]\nlisten = \"127.0.0.1:1\"\ncontroller = \"127.0.0.1:2\"\nkey_file = \"missing.key\"\n[loop]\nperiod_ms = 5.0\nu0 = [0.0]\n[actuator]\nkind = \"integrator\"\n[plant]\nservice = \"s\"\n",
+            "missing.key",
+        ),
+        (
+            "safeloop-controller",
+            "[network]\nlisten = \"127.0.0.1:1\"\nactuator = \"127.0.0.1:2\"\nkey_file = \"k\"\n[loop]\nperiod_ms = 5.0\n[controller]\nname = \"rg-rr\"\nplant = \"segway\"\nreference = \"step:1,2\"\n",
+            "controller.reference",
+        ),
+        (
+            "safeloop-controller",
+            "[network]\nlisten = \"127.0.0.1:1\"\nactuator = \"127.0.0.1:2\"\nkey_file = \"k\"\n[loop]\nperiod_ms = 5.0\nwiat = 0.3\n[controller]\nname = \"rg-rr\"\nplant = \"segway\"\nreference = \"step:1\"\n",
+            "wiat",
+        ),
+        (
+            "safeloop-controller",
+            "[network]\nlisten = \"127.0.0.1:1\"\nactuator = \"127.0.0.1:2\"\nkey_file = \"k\"\n[loop]\nperiod_ms = 5.0\n[controller]\nname = \"rg-magic\"\nplant = \"segway\"\nreference = \"step:1\"\n",
+            "controller.name",
+        ),
+    ];
+    std::fs::write(dir.join("k"), "00".repeat(32)).unwrap();
+    for (i, (bin, text, needle)) in cases.iter().enumerate() {
+        let path = dir.join(format!("case{i}.toml"));
+        std::fs::write(&path, text).unwrap();
+        let out = std::process::Command::new(bins.join(bin))
+            .arg("--config")
+            .arg(&path)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "case {i} ({bin}): {err}");
+        assert!(
+            err.contains(needle),
+            "case {i}: `{needle}` not named in: {err}"
+        );
+    }
+}

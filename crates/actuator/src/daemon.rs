@@ -404,7 +404,10 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
                 .with("config", &r.text)
                 .with("session", session.to_string())
                 .with("actuator", cfg.actuator.kind())
-                .with(META_SPEC, serde_json::to_string(&cfg.actuator).unwrap_or_default())
+                .with(
+                    META_SPEC,
+                    serde_json::to_string(&cfg.actuator).unwrap_or_default(),
+                )
                 .with("period_ms", cfg.timing.period_ms.to_string())
                 .with("version", env!("CARGO_PKG_VERSION")),
         )?)?),
@@ -490,7 +493,21 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
         steps += 1;
         lateness.record(tick.lateness);
         let arrived = drain(&rx);
-        let x = match link.wait_state(session, link_next, state_timeout)? {
+        // Once the plant counts as gone, only a HELLO now and then probes it: waiting on the
+        // link at every tick would spend each period on a dead peer.
+        let polled = if missing >= gone_after {
+            None
+        } else {
+            // After a miss, only look for the late answer: a dead peer must not cost a period.
+            let wait = if missing == 0 {
+                state_timeout
+            } else {
+                Duration::ZERO
+            };
+            let r = link.wait_state(session, link_next, wait)?;
+            r
+        };
+        let x = match polled {
             Some(s) => {
                 if missing >= gone_after {
                     event(Level::Warning, format!("step {t}: the plant answers again"));
@@ -525,6 +542,9 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
                     match link.hello(session, state_timeout) {
                         Ok(x) => {
                             link_next = 0;
+                            missing = 0;
+                            event(Level::Warning, format!("step {t}: the plant answers again"));
+                            eprintln!("safeloop-actuator: step {t}: the plant answers again");
                             Some(x)
                         }
                         Err(LinkError::NoPlant { .. }) => None,

@@ -517,7 +517,10 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
                 .with("config", &r.text)
                 .with("controller", &cfg.controller.name)
                 .with("plant", &r.design.section.plant)
-                .with(META_SECTION, serde_json::to_string(&r.design.section).unwrap_or_default())
+                .with(
+                    META_SECTION,
+                    serde_json::to_string(&r.design.section).unwrap_or_default(),
+                )
                 .with("period_ms", cfg.timing.period_ms.to_string())
                 .with(META_PERIOD, format!("{:?}", r.design.period_s))
                 .with("version", env!("CARGO_PKG_VERSION")),
