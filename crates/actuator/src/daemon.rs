@@ -504,8 +504,7 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, DaemonError
             } else {
                 Duration::ZERO
             };
-            let r = link.wait_state(session, link_next, wait)?;
-            r
+            link.wait_state(session, link_next, wait)?
         };
         let x = match polled {
             Some(s) => {
