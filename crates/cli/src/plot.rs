@@ -535,25 +535,6 @@ fn meta_model(
     Some((model, lp, family))
 }
 
-/// Per constrained output, the interval implied by the axis-aligned rows of H y <= h.
-fn axis_limits(model: &plant::LinearModel) -> Vec<(Option<f64>, Option<f64>)> {
-    let mut limits = vec![(None, None); model.p()];
-    for row in 0..model.q() {
-        let h = model.h.row(row);
-        let nz: Vec<usize> = (0..h.len()).filter(|&j| h[j] != 0.0).collect();
-        if let [j] = nz.as_slice() {
-            let bound = model.h_rhs[row] / h[*j];
-            let (lo, hi): &mut (Option<f64>, Option<f64>) = &mut limits[*j];
-            if h[*j] > 0.0 {
-                *hi = Some(hi.map_or(bound, |b: f64| b.min(bound)));
-            } else {
-                *lo = Some(lo.map_or(bound, |b: f64| b.max(bound)));
-            }
-        }
-    }
-    limits
-}
-
 /// A held signal drawn as a staircase: each value lasts until the next sample (and `hold`
 /// after the last one).
 fn stairs(points: &[(f64, f64)], hold: Option<f64>) -> Vec<(f64, f64)> {
@@ -735,7 +716,7 @@ impl LogDrawing {
         };
         let hold = clock.hold();
         let model = meta_model(meta, period);
-        let limits = model.as_ref().map(|(m, ..)| axis_limits(m));
+        let limits = model.as_ref().map(|(m, ..)| crate::sim::output_limits(m));
 
         // The state: true from the plant, else measured at the actuator, else as received by
         // the controller (at the step it was measured).
