@@ -3,11 +3,14 @@
 //! # Why the sparse form
 //!
 //! The states stay decision variables (z = x_0, u_0, x_1, ..., u_{N-1}, x_N, θ [, slacks]) and
-//! the dynamics are equality rows. On this machine a Segway N = 50 QP takes ~1.1 ms in this form
-//! and ~10 ms condensed (docs/platform-notes.md): condensing makes the Hessian and the
-//! constraint rows dense (the terminal set alone has ~1,000 rows, each then touching all N
-//! inputs), while the sparse KKT system is banded and Clarabel's sparse LDL factors it in
-//! O(N). A period of 5 ms leaves no room for the condensed form.
+//! the dynamics are equality rows. On this machine a random QP of the Segway N = 50 size takes
+//! ~1.1 ms in this form and ~10 ms condensed (docs/platform-notes.md): condensing makes the
+//! Hessian and the constraint rows dense (the terminal set has 334 rows at T = 5 ms, each then
+//! touching all N inputs), while the sparse KKT system is banded and Clarabel's sparse LDL
+//! factors it in O(N). A period of 5 ms leaves no room for the condensed form. Problem 4.15
+//! itself (255 variables, 736 rows, ~18 interior-point iterations) takes ~2.2 ms median with
+//! the settings of `settings()` below (`cargo bench -p governor --bench mpc`); the terminal rows are
+//! about a third of that (x(N) = x̄ at the same settings: ~1.5 ms).
 //!
 //! # What changes per step
 //!
@@ -345,14 +348,9 @@ pub struct QpSolution {
     pub z: Vec<f64>,
 }
 
-fn settings(terminal: Terminal) -> DefaultSettings<f64> {
-    let ir_tol = if terminal == Terminal::SteadyState {
-        1e-13
-    } else {
-        1e-9
-    };
-    DefaultSettingsBuilder::default()
-        .verbose(false)
+fn base_settings() -> DefaultSettingsBuilder<f64> {
+    let mut b = DefaultSettingsBuilder::default();
+    b.verbose(false)
         .presolve_enable(false)
         .input_sparse_dropzeros(false)
         // The offset cost makes |V| ~ 1e5 while some directions are flat: the default relative
@@ -360,13 +358,54 @@ fn settings(terminal: Terminal) -> DefaultSettings<f64> {
         .tol_gap_abs(1e-9)
         .tol_gap_rel(1e-11)
         .tol_feas(1e-9)
-        .max_iter(100)
-        // Iterative refinement stays on: without it the solutions lose accuracy (1e-5 against a
-        // dense KKT solve with x(N) = x̄), and on the nonlinear Segway the less accurate solves
-        // failed often enough to make the robot fall over a perfect channel. Its default
-        // tolerances (1e-13) cost ~2x the solve time, though; 1e-9 keeps the tests/mpc.rs
-        // cross-check at 1e-8 and the nonlinear runs unchanged, except for the badly
-        // conditioned equality terminal, which keeps the defaults.
+        .max_iter(100);
+    b
+}
+
+/// The settings of every solve: [`Terminal::Moas`] is factored with a small static
+/// regularization and no iterative refinement, the other variants keep the refined settings
+/// of [`refined_settings`].
+///
+/// Why: the KKT error that iterative refinement corrected came from Clarabel's static
+/// regularization (1e-8 on a KKT matrix whose P entries reach ~1e6). With 1e-11 the factored
+/// matrix is close enough to the true one that refinement has nothing left to do, and skipping
+/// it (a residual product and often a second triangular solve per KKT solve) halves the solve
+/// time (the bench prints the ratio against [`refined_settings`] in the same run). Measured on
+/// the Segway, N = 50, 1,600 closed-loop steps: the plans re-simulated from the true state keep
+/// the whole 1e-6 back-off to the real limits, the terminal rows hold to ~1e-10 (the refined
+/// solves: ~1e-8), and the tests/mpc.rs cross-check is 1.7e-9 (refined: 6.8e-9). Dynamic
+/// regularization stays on and guards against tiny pivots. The badly conditioned x(N) = x̄
+/// terminal loses accuracy this way (8e-7 against the dense KKT solve), so it keeps the
+/// refined settings, as does the Networked MPC baseline (not measured here).
+fn settings(terminal: Terminal) -> DefaultSettings<f64> {
+    if terminal != Terminal::Moas {
+        return refined_settings(terminal);
+    }
+    base_settings()
+        .static_regularization_constant(1e-11)
+        .iterative_refinement_enable(false)
+        .build()
+        .expect("static Clarabel settings are valid")
+}
+
+/// The settings before the tuning of `settings()` (iterative refinement on, Clarabel's default
+/// static regularization): what every variant but [`Terminal::Moas`] still uses, and the
+/// same-run baseline of the benchmark.
+#[doc(hidden)]
+pub fn refined_settings(terminal: Terminal) -> DefaultSettings<f64> {
+    let ir_tol = if terminal == Terminal::SteadyState {
+        1e-13
+    } else {
+        1e-9
+    };
+    base_settings()
+        // Iterative refinement stays on: without it (at the default static regularization) the
+        // solutions lose accuracy (1e-5 against a dense KKT solve with x(N) = x̄), and on the
+        // nonlinear Segway the less accurate solves failed often enough to make the robot fall
+        // over a perfect channel. Its default tolerances (1e-13) cost ~2x the solve time,
+        // though; 1e-9 keeps the tests/mpc.rs cross-check at 1e-8 and the nonlinear runs
+        // unchanged, except for the badly conditioned equality terminal, which keeps the
+        // defaults.
         .iterative_refinement_reltol(ir_tol)
         .iterative_refinement_abstol(ir_tol)
         .build()
@@ -377,6 +416,7 @@ fn settings(terminal: Terminal) -> DefaultSettings<f64> {
 pub struct TrackingQp {
     tpl: Arc<QpTemplate>,
     solver: DefaultSolver<f64>,
+    settings: DefaultSettings<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
 }
@@ -392,7 +432,8 @@ impl std::fmt::Debug for TrackingQp {
 impl Clone for TrackingQp {
     fn clone(&self) -> Self {
         // Clarabel's solver is not Clone; a fresh setup from the same data solves identically.
-        let mut out = Self::new(self.tpl.clone()).expect("the template was accepted before");
+        let mut out = Self::with_settings(self.tpl.clone(), self.settings.clone())
+            .expect("the template was accepted before");
         out.q.clone_from(&self.q);
         out.b.clone_from(&self.b);
         out
@@ -402,27 +443,31 @@ impl Clone for TrackingQp {
 impl TrackingQp {
     /// Sets up Clarabel once for `tpl`.
     pub fn new(tpl: Arc<QpTemplate>) -> Result<Self, GovernorError> {
+        let settings = settings(tpl.layout.terminal);
+        Self::with_settings(tpl, settings)
+    }
+
+    /// The same with explicit Clarabel settings (the benchmark's same-run baseline).
+    #[doc(hidden)]
+    pub fn with_settings(
+        tpl: Arc<QpTemplate>,
+        settings: DefaultSettings<f64>,
+    ) -> Result<Self, GovernorError> {
         let nz = tpl.layout.vars();
         let mut cones: Vec<SupportedConeT<f64>> = Vec::with_capacity(2);
         if tpl.n_eq > 0 {
             cones.push(ZeroConeT(tpl.n_eq));
         }
         cones.push(NonnegativeConeT(tpl.b0.len() - tpl.n_eq));
-        let solver = DefaultSolver::new(
-            &tpl.p,
-            &tpl.q0,
-            &tpl.a,
-            &tpl.b0,
-            &cones,
-            settings(tpl.layout.terminal),
-        )
-        .map_err(|e| GovernorError::Solver(e.to_string()))?;
+        let solver = DefaultSolver::new(&tpl.p, &tpl.q0, &tpl.a, &tpl.b0, &cones, settings.clone())
+            .map_err(|e| GovernorError::Solver(e.to_string()))?;
         debug_assert_eq!(tpl.q0.len(), nz);
         Ok(Self {
             q: tpl.q0.clone(),
             b: tpl.b0.clone(),
             tpl,
             solver,
+            settings,
         })
     }
 
