@@ -1,10 +1,11 @@
 //! Runs the real daemons (`safeloop-plant`, `safeloop-actuator`, `safeloop-controller`) and the
 //! loss proxy (`safeloop netem`) as processes on loopback, for the loopback tests.
 //!
-//! The binaries are built on first use with `cargo build --profile test --bins` into the test's
-//! own target directory (a workspace test run does not build other packages' binaries by itself). Each
-//! loop gets its own directory, ports, key and iceoryx2 service, so loops never see each other;
-//! every wait is bounded and every child is killed when the [`Daemons`] value is dropped.
+//! The binaries are built on first use with `cargo build --profile test --workspace --bins
+//! --tests` into the test's own target directory (a workspace test run does not build other
+//! packages' binaries by itself). Each loop gets its own directory, ports, key and iceoryx2
+//! service, so loops never see each other; every wait is bounded and every child is killed when
+//! the [`Daemons`] value is dropped.
 
 use std::io::Read as _;
 use std::net::UdpSocket;
@@ -39,10 +40,17 @@ pub fn binaries() -> &'static Path {
         let target = dir.parent().expect("target root").to_path_buf();
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            // The test profile: optimized like the test binaries, and it reuses their build.
-            .args(["build", "--profile", "test", "--bins"])
+            // The test profile and the whole workspace's test targets: the same feature
+            // resolution as `cargo test --workspace` (dev-dependencies change features of shared
+            // crates, e.g. zerocopy's), so inside a workspace test run only the binaries are
+            // left to link; `-p ... --bins` alone rebuilt 16 crates (3 min in CI).
             .args([
-                "-p", "actuator", "-p", "governor", "-p", "plant", "-p", "safeloop",
+                "build",
+                "--profile",
+                "test",
+                "--workspace",
+                "--bins",
+                "--tests",
             ])
             .arg("--target-dir")
             .arg(&target)

@@ -234,7 +234,8 @@ fn violations_come_from_the_true_state() {
     let plant = Box::new(BlindSensor(LinearPlant::new(model, DVector::zeros(2))));
     let (parts, _, alog) = parts_with(plant, &[1], &[1], vec![0.0, 20.0], 5);
     let (stats, recs) = Engine::new(parts).unwrap().run(true).unwrap();
-    assert!(recs[0].violation && recs[1].violation);
+    // The inner loop swings the true velocity 20 -> -7.5 -> 120 while the sensor reads 0.
+    assert!(recs[0].violation && !recs[1].violation && recs[2].violation);
     assert!(stats.violations >= 2);
     assert!(stats.max_violation >= 9.0, "{}", stats.max_violation);
     assert!(recs[1..].iter().all(|r| r.x_meas == vec![0.0, 0.0]));
@@ -295,8 +296,9 @@ fn a_fallen_plant_stops_moving_but_is_still_recorded() {
     assert!(stats.fallen);
     assert_eq!(stats.settling_time_s, None);
     let first_fallen = recs.iter().position(|r| r.fallen).unwrap();
-    // Four steps taken (t = 1..=4): the state of step 5 is the first fallen one.
-    assert_eq!(first_fallen, 5);
+    // Four steps taken (during t = 0..=3, u_0 included): the state of step 4 is the first
+    // fallen one.
+    assert_eq!(first_fallen, 4);
     assert!(
         recs[first_fallen..]
             .iter()

@@ -37,20 +37,46 @@ fn nominal_design_overshoots_the_tilt_limit_on_the_nonlinear_plant() {
     assert!(batch.summary.violations > 0);
 }
 
+/// Seeds of the bad-trace comparison: the trace is fixed, the seed draws the sensor noise.
+const SEEDS: usize = 8;
+
 #[test]
 fn bad_trace_networked_mpc_violates_mpc_tracking_with_margin_stays_inside() {
-    let ours = run_batch(&config("mpc-tracking", &bad_trace(), 0.3), 1, &|| {}).unwrap();
-    let base = run_batch(&config("networked-mpc", &bad_trace(), 0.3), 1, &|| {}).unwrap();
+    // One realization is not a claim: with one seed of the noise the old controller (which sent
+    // nothing while its problem was infeasible) passed, with the next it asked for 14.7 V.
+    let mut ours_cfg = config("mpc-tracking", &bad_trace(), 0.3);
+    ours_cfg.seed = 1;
+    let mut base_cfg = config("networked-mpc", &bad_trace(), 0.3);
+    base_cfg.seed = 1;
+    let ours = run_batch(&ours_cfg, SEEDS, &|| {}).unwrap();
+    let base = run_batch(&base_cfg, SEEDS, &|| {}).unwrap();
+    let margin = |b: &safeloop::sim::Batch| {
+        b.summary
+            .outputs
+            .iter()
+            .map(|o| format!("{} max |.| {:.4} (limit {:?})", o.name, o.max_abs, o.upper))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     println!(
-        "bad trace, margin 0.3: mpc-tracking {} violations (max {:?}, settled {:?} s); networked-mpc tau=30 {} violations (max {:?}, fallen {})",
+        "bad trace, margin 0.3, {SEEDS} seeds: mpc-tracking {} violations in {} runs ({}; settled {:?} s); networked-mpc tau=30 {} violations in {} runs, {} fallen ({})",
         ours.summary.violations,
-        ours.summary.max_abs,
+        ours.summary.runs_violated,
+        margin(&ours),
         ours.summary.settling_time_s,
         base.summary.violations,
-        base.summary.max_abs,
-        base.summary.fallen
+        base.summary.runs_violated,
+        base.summary.fallen,
+        margin(&base),
     );
     assert_eq!(ours.summary.violations, 0);
     assert_eq!(ours.summary.fallen, 0);
-    assert!(base.summary.violations > 0 || base.summary.fallen > 0);
+    // The baseline fails on every seed: the blackouts of the trace outlast tau.
+    for run in &base.runs {
+        assert!(
+            run.violations > 0 || run.fallen,
+            "networked-mpc seed {} stayed inside",
+            run.seed
+        );
+    }
 }

@@ -14,10 +14,9 @@
 //! (d) the downlink packet (t, x_meas_t, u_t, s_t) is sent and gamma_t drawn;
 //! (e) w_t is drawn and the plant advances (unless it has fallen).
 //!
-//! Step 0 is the known initial condition: both sides know (x_0, u_0), so theta_0 = gamma_0 = 1.
-//! The plant first moves at step 1 (x_1 = x_0); the daemons' lock-step plant applies u_0 during
-//! step 0 instead. Both agree for a start at rest (x_0 = 0, u_0 = 0, every shipped scenario);
-//! see the issue-6 note for the open question.
+//! Step 0 is the known initial condition: both sides know (x_0, u_0), so theta_0 = gamma_0 = 1;
+//! u_0 is applied during step 0 (the plant advances to x_1 before step 1), as on the daemons'
+//! lock-step plant.
 //! The channels are still asked for a flag at step 0 so that row k of a trace is step k.
 
 pub mod log;
@@ -284,6 +283,12 @@ impl Engine {
             fallen: parts.plant.fallen(),
         };
         rec.violation = stats.observe(&rec, excess.as_slice());
+        // u_0 is applied during step 0 like any input: x_1 = f(x_0, u_0, w_0), as on the
+        // daemons' lock-step plant (and as the controllers' predictions from step 0 assume).
+        let w0 = parts.disturbance.draw();
+        if !parts.plant.fallen() {
+            parts.plant.step(&u0, &w0);
+        }
         let last_downlink = Downlink {
             step: 0,
             x: parts.x0.clone(),

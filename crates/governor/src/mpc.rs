@@ -144,8 +144,9 @@ pub struct MpcDesign {
     pub epsilon: f64,
     /// Deadline of one solve.
     pub deadline: Option<Duration>,
-    /// QP data per variant (tracking, Networked MPC hard, soft), built on first use.
-    templates: [OnceLock<Arc<QpTemplate>>; 3],
+    /// QP data per variant (tracking, Networked MPC hard, soft, tracking soft), built on first
+    /// use.
+    templates: [OnceLock<Arc<QpTemplate>>; 4],
 }
 
 /// The QP variants a design can set up.
@@ -157,6 +158,9 @@ pub enum Variant {
     NetworkedHard,
     /// The same with soft stage constraints.
     NetworkedSoft,
+    /// Problem 4.15 with soft stage constraints and the hard terminal condition: the recovery
+    /// problem of [`MpcTracking`] when the plant is not the model.
+    TrackingSoft,
 }
 
 /// Relative back-off of every constraint bound h (1e-6 |h|, at least 1e-6).
@@ -318,6 +322,7 @@ impl MpcDesign {
             Variant::Tracking => (0, self.terminal, false, false),
             Variant::NetworkedHard => (1, Terminal::None, true, false),
             Variant::NetworkedSoft => (2, Terminal::None, true, true),
+            Variant::TrackingSoft => (3, self.terminal, false, true),
         };
         if let Some(t) = self.templates[slot].get() {
             return Ok(t.clone());

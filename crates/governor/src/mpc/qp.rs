@@ -78,6 +78,11 @@ impl Layout {
 /// Linear slack penalty: large enough to make the soft problem exact whenever the hard one is
 /// feasible for the constraint scales of the builtin plants (rad, V).
 const SLACK_L1: f64 = 1e5;
+/// Linear slack penalty of the MPC for Tracking's recovery problem. Its offset cost weighs
+/// ~1e5 per unit of θ, so 1e5 is not an exact penalty there: on the nonlinear Segway the
+/// recovery plans then traded tilt for speed (0.28 rad on a 0.1 rad limit, 16 of 16 seeds),
+/// while 1e7 to 1e9 give the same, least-excess plans.
+const SLACK_L1_TRACKING: f64 = 1e8;
 /// Quadratic slack penalty, which keeps the soft problem strictly convex in the slacks.
 const SLACK_L2: f64 = 1e3;
 
@@ -187,7 +192,11 @@ impl QpTemplate {
         if soft {
             for j in lay.slack()..nv {
                 h[(j, j)] += SLACK_L2;
-                q0[j] = SLACK_L1;
+                q0[j] = if theta_fixed {
+                    SLACK_L1
+                } else {
+                    SLACK_L1_TRACKING
+                };
             }
         }
         let p = upper_csc(&(h * 2.0));
@@ -241,7 +250,11 @@ impl QpTemplate {
                 for j in 0..m {
                     r.push((lay.u(k) + j, hd[(l, j)]));
                 }
-                if soft {
+                // The tracking recovery problem keeps the rows on the input alone hard: they are
+                // the actuator's physical range, and softening them let the hard terminal
+                // condition buy its way in with 18 V on an 11 V motor.
+                let input_only = hc.row(l).iter().all(|v| *v == 0.0);
+                if soft && !(input_only && !theta_fixed) {
                     r.push((lay.slack() + k * nq + l, -1.0));
                 }
                 rows.push((r, model.h_rhs[l]));

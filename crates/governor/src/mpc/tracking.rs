@@ -41,7 +41,9 @@ pub struct MpcStats {
     pub deadline_misses: u64,
     /// Wall time of every solve, in seconds (timed around Clarabel, not taken from it).
     pub solve_times: Vec<f64>,
-    /// Steps where the soft problem had to be used (Networked MPC only).
+    /// Steps where the soft problem had to be used: always for the Networked MPC when the hard
+    /// one is infeasible; for the MPC for Tracking only when the plant left the model's
+    /// feasible region (never on the linear model: recursive feasibility).
     pub softened: u64,
 }
 
@@ -55,6 +57,8 @@ pub struct MpcStats {
 pub struct MpcTracking {
     design: Arc<MpcDesign>,
     qp: TrackingQp,
+    /// The recovery problem (soft stage constraints), set up on the first infeasible step.
+    soft_qp: Option<TrackingQp>,
     /// Step of the latest `compute` (0 = the initial condition).
     last_step: u64,
     /// x̂_{t|t-1} for t = `last_step`.
@@ -87,6 +91,7 @@ impl Clone for MpcTracking {
         Self {
             design: self.design.clone(),
             qp: self.qp.clone(),
+            soft_qp: self.soft_qp.clone(),
             last_step: self.last_step,
             x_hat: self.x_hat.clone(),
             u_hat: self.u_hat.clone(),
@@ -148,6 +153,7 @@ impl MpcTracking {
         };
         Ok(Self {
             qp,
+            soft_qp: None,
             last_step: initial.step,
             x_hat: x0,
             u_hat: u0,
@@ -224,6 +230,39 @@ impl MpcTracking {
         self.last_step = t;
     }
 
+    /// Problem 4.15 with soft stage constraints from x̂, for a step where the hard problem is
+    /// infeasible. On the linear model that never happens (recursive feasibility, Prop. 4.1); on
+    /// a plant the model only approximates (the nonlinear Segway) the state can leave the
+    /// tightened constraint set, and sending nothing then lets the last open-loop plan run out
+    /// and drift (seen: tilt past its limit, or the auxiliary law far from its invariant set
+    /// asking for 15 V on an 11 V motor). The soft plan steers back with the smallest
+    /// excess (exact L1 penalty) and still ends in the hard terminal set. Its time counts with
+    /// the failed solve's against the deadline.
+    fn recover(
+        &mut self,
+        theta_r: &DVector<f64>,
+        x_ref: &DVector<f64>,
+        spent: std::time::Duration,
+    ) -> Option<super::QpSolution> {
+        let design = self.design.clone();
+        if self.soft_qp.is_none() {
+            self.soft_qp = design.qp(Variant::TrackingSoft).ok();
+        }
+        let mut sol = self
+            .soft_qp
+            .as_mut()?
+            .solve(&self.x_hat, theta_r, x_ref, &design)
+            .ok()?;
+        let finite = sol.z.iter().all(|v| v.is_finite());
+        if sol.status != QpStatus::Optimal || !finite {
+            return None;
+        }
+        self.stats.softened += 1;
+        self.stats.solve_times.push(sol.time.as_secs_f64());
+        sol.time += spent;
+        Some(sol)
+    }
+
     fn fallback(&mut self, t: u64) -> Command {
         self.u_hat = self.plan.input(t, &self.x_hat, &self.design);
         Command::Empty
@@ -258,17 +297,20 @@ impl Controller for MpcTracking {
         };
         self.stats.solve_times.push(sol.time.as_secs_f64());
         let finite = sol.z.iter().all(|v| v.is_finite());
-        match sol.status {
-            QpStatus::Optimal if finite => {}
+        let sol = match sol.status {
+            QpStatus::Optimal if finite => sol,
             QpStatus::Infeasible => {
                 self.diag.infeasible += 1;
-                return self.fallback(t);
+                match self.recover(&theta_r, &x_ref, sol.time) {
+                    Some(s) => s,
+                    None => return self.fallback(t),
+                }
             }
             _ => {
                 self.diag.solver_failures += 1;
                 return self.fallback(t);
             }
-        }
+        };
         let wrap = design.wrap(&sol.x_bar, &sol.u_bar);
         let plan = Plan {
             start: t,
