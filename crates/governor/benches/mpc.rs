@@ -1,10 +1,11 @@
 //! MPC for Tracking solve time per step: Segway at T = 5 ms, N = 50, terminal set Õ∞, over a
 //! closed-loop run (steps of ±1 m and 2 m so the constraints stay active). The target is a p99
 //! under half the period (2.5 ms). Besides criterion's mean per step, the run prints the median
-//! and p99 of the solve times (timed around Clarabel) over >= 1,000 closed-loop steps, and the
-//! same-run comparison with the previous solver settings (iterative refinement on), step by step
-//! from the same states: times, their ratio, and how well each plan holds when re-simulated from
-//! the true state (the machine is shared and noisy: compare the ratio, not one absolute number).
+//! and p99 of the solve times (timed around the solve) over >= 1,000 closed-loop steps, and the
+//! same-run comparison, step by step from the same states, of the warm-started dense active-set
+//! solver with Clarabel (tuned and previous settings): times, their ratio, the fallbacks and
+//! iterations of the dense solver, and how well each plan holds when re-simulated from the
+//! true state (the machine is shared and noisy: compare the ratio, not one absolute number).
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -105,61 +106,80 @@ fn plan_excess(
     (stage, (&t.g_x * &xs + &t.g_v * &v - &t.b).max())
 }
 
-/// The tuned solver against the previous settings, from the same states of a closed loop driven
-/// by the tuned one.
+/// The dense active-set solver (what the controller uses) against Clarabel with its tuned and
+/// its previous settings, from the same states of a closed loop driven by the dense one.
 fn compare(design: &Arc<MpcDesign>, h_true: &DVector<f64>) {
-    let mut new = design.qp(Variant::Tracking).expect("qp");
-    let mut old = TrackingQp::with_settings(
-        design.template(Variant::Tracking).expect("template"),
-        refined_settings(Terminal::Moas),
-    )
-    .expect("qp");
+    let tpl = design.template(Variant::Tracking).expect("template");
+    let mut dense = design.qp(Variant::Tracking).expect("qp");
+    let mut tuned = TrackingQp::clarabel(tpl.clone()).expect("qp");
+    let mut old = TrackingQp::with_settings(tpl, refined_settings(Terminal::Moas)).expect("qp");
     let m = &design.model;
     let mut x = DVector::zeros(design.n());
-    let (mut t_new, mut t_old) = (Vec::new(), Vec::new());
-    let (mut ex_new, mut ex_old) = (
-        (f64::NEG_INFINITY, f64::NEG_INFINITY),
-        (f64::NEG_INFINITY, f64::NEG_INFINITY),
-    );
-    let (mut du, mut not_opt) = (0.0f64, 0);
-    for t in 1..=1600u64 {
+    let (mut t_dense, mut t_new, mut t_old) = (Vec::new(), Vec::new(), Vec::new());
+    let mut iters = Vec::new();
+    let mut ex = [(f64::NEG_INFINITY, f64::NEG_INFINITY); 3];
+    let (mut du, mut du_old, mut not_opt) = (0.0f64, 0.0f64, 0);
+    let steps = 1600u64;
+    for t in 1..=steps {
         let r = [[1.0], [-1.0], [2.0], [0.0]][(t / 400) as usize % 4];
         let th = design.theta_for(&r).expect("reference");
         let xr = &design.m_x * &th;
-        let a = new.solve(&x, &th, &xr, design).expect("solve");
-        let b = old.solve(&x, &th, &xr, design).expect("solve");
-        not_opt +=
-            usize::from(a.status != QpStatus::Optimal) + usize::from(b.status != QpStatus::Optimal);
-        t_new.push(a.time.as_secs_f64());
-        t_old.push(b.time.as_secs_f64());
-        for (e, s) in [(&mut ex_new, &a), (&mut ex_old, &b)] {
+        let a = dense.solve(&x, &th, &xr, design).expect("solve");
+        let b = tuned.solve(&x, &th, &xr, design).expect("solve");
+        let c = old.solve(&x, &th, &xr, design).expect("solve");
+        for s in [&a, &b, &c] {
+            not_opt += usize::from(s.status != QpStatus::Optimal);
+        }
+        t_dense.push(a.time.as_secs_f64());
+        t_new.push(b.time.as_secs_f64());
+        t_old.push(c.time.as_secs_f64());
+        iters.push(f64::from(a.iterations));
+        for (e, s) in ex.iter_mut().zip([&a, &b, &c]) {
             let (st, te) = plan_excess(design, h_true, &x, s);
             *e = (e.0.max(st), e.1.max(te));
         }
-        du =
-            a.u.iter()
-                .zip(&b.u)
-                .fold(du, |d, (p, q)| d.max((p - q).amax()));
+        let gap = |p: &QpSolution, q: &QpSolution| {
+            p.u.iter()
+                .zip(&q.u)
+                .fold(0.0f64, |d, (p, q)| d.max((p - q).amax()))
+        };
+        du = du.max(gap(&a, &b));
+        du_old = du_old.max(gap(&b, &c));
         x = &m.a * &x + &m.b * &a.u[0];
     }
-    t_new.sort_by(f64::total_cmp);
-    t_old.sort_by(f64::total_cmp);
+    for v in [&mut t_dense, &mut t_new, &mut t_old, &mut iters] {
+        v.sort_by(f64::total_cmp);
+    }
     let (med, p99) = (
         |v: &[f64]| percentile(v, 0.5),
         |v: &[f64]| percentile(v, 0.99),
     );
+    let st = dense.dense_stats();
     println!(
-        "same run, same states (1600 solves each): tuned median {:.3} ms p99 {:.3} ms | previous (iterative refinement) median {:.3} ms p99 {:.3} ms | ratio median {:.2} p99 {:.2}; not optimal {not_opt}",
+        "same run, same states ({steps} solves each): dense active-set median {:.3} ms p99 {:.3} ms max {:.3} ms | Clarabel median {:.3} ms p99 {:.3} ms | ratio dense/Clarabel median {:.2} p99 {:.2}; fallbacks to Clarabel {} of {} ({st:?}); active-set iterations median {} p99 {} max {}; not optimal {not_opt}",
+        med(&t_dense) * 1e3,
+        p99(&t_dense) * 1e3,
+        t_dense.last().expect("solves") * 1e3,
         med(&t_new) * 1e3,
         p99(&t_new) * 1e3,
+        med(&t_dense) / med(&t_new),
+        p99(&t_dense) / p99(&t_new),
+        st.fallbacks,
+        st.solves,
+        med(&iters),
+        p99(&iters),
+        iters.last().expect("solves"),
+    );
+    println!(
+        "same states: Clarabel previous settings (iterative refinement) median {:.3} ms p99 {:.3} ms | tuned/previous ratio median {:.2} p99 {:.2}",
         med(&t_old) * 1e3,
         p99(&t_old) * 1e3,
         med(&t_new) / med(&t_old),
         p99(&t_new) / p99(&t_old),
     );
     println!(
-        "plans re-simulated from the true state: largest excess over the real limits tuned {:.2e} / previous {:.2e} (the back-off is 1e-6 |h|); over the terminal rows tuned {:.2e} / previous {:.2e}; max |u_tuned - u_previous| {du:.1e}",
-        ex_new.0, ex_old.0, ex_new.1, ex_old.1
+        "plans re-simulated from the true state: largest excess over the real limits dense {:.2e} / Clarabel {:.2e} / previous {:.2e} (the back-off is 1e-6 |h|); over the terminal rows dense {:.2e} / Clarabel {:.2e} / previous {:.2e}; max |u_dense - u_Clarabel| {du:.1e}, max |u_Clarabel - u_previous| {du_old:.1e}",
+        ex[0].0, ex[1].0, ex[2].0, ex[0].1, ex[1].1, ex[2].1
     );
 }
 
@@ -178,13 +198,14 @@ fn bench(c: &mut Criterion) {
     times.sort_by(f64::total_cmp);
     let ms = |v: f64| v * 1e3;
     println!(
-        "mpc-tracking Segway T=5ms N=50 Õ∞ ({} terminal rows): {} closed-loop solves, median {:.3} ms, p99 {:.3} ms, max {:.3} ms (target p99 < 2.5 ms); infeasible {}",
+        "mpc-tracking Segway T=5ms N=50 Õ∞ ({} terminal rows): {} closed-loop solves, median {:.3} ms, p99 {:.3} ms, max {:.3} ms (target p99 < 2.5 ms); infeasible {}; fallbacks to Clarabel {}",
         design.terminal_rows.as_ref().map_or(0, |t| t.b.len()),
         times.len(),
         ms(percentile(&times, 0.5)),
         ms(percentile(&times, 0.99)),
         ms(*times.last().expect("solves")),
         lp.ctrl.diagnostics().infeasible,
+        lp.ctrl.stats().fallbacks,
     );
 
     let mut g = c.benchmark_group("mpc");

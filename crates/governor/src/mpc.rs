@@ -3,13 +3,15 @@
 //! * [`MpcDesign`]: the offline part shared by every run of a plant: Q, R, the Riccati P and the
 //!   terminal gain K of Assumption 4.1 (thesis sign: u = K x, A + B K Schur), the steady-state
 //!   parametrization (x̄, ū) = M θ of eq. 4.8 and the terminal set for tracking (eq. 4.10-4.13).
-//! * [`qp::TrackingQp`]: problem 4.15 for Clarabel, set up once and updated in place.
+//! * [`qp::TrackingQp`]: problem 4.15 for Clarabel, set up once and updated in place; with Õ∞,
+//!   solved first by a warm-started dense active-set method (`dense.rs`), Clarabel the fallback.
 //! * [`MpcTracking`]: the remote controller of sec. 4.3 (estimator 4.16-4.18, law 4.19).
 //! * [`NetworkedMpc`]: the baseline with fictitious delay τ, merged sequences and soft constraints.
 //!
 //! The plant-side halves (mismatch detection 4.20-4.22 and the sequence buffer of [59]) live in
 //! `actuator::mpc`, which must not depend on a solver.
 
+mod dense;
 mod networked;
 pub mod qp;
 mod tracking;
@@ -23,8 +25,9 @@ use plant::LinearModel;
 use crate::GovernorError;
 use crate::moas::{Moas, MoasOptions};
 
+pub use dense::DenseFailure;
 pub use networked::{NetworkedMpc, NetworkedOptions};
-pub use qp::{QpData, QpSolution, QpStatus, QpTemplate, TrackingQp};
+pub use qp::{DenseStats, QpData, QpSolution, QpStatus, QpTemplate, TrackingQp};
 pub use tracking::{MpcStats, MpcTracking};
 
 /// Terminal condition of problem 4.15.

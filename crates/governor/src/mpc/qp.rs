@@ -12,6 +12,15 @@
 //! the settings of `settings()` below (`cargo bench -p governor --bench mpc`); the terminal rows are
 //! about a third of that (x(N) = x̄ at the same settings: ~1.5 ms).
 //!
+//! # The dense solver in front of Clarabel
+//!
+//! For [`Terminal::Moas`] tracking, [`TrackingQp::new`] first tries the condensed problem with
+//! a warm-started dual active-set method (`dense.rs`): an interior-point method on the condensed
+//! form is slow, an active-set method restarted from the previous active set is not (~16
+//! iterations of O(rows x N) each; the bench prints both in the same run). Its solution is
+//! mapped back to z, every row above is checked at it to 1e-9, and on any failure or
+//! violation the same step is solved by Clarabel, so the controller never gets less than before.
+//!
 //! # What changes per step
 //!
 //! Only vectors: b on the rows x_0 = x̂ (and θ = θ_r when θ is fixed), and q on the θ columns
@@ -28,6 +37,7 @@ use clarabel::solver::{
 };
 use nalgebra::{DMatrix, DVector};
 
+use super::dense::{DenseFailure, DenseTemplate, DenseWork};
 use super::{MpcDesign, Terminal};
 use crate::GovernorError;
 
@@ -95,6 +105,8 @@ pub struct QpTemplate {
     theta_row: usize,
     /// -2 M_x' T: q on the θ columns is this times x̄_r.
     q_theta: DMatrix<f64>,
+    /// The condensed form for the dual active-set solver ([`Terminal::Moas`] tracking only).
+    dense: Option<DenseTemplate>,
 }
 
 /// The dense problem min 1/2 z'Pz + q'z s.t. A z = b (first `n_eq` rows), A z <= b (the rest),
@@ -190,7 +202,8 @@ impl QpTemplate {
                 q0[j] = SLACK_L1;
             }
         }
-        let p = upper_csc(&(h * 2.0));
+        let p_full = h * 2.0;
+        let p = upper_csc(&p_full);
 
         // Equality rows first (Clarabel's ZeroCone), then the inequalities.
         let mut rows: Vec<(Vec<(usize, f64)>, f64)> = Vec::new();
@@ -292,7 +305,11 @@ impl QpTemplate {
                 "the MPC problem data are not finite".into(),
             ));
         }
+        let dense = (terminal == Terminal::Moas && !theta_fixed && !soft)
+            .then(|| DenseTemplate::new(design, lay, &p_full, &a, &b0, n_eq, &q_theta))
+            .transpose()?;
         Ok(Self {
+            dense,
             layout: lay,
             p,
             a: crate::lp::csc(&a),
@@ -338,7 +355,8 @@ pub struct QpSolution {
     pub u_bar: DVector<f64>,
     /// 1/2 z'Pz + q'z at the minimizer.
     pub objective: f64,
-    /// Interior-point iterations.
+    /// Iterations: interior-point (Clarabel) or active-set (the dense path, including the
+    /// warm start's equality solves).
     pub iterations: u32,
     /// Largest slack (soft problems; 0 otherwise).
     pub max_slack: f64,
@@ -412,13 +430,39 @@ pub fn refined_settings(terminal: Terminal) -> DefaultSettings<f64> {
         .expect("static Clarabel settings are valid")
 }
 
-/// One Clarabel instance of a [`QpTemplate`], updated in place every step.
+/// Counters of the dense active-set path of a [`TrackingQp`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DenseStats {
+    /// Solves attempted with the dense active-set method.
+    pub solves: u64,
+    /// Of those, solves handed to Clarabel (every failure below).
+    pub fallbacks: u64,
+    /// The dense method found the problem infeasible (Clarabel then decides the status).
+    pub infeasible: u64,
+    /// The iteration cap was hit.
+    pub iteration_cap: u64,
+    /// Dependent rows, non-finite numbers or a failed optimality check.
+    pub numerical: u64,
+    /// The mapped-back solution violated a sparse row by more than 1e-9.
+    pub check: u64,
+    /// Active-set iterations summed over the accepted dense solves.
+    pub iterations: u64,
+}
+
+/// Largest violation of a row of the sparse problem accepted from the dense solve.
+const CHECK_TOL: f64 = 1e-9;
+
+/// One Clarabel instance of a [`QpTemplate`], updated in place every step, and for
+/// [`Terminal::Moas`] tracking the warm-started dense active-set solver it falls back from.
 pub struct TrackingQp {
     tpl: Arc<QpTemplate>,
     solver: DefaultSolver<f64>,
     settings: DefaultSettings<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
+    dense: Option<DenseWork>,
+    warm: bool,
+    dense_stats: DenseStats,
 }
 
 impl std::fmt::Debug for TrackingQp {
@@ -436,18 +480,42 @@ impl Clone for TrackingQp {
             .expect("the template was accepted before");
         out.q.clone_from(&self.q);
         out.b.clone_from(&self.b);
+        out.dense.clone_from(&self.dense);
+        out.warm = self.warm;
+        out.dense_stats = self.dense_stats;
         out
     }
 }
 
 impl TrackingQp {
-    /// Sets up Clarabel once for `tpl`.
+    /// Sets up Clarabel once for `tpl`, and the dense active-set solver when `tpl` has a
+    /// condensed form (then tried first every step, Clarabel being the fallback).
     pub fn new(tpl: Arc<QpTemplate>) -> Result<Self, GovernorError> {
+        let mut out = Self::clarabel(tpl)?;
+        out.dense = out.tpl.dense.as_ref().map(DenseWork::new);
+        Ok(out)
+    }
+
+    /// Clarabel alone with the settings [`TrackingQp::new`] uses (the benchmark's and the
+    /// tests' reference).
+    #[doc(hidden)]
+    pub fn clarabel(tpl: Arc<QpTemplate>) -> Result<Self, GovernorError> {
         let settings = settings(tpl.layout.terminal);
         Self::with_settings(tpl, settings)
     }
 
-    /// The same with explicit Clarabel settings (the benchmark's same-run baseline).
+    /// Whether the dense solver starts from the previous active set (on by default).
+    #[doc(hidden)]
+    pub fn set_warm_start(&mut self, on: bool) {
+        self.warm = on;
+    }
+
+    /// Counters of the dense path (all zero when it is not in use).
+    pub fn dense_stats(&self) -> DenseStats {
+        self.dense_stats
+    }
+
+    /// Clarabel alone with explicit settings (the benchmark's same-run baseline).
     #[doc(hidden)]
     pub fn with_settings(
         tpl: Arc<QpTemplate>,
@@ -468,6 +536,9 @@ impl TrackingQp {
             tpl,
             solver,
             settings,
+            dense: None,
+            warm: true,
+            dense_stats: DenseStats::default(),
         })
     }
 
@@ -526,6 +597,43 @@ impl TrackingQp {
         }
         self.set_vectors(x0, theta_r, x_ref);
         let start = Instant::now();
+        let tpl = self.tpl.clone();
+        if let (Some(dt), Some(mut work)) = (tpl.dense.as_ref(), self.dense.take()) {
+            self.dense_stats.solves += 1;
+            let failure = match work.solve(dt, x0, x_ref, self.warm) {
+                Ok(iterations) => {
+                    let mut z = vec![0.0; lay.vars()];
+                    dt.expand(work.w.as_slice(), x0.as_slice(), &mut z);
+                    if self.violation(&z) <= CHECK_TOL {
+                        let objective = self.objective(&z);
+                        let time = start.elapsed();
+                        self.dense_stats.iterations += u64::from(iterations);
+                        self.dense = Some(work);
+                        return Ok(solution(
+                            &lay,
+                            design,
+                            QpStatus::Optimal,
+                            z,
+                            objective,
+                            iterations,
+                            time,
+                        ));
+                    }
+                    DenseFailure::Check
+                }
+                Err(f) => f,
+            };
+            work.forget();
+            self.dense = Some(work);
+            let st = &mut self.dense_stats;
+            st.fallbacks += 1;
+            match failure {
+                DenseFailure::Infeasible => st.infeasible += 1,
+                DenseFailure::IterationCap => st.iteration_cap += 1,
+                DenseFailure::Dependent | DenseFailure::Numerical => st.numerical += 1,
+                DenseFailure::Check => st.check += 1,
+            }
+        }
         self.solver
             .update_b(&self.b)
             .and_then(|_| self.solver.update_q(&self.q))
@@ -540,26 +648,79 @@ impl TrackingQp {
             }
             _ => QpStatus::Failed,
         };
-        let z = &sol.x;
-        let vec_at = |c: usize, d: usize| DVector::from_column_slice(&z[c..c + d]);
-        let theta = vec_at(lay.theta(), lay.nth);
-        let max_slack = if lay.soft {
-            z[lay.slack()..].iter().copied().fold(0.0, f64::max)
-        } else {
-            0.0
-        };
-        Ok(QpSolution {
+        Ok(solution(
+            &lay,
+            design,
             status,
-            u: (0..lay.horizon).map(|k| vec_at(lay.u(k), lay.m)).collect(),
-            x: (0..=lay.horizon).map(|k| vec_at(lay.x(k), lay.n)).collect(),
-            x_bar: &design.m_x * &theta,
-            u_bar: &design.m_u * &theta,
-            theta,
-            objective: sol.obj_val,
-            iterations: sol.iterations,
-            max_slack,
+            sol.x.clone(),
+            sol.obj_val,
+            sol.iterations,
             time,
-            z: z.clone(),
-        })
+        ))
+    }
+
+    /// Largest violation of the sparse rows at `z` (equalities in absolute value).
+    fn violation(&self, z: &[f64]) -> f64 {
+        let a = &self.tpl.a;
+        let mut r: Vec<f64> = self.b.iter().map(|v| -v).collect();
+        for (j, zj) in z.iter().enumerate() {
+            for idx in a.colptr[j]..a.colptr[j + 1] {
+                r[a.rowval[idx]] += a.nzval[idx] * zj;
+            }
+        }
+        let n_eq = self.tpl.n_eq;
+        let eq = r[..n_eq].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let ineq = r[n_eq..].iter().fold(eq, |m, v| m.max(*v));
+        if ineq.is_finite() {
+            ineq
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    /// 1/2 z'Pz + q'z (what Clarabel reports as its objective).
+    fn objective(&self, z: &[f64]) -> f64 {
+        let p = &self.tpl.p;
+        let mut quad = 0.0;
+        for (j, zj) in z.iter().enumerate() {
+            for idx in p.colptr[j]..p.colptr[j + 1] {
+                let i = p.rowval[idx];
+                let v = p.nzval[idx] * z[i] * zj;
+                quad += if i == j { v } else { 2.0 * v };
+            }
+        }
+        0.5 * quad + self.q.iter().zip(z).map(|(a, b)| a * b).sum::<f64>()
+    }
+}
+
+/// The solution record of a raw decision vector `z` in the layout `lay`.
+fn solution(
+    lay: &Layout,
+    design: &MpcDesign,
+    status: QpStatus,
+    z: Vec<f64>,
+    objective: f64,
+    iterations: u32,
+    time: Duration,
+) -> QpSolution {
+    let vec_at = |c: usize, d: usize| DVector::from_column_slice(&z[c..c + d]);
+    let theta = vec_at(lay.theta(), lay.nth);
+    let max_slack = if lay.soft {
+        z[lay.slack()..].iter().copied().fold(0.0, f64::max)
+    } else {
+        0.0
+    };
+    QpSolution {
+        status,
+        u: (0..lay.horizon).map(|k| vec_at(lay.u(k), lay.m)).collect(),
+        x: (0..=lay.horizon).map(|k| vec_at(lay.x(k), lay.n)).collect(),
+        x_bar: &design.m_x * &theta,
+        u_bar: &design.m_u * &theta,
+        theta,
+        objective,
+        iterations,
+        max_slack,
+        time,
+        z,
     }
 }

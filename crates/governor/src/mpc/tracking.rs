@@ -39,10 +39,12 @@ pub struct MpcStats {
     pub solves: u64,
     /// Solutions computed in time but sent as no packet because they missed the deadline.
     pub deadline_misses: u64,
-    /// Wall time of every solve, in seconds (timed around Clarabel, not taken from it).
+    /// Wall time of every solve, in seconds (timed around the whole solve, fallback included).
     pub solve_times: Vec<f64>,
     /// Steps where the soft problem had to be used (Networked MPC only).
     pub softened: u64,
+    /// Solves the dense active-set solver handed to Clarabel (MPC for Tracking with Õ∞ only).
+    pub fallbacks: u64,
 }
 
 /// MPC for Tracking over lossy links (thesis sec. 4.3): estimator 4.16-4.18, problem 4.15 from
@@ -257,6 +259,7 @@ impl Controller for MpcTracking {
             }
         };
         self.stats.solve_times.push(sol.time.as_secs_f64());
+        self.stats.fallbacks = self.qp.dense_stats().fallbacks;
         let finite = sol.z.iter().all(|v| v.is_finite());
         match sol.status {
             QpStatus::Optimal if finite => {}
