@@ -437,13 +437,9 @@ fn the_mpc_runs_across_the_daemons_on_the_nonlinear_segway() {
         downlink: Some(trace),
         setup_args: vec!["--margin".into(), "0.3".into()],
     };
+    // The default timing (wait 0.3 T for the downlink, guard 0.1 T): 3 ms of the 5 ms period
+    // are left for the solve, ~0.25 ms median with the dense active-set solver.
     let mut d = Daemons::prepare(spec);
-    // The QP takes milliseconds: wait less for the downlink and keep a short guard, so most
-    // of the 5 ms period is left for the solve.
-    let path = d.dir.join("controller.toml");
-    let text = std::fs::read_to_string(&path).unwrap();
-    let text = text.replacen("[loop]\n", "[loop]\nwait = 0.05\nguard = 0.02\n", 1);
-    std::fs::write(&path, text).unwrap();
     d.start_controller("controller.mcap");
     d.start_actuator();
     let out = d.finish();
@@ -458,11 +454,29 @@ fn the_mpc_runs_across_the_daemons_on_the_nonlinear_segway() {
         c["solve_us"]
     );
     assert!(worst_tilt < 0.1, "tilt {worst_tilt}");
-    // Every computed sequence was either sent in time or dropped as too late (never sent late);
-    // how many made it depends on the solve time on this machine (issue 5), reported above.
+    let pos = |k: usize| {
+        tracked(
+            "segway-nonlinear",
+            plant::Loop::OpenLoop,
+            0.005,
+            &states[k].x,
+        )
+    };
+    let end = pos(states.len() - 1);
+    eprintln!("wheel position at 10 s {end:.3} m (reference 1 m)");
+    assert!((end - 1.0).abs() < 0.1, "the MPC did not reach 1 m: {end}");
+    // Every computed sequence was either sent in time or dropped as too late (never sent late).
+    // The dense solver answers in a fraction of a millisecond; the steps where the nonlinear
+    // plant has left the model's feasible region (~19% here) go through Clarabel twice (the
+    // infeasible hard problem, then the soft recovery) and most of those miss the deadline
+    // (seen: 1,537 of 1,914 in time, 377 too late, 358 infeasible).
     let n = |k: &str| c[k].as_u64().unwrap();
-    assert!(n("computed") > 500, "the MPC computed almost nothing: {c}");
+    assert!(n("computed") > 1000, "the MPC computed almost nothing: {c}");
     assert_eq!(n("sent") + n("too_late"), n("computed"));
+    assert!(
+        n("sent") * 10 >= n("computed") * 6,
+        "fewer than 60% of the sequences were in time: {c}"
+    );
     let (ok, text) = replay(&d.dir.join("controller.mcap"));
     assert!(ok, "{text}");
     eprintln!("{text}");

@@ -267,7 +267,7 @@ impl QpTemplate {
                 // the actuator's physical range, and softening them let the hard terminal
                 // condition buy its way in with 18 V on an 11 V motor.
                 let input_only = hc.row(l).iter().all(|v| *v == 0.0);
-                if soft && !(input_only && !theta_fixed) {
+                if soft && (theta_fixed || !input_only) {
                     r.push((lay.slack() + k * nq + l, -1.0));
                 }
                 rows.push((r, model.h_rhs[l]));
