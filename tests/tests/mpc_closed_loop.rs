@@ -5,8 +5,8 @@
 //! both at a branch point. Timing as in docs/architecture.md: the controller computes step t
 //! from the downlink of t-1 if it arrived; the actuator applies U_t if it arrived.
 //!
-//! Solves dominate the run time, so the Monte Carlo size can be raised with
-//! `SAFELOOP_MPC_SEEDS` (default 200) for the full >= 2,000-seed sweep.
+//! Solves dominate the run time; with the dense active-set solver the full 2,000-seed sweep
+//! takes ~13 s on 2 cores, so it is the default (`SAFELOOP_MPC_SEEDS` changes it).
 
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
@@ -243,7 +243,7 @@ fn seeds() -> u64 {
     std::env::var("SAFELOOP_MPC_SEEDS")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(200)
+        .unwrap_or(2000)
 }
 
 #[test]
