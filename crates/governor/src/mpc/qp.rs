@@ -674,6 +674,10 @@ impl TrackingQp {
 
     /// Largest violation of the sparse rows at `z` (equalities in absolute value).
     fn violation(&self, z: &[f64]) -> f64 {
+        // f64::max skips NaN: a non-finite z must not pass as feasible.
+        if z.iter().any(|v| !v.is_finite()) {
+            return f64::INFINITY;
+        }
         let a = &self.tpl.a;
         let mut r: Vec<f64> = self.b.iter().map(|v| -v).collect();
         for (j, zj) in z.iter().enumerate() {
