@@ -1,6 +1,9 @@
 //! MPC for Tracking design and QP: the Riccati terminal cost, the terminal set for tracking, an
 //! independent check of every Clarabel solution, and the errors for bad input.
 
+mod common;
+use common::kkt;
+
 use governor::GovernorError;
 use governor::mpc::{MpcDesign, MpcOptions, MpcTracking, Terminal, Variant};
 use nalgebra::{DMatrix, DVector};
@@ -82,26 +85,6 @@ fn terminal_set_is_invariant_and_admissible_under_the_auxiliary_law() {
         }
     }
     assert!(inside > 50, "only {inside} samples fell in the set");
-}
-
-/// Solves min 1/2 z'Pz + q'z s.t. the equality rows and the `active` inequality rows as
-/// equalities, by the dense KKT system (LU): no Clarabel involved.
-fn kkt(data: &governor::mpc::QpData, active: &[usize]) -> Option<(DVector<f64>, DVector<f64>)> {
-    let nz = data.p.nrows();
-    let rows: Vec<usize> = (0..data.n_eq).chain(active.iter().copied()).collect();
-    let k = rows.len();
-    let mut m = DMatrix::zeros(nz + k, nz + k);
-    m.view_mut((0, 0), (nz, nz)).copy_from(&data.p);
-    let mut rhs = DVector::zeros(nz + k);
-    rhs.rows_mut(0, nz).copy_from(&(-&data.q));
-    for (i, &r) in rows.iter().enumerate() {
-        let row = data.a.row(r);
-        m.view_mut((nz + i, 0), (1, nz)).copy_from(&row);
-        m.view_mut((0, nz + i), (nz, 1)).copy_from(&row.transpose());
-        rhs[nz + i] = data.b[r];
-    }
-    let sol = m.full_piv_lu().solve(&rhs)?;
-    Some((sol.rows(0, nz).into_owned(), sol.rows(nz, k).into_owned()))
 }
 
 #[test]

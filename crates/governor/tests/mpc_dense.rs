@@ -1,10 +1,13 @@
 //! The dense active-set solver of problem 4.15 with Õ∞ against Clarabel on the same problems:
 //! random instances, warm against cold starts along a closed loop, and infeasible states.
 
+mod common;
+use common::kkt;
+
 use std::sync::Arc;
 
 use governor::mpc::{MpcDesign, MpcOptions, QpSolution, QpStatus, Terminal, TrackingQp, Variant};
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DVector;
 use plant::Loop;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -22,31 +25,6 @@ fn design() -> Arc<MpcDesign> {
 
 fn clarabel(d: &MpcDesign) -> TrackingQp {
     TrackingQp::clarabel(d.template(Variant::Tracking).unwrap()).unwrap()
-}
-
-/// Solves min 1/2 z'Pz + q'z s.t. the equality rows and the `active` rows as equalities by
-/// the dense KKT system (LU, refined once), as in tests/mpc.rs.
-fn kkt(data: &governor::mpc::QpData, active: &[usize]) -> Option<(DVector<f64>, DVector<f64>)> {
-    let nz = data.p.nrows();
-    let rows: Vec<usize> = (0..data.n_eq).chain(active.iter().copied()).collect();
-    let k = rows.len();
-    let mut m = DMatrix::zeros(nz + k, nz + k);
-    m.view_mut((0, 0), (nz, nz)).copy_from(&data.p);
-    let mut rhs = DVector::zeros(nz + k);
-    rhs.rows_mut(0, nz).copy_from(&(-&data.q));
-    for (i, &r) in rows.iter().enumerate() {
-        let row = data.a.row(r);
-        m.view_mut((nz + i, 0), (1, nz)).copy_from(&row);
-        m.view_mut((0, nz + i), (nz, 1)).copy_from(&row.transpose());
-        rhs[nz + i] = data.b[r];
-    }
-    // One step of iterative refinement: with ~50 active rows the KKT matrix is badly enough
-    // conditioned that a plain LU solve leaves ~1e-9 in the equalities and ~1e-7 in z.
-    let lu = m.clone().full_piv_lu();
-    let mut sol = lu.solve(&rhs)?;
-    let res = &rhs - &m * &sol;
-    sol += lu.solve(&res)?;
-    Some((sol.rows(0, nz).into_owned(), sol.rows(nz, k).into_owned()))
 }
 
 fn random_state(rng: &mut ChaCha8Rng) -> DVector<f64> {
