@@ -59,7 +59,8 @@ pub struct MpcStats {
 pub struct MpcTracking {
     design: Arc<MpcDesign>,
     qp: TrackingQp,
-    /// The recovery problem (soft stage constraints), set up on the first infeasible step.
+    /// The recovery problem (soft stage constraints): its data are built with the controller,
+    /// its solver on the first infeasible step.
     soft_qp: Option<TrackingQp>,
     /// Step of the latest `compute` (0 = the initial condition).
     last_step: u64,
@@ -148,6 +149,9 @@ impl MpcTracking {
                 ),
             });
         }
+        // The recovery problem's data, built now (once per design) rather than on the control
+        // path at the first infeasible step; its solver is set up only when first needed.
+        design.template(Variant::TrackingSoft)?;
         let plan = Plan {
             start: initial.step,
             inputs: Vec::new(),
