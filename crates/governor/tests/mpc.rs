@@ -2,7 +2,7 @@
 //! independent check of every Clarabel solution, and the errors for bad input.
 
 mod common;
-use common::kkt;
+use common::{active_rows, kkt, kkt_residuals};
 
 use governor::GovernorError;
 use governor::mpc::{MpcDesign, MpcOptions, MpcTracking, Terminal, Variant};
@@ -124,24 +124,15 @@ fn clarabel_matches_an_independent_kkt_solve_on_100_random_instances() {
             }
             let data = qp.data(&x0, &th, &xr);
             let z = DVector::from_column_slice(&sol.z);
-            let slack = &data.b - &data.a * &z;
-            let active: Vec<usize> = (data.n_eq..data.b.len())
-                .filter(|&i| slack[i] < 1e-7 * data.b[i].abs().max(1.0))
-                .collect();
+            let active = active_rows(&data, &z, 1e-7);
             let Some((zk, lam)) = kkt(&data, &active) else {
                 skipped[1] += 1;
                 continue;
             };
             // The KKT point is a certified optimum: feasible, multipliers of the active
             // inequalities >= 0 (P z + q + A' λ = 0). Then it is THE optimum (strictly convex).
-            let feas = (&data.a * &zk - &data.b)
-                .rows(data.n_eq, data.b.len() - data.n_eq)
-                .max();
-            let dual_ok = lam
-                .rows(data.n_eq, active.len())
-                .iter()
-                .all(|l| *l >= -1e-6);
-            if feas > 1e-9 || !dual_ok {
+            let (feas, lam_min) = kkt_residuals(&data, &zk, &lam, &active);
+            if feas > 1e-9 || lam_min < -1e-6 {
                 // Degenerate active set guess (a row at 1e-7 that is not binding): skip.
                 skipped[2] += 1;
                 continue;

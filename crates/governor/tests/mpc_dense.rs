@@ -2,7 +2,7 @@
 //! random instances, warm against cold starts along a closed loop, and infeasible states.
 
 mod common;
-use common::kkt;
+use common::{active_rows, kkt, kkt_residuals};
 
 use std::sync::Arc;
 
@@ -95,20 +95,13 @@ fn dense_matches_clarabel_on_random_feasible_instances() {
         // (then it is THE optimum of this strictly convex problem) and agree with it.
         let data = reference.data(&x0, &th, &xr);
         let z = DVector::from_column_slice(&got.z);
-        let slack = &data.b - &data.a * &z;
-        let active: Vec<usize> = (data.n_eq..data.b.len())
-            .filter(|&i| slack[i] < 1e-9 * data.b[i].abs().max(1.0))
-            .collect();
+        let active = active_rows(&data, &z, 1e-9);
         match kkt(&data, &active) {
             Some((zk, lam))
-                if (&data.a * &zk - &data.b)
-                    .rows(data.n_eq, data.b.len() - data.n_eq)
-                    .max()
-                    <= 1e-9
-                    && lam
-                        .rows(data.n_eq, active.len())
-                        .iter()
-                        .all(|l| *l >= -1e-6) =>
+                if {
+                    let (feas, lam_min) = kkt_residuals(&data, &zk, &lam, &active);
+                    feas <= 1e-9 && lam_min >= -1e-6
+                } =>
             {
                 let err = (&z - &zk).amax();
                 assert!(
@@ -193,7 +186,7 @@ fn closed_loop_solutions_are_certified_where_they_differ_from_clarabel() {
     }
     gaps.sort_by(|a, b| b.0.total_cmp(&a.0));
     let mut certified = 0;
-    // The ten largest gaps and every 40th step.
+    // The ten largest gaps and every 160th step.
     let picks: Vec<usize> = gaps[..10]
         .iter()
         .map(|g| g.1)
@@ -204,15 +197,9 @@ fn closed_loop_solutions_are_certified_where_they_differ_from_clarabel() {
         let (x, th, xr, sol) = &run[t];
         let data = reference.data(x, th, xr);
         let z = DVector::from_column_slice(&sol.z);
-        let slack = &data.b - &data.a * &z;
-        let active: Vec<usize> = (data.n_eq..data.b.len())
-            .filter(|&i| slack[i] < 1e-9 * data.b[i].abs().max(1.0))
-            .collect();
+        let active = active_rows(&data, &z, 1e-9);
         let (zk, lam) = kkt(&data, &active).expect("nonsingular KKT system");
-        let feas = (&data.a * &zk - &data.b)
-            .rows(data.n_eq, data.b.len() - data.n_eq)
-            .max();
-        let lam_min = lam.rows(data.n_eq, active.len()).min();
+        let (feas, lam_min) = kkt_residuals(&data, &zk, &lam, &active);
         assert!(feas <= 1e-9, "step {t}: KKT point infeasible by {feas:e}");
         assert!(lam_min >= -1e-6, "step {t}: multiplier {lam_min:e}");
         let err = (&z - &zk).amax();

@@ -21,7 +21,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::MpcDesign;
-use super::qp::Layout;
+use super::qp::{Layout, stage_row_posed};
 use crate::GovernorError;
 
 /// A row is violated when it exceeds its bound by more than this (units of the sparse row; the
@@ -166,7 +166,7 @@ impl DenseTemplate {
         let mut idx = 0;
         for (k, row) in stage.iter_mut().enumerate() {
             for (l, slot) in row.iter_mut().enumerate() {
-                if k == 0 && hd.row(l).iter().all(|v| *v == 0.0) {
+                if !stage_row_posed(k, &hd, l) {
                     continue;
                 }
                 *slot = Some(idx);

@@ -96,6 +96,13 @@ const SLACK_L1_TRACKING: f64 = 1e8;
 /// Quadratic slack penalty, which keeps the soft problem strictly convex in the slacks.
 const SLACK_L2: f64 = 1e3;
 
+/// Whether stage row `l` of step `k` is a row of the problem (`hd` = H D). A row on x(0) alone
+/// is data, not a decision: the previous plan already kept it, and a solver-tolerance excess
+/// (1e-9) would make the QP infeasible. The condensed form relies on the same row order.
+pub(super) fn stage_row_posed(k: usize, hd: &DMatrix<f64>, l: usize) -> bool {
+    k > 0 || hd.row(l).iter().any(|v| *v != 0.0)
+}
+
 /// The problem data, built once per design and variant and shared by every controller.
 #[derive(Debug, Clone)]
 pub struct QpTemplate {
@@ -251,9 +258,7 @@ impl QpTemplate {
         let hd = &model.h * &model.d;
         for k in 0..nh {
             for l in 0..nq {
-                if k == 0 && hd.row(l).iter().all(|v| *v == 0.0) {
-                    // A row on x(0) alone is data, not a decision: the previous plan already
-                    // kept it, and a solver-tolerance excess (1e-9) would make the QP infeasible.
+                if !stage_row_posed(k, &hd, l) {
                     continue;
                 }
                 let mut r = Vec::new();

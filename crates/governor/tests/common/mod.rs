@@ -26,3 +26,32 @@ pub fn kkt(data: &governor::mpc::QpData, active: &[usize]) -> Option<(DVector<f6
     sol += lu.solve(&res)?;
     Some((sol.rows(0, nz).into_owned(), sol.rows(nz, k).into_owned()))
 }
+
+/// The inequality rows within `tol` * max(1, |b_i|) of binding at `z`: the active-set guess a
+/// KKT certificate is built from.
+pub fn active_rows(data: &governor::mpc::QpData, z: &DVector<f64>, tol: f64) -> Vec<usize> {
+    let slack = &data.b - &data.a * z;
+    (data.n_eq..data.b.len())
+        .filter(|&i| slack[i] < tol * data.b[i].abs().max(1.0))
+        .collect()
+}
+
+/// What makes a KKT point of [`kkt`] a certified optimum of the strictly convex problem: its
+/// largest inequality excess (feasible when <= 0 up to tolerance) and the smallest multiplier
+/// of its active inequality rows (dual feasible when >= 0 up to tolerance).
+pub fn kkt_residuals(
+    data: &governor::mpc::QpData,
+    zk: &DVector<f64>,
+    lam: &DVector<f64>,
+    active: &[usize],
+) -> (f64, f64) {
+    let feas = (&data.a * zk - &data.b)
+        .rows(data.n_eq, data.b.len() - data.n_eq)
+        .max();
+    let lam_min = lam
+        .rows(data.n_eq, active.len())
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    (feas, lam_min)
+}
