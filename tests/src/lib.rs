@@ -1,30 +1,32 @@
 //! Helpers shared by the workspace integration tests in `tests/tests/*.rs`.
 //!
-//! [`ClosedLoop`] is the timing model of docs/architecture.md written out step by step, so that
-//! tests can impose arrival patterns and disturbances exactly and clone the state machines at
-//! a branch point (the engine behind `safeloop sim` draws them from channel models instead).
+//! [`ClosedLoop`] drives the simulator's engine (the daemons' own state machines on a virtual
+//! clock) with the arrival flags and disturbances a test imposes step by step, and forks it at
+//! a branch point: the exhaustive and property tests run the same loop as `safeloop sim`.
 
 pub mod daemons;
 
+use std::marker::PhantomData;
 use std::sync::Arc;
 
 use actuator::SmartActuator;
 use governor::Controller;
+use governor::reference::{Reference, ReferenceMap};
 use governor::rg::RgDesign;
 use nalgebra::DVector;
-use plant::LinearModel;
-use wire::{Downlink, Uplink};
+use netem::channel::{ChannelSpec, Link};
+use plant::disturbance::{Disturbance, DisturbanceMode};
+use plant::{LinearModel, LinearPlant};
+use sim::{Engine, Forced, Forkable, Parts};
+use wire::Downlink;
 
-/// A linear plant, a controller and an actuator, stepped one period at a time.
-#[derive(Clone)]
-pub struct ClosedLoop<C: Controller + Clone, A: SmartActuator + Clone> {
+/// A linear plant, a controller and an actuator in the simulator's engine, stepped one period
+/// at a time with imposed arrivals and disturbances.
+pub struct ClosedLoop<C, A> {
+    engine: Engine,
     /// The true plant.
     pub model: Arc<LinearModel>,
-    /// The remote controller.
-    pub ctrl: C,
-    /// The smart actuator.
-    pub act: A,
-    /// True state.
+    /// True state x_{t+1} (after the last step).
     pub x: DVector<f64>,
     /// Last simulated step.
     pub t: u64,
@@ -34,53 +36,93 @@ pub struct ClosedLoop<C: Controller + Clone, A: SmartActuator + Clone> {
     pub r: Vec<f64>,
     /// Largest constraint excess max(H y - h) seen so far.
     pub worst_excess: f64,
+    parts: PhantomData<fn() -> (C, A)>,
 }
 
-impl<C: Controller + Clone, A: SmartActuator + Clone> ClosedLoop<C, A> {
-    /// At rest at the origin with zero input (the known initial condition of step 0).
+impl<C, A> Clone for ClosedLoop<C, A> {
+    fn clone(&self) -> Self {
+        ClosedLoop {
+            engine: self
+                .engine
+                .fork()
+                .expect("every part of a ClosedLoop can be forked"),
+            model: self.model.clone(),
+            x: self.x.clone(),
+            t: self.t,
+            last: self.last.clone(),
+            r: self.r.clone(),
+            worst_excess: self.worst_excess,
+            parts: PhantomData,
+        }
+    }
+}
+
+impl<C, A> ClosedLoop<C, A>
+where
+    C: Controller + Clone + 'static,
+    A: SmartActuator + Clone + 'static,
+{
+    /// At rest at the origin with zero input (the known initial condition of step 0); `r` is
+    /// handed to the controller as it is (input units).
     pub fn at_rest(model: Arc<LinearModel>, ctrl: C, act: A, r: Vec<f64>) -> Self {
         let (n, m) = (model.n(), model.m());
-        Self {
-            x: DVector::zeros(n),
-            last: Downlink {
-                step: 0,
-                x: vec![0.0; n],
-                u: vec![0.0; m],
-                s: vec![],
-            },
+        let perfect = |link| {
+            ChannelSpec::Perfect
+                .build(link, 0, model.period)
+                .expect("a perfect channel")
+        };
+        let parts = Parts {
+            plant: Box::new(LinearPlant::new((*model).clone(), DVector::zeros(n))),
+            controller: Box::new(Forkable(ctrl)),
+            actuator: Box::new(Forkable(act)),
+            uplink: perfect(Link::Uplink),
+            downlink: perfect(Link::Downlink),
+            disturbance: Disturbance::new(DisturbanceMode::None, model.bw.clone(), 0),
+            reference: Reference::Const { value: r.clone() },
+            reference_map: ReferenceMap::Identity,
+            x0: vec![0.0; n],
+            u0: vec![0.0; m],
+            steps: u64::MAX / 2,
+            seed: 0,
+        };
+        let engine = Engine::new(parts).expect("a ClosedLoop starts at rest");
+        ClosedLoop {
+            last: engine.last_downlink().clone(),
+            x: DVector::from_vec(engine.true_state()),
+            engine,
             model,
-            ctrl,
-            act,
             t: 0,
             r,
             worst_excess: f64::NEG_INFINITY,
+            parts: PhantomData,
         }
     }
 
-    /// One step: the controller computes step t from the downlink of t-1 if `gamma_prev`, the
-    /// uplink packet arrives if `theta`, the actuator applies, the true output is checked, and
-    /// the plant moves with disturbance `w_bar` in [-1, 1]^d (scaled by Bw).
+}
+
+impl<C, A> ClosedLoop<C, A> {
+    /// One step: the controller computes step t from the downlink of t-1 if `gamma_prev` (at
+    /// step 1 the initial condition has always arrived), the uplink packet arrives if `theta`,
+    /// the actuator applies, the true output is checked, and the plant moves with disturbance
+    /// `w_bar` in [-1, 1]^d (scaled by Bw).
     pub fn step(&mut self, gamma_prev: bool, theta: bool, w_bar: &DVector<f64>) {
-        self.t += 1;
-        let t = self.t;
-        let cmd = self
-            .ctrl
-            .compute(t, gamma_prev.then_some(&self.last), &self.r);
-        let up = Uplink {
-            step: t,
-            command: cmd,
-        };
-        let u = DVector::from_vec(self.act.apply(t, theta.then_some(&up), self.x.as_slice()));
-        let y = self.model.output(&self.x, &u);
+        let w = &self.model.bw * w_bar;
+        let rec = self
+            .engine
+            .step_forced(Forced {
+                gamma_prev,
+                theta,
+                w: Some(&w),
+                compute: true,
+            })
+            .expect("the engine steps")
+            .expect("the run is long enough");
+        let y = DVector::from_column_slice(&rec.y);
         let excess = (&self.model.h * y - &self.model.h_rhs).max();
         self.worst_excess = self.worst_excess.max(excess);
-        self.last = Downlink {
-            step: t,
-            x: self.x.as_slice().to_vec(),
-            u: u.as_slice().to_vec(),
-            s: vec![],
-        };
-        self.x = &self.model.a * &self.x + &self.model.b * &u + &self.model.bw * w_bar;
+        self.t = rec.t;
+        self.last = self.engine.last_downlink().clone();
+        self.x = DVector::from_vec(self.engine.true_state());
     }
 
     /// The applied input of the last step.

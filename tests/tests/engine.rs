@@ -309,7 +309,7 @@ fn a_fallen_plant_stops_moving_but_is_still_recorded() {
 fn segway_cfg(channel: &str) -> SimConfig {
     SimConfig::new(
         "segway",
-        "none",
+        safeloop::sim::ControllerKind::None,
         "step:5".parse().unwrap(),
         channel.parse().unwrap(),
     )
@@ -387,7 +387,7 @@ fn channels_are_the_seeded_netem_streams_with_row_k_at_step_k() {
 fn same_seed_same_run_bit_for_bit() {
     let mut cfg = SimConfig::new(
         "segway-nonlinear",
-        "none",
+        safeloop::sim::ControllerKind::None,
         "step:0.5".parse().unwrap(),
         "gilbert-elliott:0.02,0.1,0.1,0.95".parse().unwrap(),
     );

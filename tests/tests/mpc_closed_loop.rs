@@ -1,9 +1,9 @@
 //! MPC for Tracking over lossy links, closed loop on the linear open-loop Segway (thesis ch. 4).
 //!
-//! The loop is written out here (not through `safeloop sim`) so that tests can impose arrival
-//! patterns exactly, look inside the controller (its estimate) and the actuator (Θ_t), and clone
-//! both at a branch point. Timing as in docs/architecture.md: the controller computes step t
-//! from the downlink of t-1 if it arrived; the actuator applies U_t if it arrived.
+//! The loop is the simulator's engine (the daemons' state machines on a virtual clock), stepped
+//! with imposed arrival patterns, looked into (the controller's estimate, the actuator's Θ_t)
+//! and forked at branch points. Timing as in docs/architecture.md: the controller computes step
+//! t from the downlink of t-1 if it arrived; the actuator applies U_t if it arrived.
 //!
 //! Solves dominate the run time; with the dense active-set solver the full 2,000-seed sweep
 //! takes ~13 s on 2 cores, so it is the default (`SAFELOOP_MPC_SEEDS` changes it).
@@ -11,15 +11,19 @@
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
-use actuator::{MpcActuator, SmartActuator};
+use actuator::MpcActuator;
 use governor::Controller;
 use governor::mpc::{MpcDesign, MpcOptions, MpcTracking, Terminal};
+use governor::reference::{Reference, ReferenceMap};
 use nalgebra::DVector;
-use plant::{LinearModel, Loop};
+use netem::channel::{ChannelSpec, Link};
+use plant::disturbance::{Disturbance, DisturbanceMode};
+use plant::{LinearModel, LinearPlant, Loop};
+use safeloop::sim::{Engine, Forced, Forkable, Parts};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use wire::{Downlink, Uplink};
+use wire::Downlink;
 
 fn segway() -> LinearModel {
     plant::builtin::model("segway", Loop::OpenLoop, None).unwrap()
@@ -50,15 +54,13 @@ fn moas20() -> Arc<MpcDesign> {
     D.get_or_init(|| design(20, Terminal::Moas, None)).clone()
 }
 
-#[derive(Clone)]
+/// The simulator's engine around an MPC for Tracking and its actuator, stepped with imposed
+/// arrivals, forked at branch points, and looked into (the estimate, Θ_t).
 struct Mpc {
+    engine: Engine,
     model: Arc<LinearModel>,
-    ctrl: MpcTracking,
-    act: MpcActuator,
+    /// True state after the last step.
     x: DVector<f64>,
-    t: u64,
-    last: Downlink,
-    r: Vec<f64>,
     worst_excess: f64,
     /// Steps with Θ_t = 1, each checked against Lemma 4.1.
     consistent_steps: u64,
@@ -66,6 +68,20 @@ struct Mpc {
     lemma_error: f64,
     /// Wheel-angle trajectory (for the settling comparison).
     position: Vec<f64>,
+}
+
+impl Clone for Mpc {
+    fn clone(&self) -> Self {
+        Mpc {
+            engine: self.engine.fork().expect("the MPC loop forks"),
+            model: self.model.clone(),
+            x: self.x.clone(),
+            worst_excess: self.worst_excess,
+            consistent_steps: self.consistent_steps,
+            lemma_error: self.lemma_error,
+            position: self.position.clone(),
+        }
+    }
 }
 
 impl Mpc {
@@ -79,14 +95,25 @@ impl Mpc {
         };
         let act = MpcActuator::new(design.gain_rows(), &last.x, last.u.clone()).unwrap();
         let ctrl = MpcTracking::new(design, &last).unwrap();
+        let perfect = |link| ChannelSpec::Perfect.build(link, 0, model.period).unwrap();
+        let parts = Parts {
+            plant: Box::new(LinearPlant::new((*model).clone(), DVector::zeros(4))),
+            controller: Box::new(Forkable(ctrl)),
+            actuator: Box::new(Forkable(act)),
+            uplink: perfect(Link::Uplink),
+            downlink: perfect(Link::Downlink),
+            disturbance: Disturbance::new(DisturbanceMode::None, model.bw.clone(), 0),
+            reference: Reference::Const { value: vec![r] },
+            reference_map: ReferenceMap::Identity,
+            x0: vec![0.0; 4],
+            u0: vec![0.0],
+            steps: u64::MAX / 2,
+            seed: 0,
+        };
         Self {
+            engine: Engine::new(parts).unwrap(),
             model,
-            ctrl,
-            act,
             x: DVector::zeros(4),
-            t: 0,
-            last,
-            r: vec![r],
             worst_excess: f64::NEG_INFINITY,
             consistent_steps: 0,
             lemma_error: 0.0,
@@ -94,45 +121,57 @@ impl Mpc {
         }
     }
 
+    /// The controller inside the engine.
+    fn ctrl(&self) -> &MpcTracking {
+        self.engine
+            .controller()
+            .and_then(|c| c.as_any())
+            .and_then(|a| a.downcast_ref::<MpcTracking>())
+            .expect("an MPC for Tracking")
+    }
+
+    /// The actuator inside the engine.
+    fn act(&self) -> &MpcActuator {
+        self.engine
+            .actuator()
+            .as_any()
+            .and_then(|a| a.downcast_ref::<MpcActuator>())
+            .expect("an MPC actuator")
+    }
+
+    fn forced(&mut self, gamma_prev: bool, theta: bool, compute: bool) {
+        let rec = self
+            .engine
+            .step_forced(Forced {
+                gamma_prev,
+                theta,
+                w: None,
+                compute,
+            })
+            .unwrap()
+            .unwrap();
+        if compute && self.act().consistent() {
+            self.consistent_steps += 1;
+            let x = DVector::from_column_slice(&rec.x);
+            let err = (self.ctrl().estimate() - &x).amax() / x.amax().max(1.0);
+            self.lemma_error = self.lemma_error.max(err);
+        }
+        let y = DVector::from_column_slice(&rec.y);
+        self.worst_excess = self.worst_excess.max(self.model.excess(&y).max());
+        self.x = DVector::from_vec(self.engine.true_state());
+        self.position.push(self.x[0]);
+    }
+
     /// One step; `gamma_prev`: the downlink of t-1 reaches the controller; `theta`: U_t reaches
     /// the actuator. Lemma 4.1 is checked at every step with Θ_t = 1.
     fn step(&mut self, gamma_prev: bool, theta: bool) {
-        self.t += 1;
-        let t = self.t;
-        let cmd = self
-            .ctrl
-            .compute(t, gamma_prev.then_some(&self.last), &self.r);
-        let up = Uplink {
-            step: t,
-            command: cmd,
-        };
-        let u = DVector::from_vec(self.act.apply(t, theta.then_some(&up), self.x.as_slice()));
-        if self.act.consistent() {
-            self.consistent_steps += 1;
-            let err = (self.ctrl.estimate() - &self.x).amax() / self.x.amax().max(1.0);
-            self.lemma_error = self.lemma_error.max(err);
-        }
-        let y = self.model.output(&self.x, &u);
-        self.worst_excess = self.worst_excess.max(self.model.excess(&y).max());
-        self.last = Downlink {
-            step: t,
-            x: self.x.as_slice().to_vec(),
-            u: u.as_slice().to_vec(),
-            s: self.act.status(),
-        };
-        self.x = &self.model.a * &self.x + &self.model.b * &u;
-        self.position.push(self.x[0]);
+        self.forced(gamma_prev, theta, true);
     }
 
     /// Steps without a controller call: both links dark forever, so its output cannot matter.
     fn dark(&mut self, steps: usize) {
         for _ in 0..steps {
-            self.t += 1;
-            let u = DVector::from_vec(self.act.apply(self.t, None, self.x.as_slice()));
-            let y = self.model.output(&self.x, &u);
-            self.worst_excess = self.worst_excess.max(self.model.excess(&y).max());
-            self.x = &self.model.a * &self.x + &self.model.b * &u;
-            self.position.push(self.x[0]);
+            self.forced(false, false, false);
         }
     }
 
@@ -142,7 +181,7 @@ impl Mpc {
             "{label}: constraint violated by {:e}",
             self.worst_excess
         );
-        let d = self.ctrl.diagnostics();
+        let d = self.ctrl().diagnostics();
         assert_eq!(
             (d.infeasible, d.solver_failures),
             (0, 0),
@@ -232,7 +271,7 @@ fn lemma_4_1_under_adversarial_patterns() {
         );
         if name.starts_with("one uplink loss") || name.starts_with("uplink every") {
             assert!(
-                lp.act.discarded() > 0,
+                lp.act().discarded() > 0,
                 "{name}: the mismatch test was never exercised"
             );
         }
@@ -266,7 +305,7 @@ fn safety_and_recursive_feasibility_under_iid_025_arrivals_many_seeds() {
             // Then the links die for good: the actuator must stay safe on its own.
             lp.dark(300);
             lp.assert_sound(&format!("seed {seed}"));
-            (lp.consistent_steps, lp.act.discarded())
+            (lp.consistent_steps, lp.act().discarded())
         })
         .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
     println!(
@@ -293,11 +332,12 @@ fn exhaustive_short_blackouts_then_permanent_loss() {
     // covers every pattern of length <= L.
     let d = moas20();
     for (warm, len) in [(15usize, 6u32), (40, 5)] {
-        let start = transient_start(&d, warm);
+        // The engine is Send but not Sync: each worker forks its own copy under the lock.
+        let start = std::sync::Mutex::new(transient_start(&d, warm));
         let worst = (0u32..(1 << (2 * len)))
             .into_par_iter()
             .map(|pat| {
-                let mut lp = start.clone();
+                let mut lp = start.lock().unwrap().clone();
                 for j in 0..len {
                     lp.step(pat & (1 << j) != 0, pat & (1 << (len + j)) != 0);
                 }
@@ -318,9 +358,9 @@ fn exhaustive_short_blackouts_then_recovery() {
     // Every pattern of length 4 on both links (256), then a perfect channel: stale sequences
     // must be discarded and the loop must recover without violation or infeasibility.
     let d = moas20();
-    let start = transient_start(&d, 20);
+    let start = std::sync::Mutex::new(transient_start(&d, 20));
     (0u32..256).into_par_iter().for_each(|pat| {
-        let mut lp = start.clone();
+        let mut lp = start.lock().unwrap().clone();
         for j in 0..4 {
             lp.step(pat & (1 << j) != 0, pat & (1 << (4 + j)) != 0);
         }
@@ -389,7 +429,7 @@ fn deadline_misses_are_lost_packets_and_keep_the_guarantees() {
     for _ in 0..60 {
         probe.step(true, true);
     }
-    let mut times = probe.ctrl.stats().solve_times.clone();
+    let mut times = probe.ctrl().stats().solve_times.clone();
     times.sort_by(f64::total_cmp);
     let median = Duration::from_secs_f64(times[times.len() / 2]);
     for (label, deadline) in [("zero", Duration::ZERO), ("median", median)] {
@@ -403,7 +443,7 @@ fn deadline_misses_are_lost_packets_and_keep_the_guarantees() {
         }
         lp.dark(200);
         lp.assert_sound(label);
-        let s = lp.ctrl.stats();
+        let s = lp.ctrl().stats();
         println!(
             "deadline {label} ({deadline:?}): {} of {} solves missed",
             s.deadline_misses, s.solves

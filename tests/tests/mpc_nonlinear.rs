@@ -4,13 +4,13 @@
 //! nominal design overshoots it on the nonlinear plant even over a perfect channel, so the
 //! comparison uses a 30% constraint margin (`ControllerOptions::margin`) for both controllers.
 
-use safeloop::controllers::ControllerOptions;
+use safeloop::sim::ControllerOptions;
 use safeloop::sim::{SimConfig, run_batch};
 
 fn config(controller: &str, channel: &str, margin: f64) -> SimConfig {
     let mut cfg = SimConfig::new(
         "segway-nonlinear",
-        controller,
+        controller.parse().unwrap(),
         "step:1".parse().unwrap(),
         channel.parse().unwrap(),
     );

@@ -1,12 +1,12 @@
 //! `mpc-tracking` and `networked-mpc` through the registry and the `safeloop sim` engine.
 
-use safeloop::controllers::{self, ControllerOptions, Family};
-use safeloop::sim::{SimConfig, run_batch};
+use governor::Family;
+use safeloop::sim::{ControllerKind, ControllerOptions, SimConfig, run_batch};
 
 fn config(controller: &str, channel: &str, seconds: f64) -> SimConfig {
     let mut cfg = SimConfig::new(
         "segway",
-        controller,
+        controller.parse().unwrap(),
         "step:1".parse().unwrap(),
         channel.parse().unwrap(),
     );
@@ -21,8 +21,8 @@ fn config(controller: &str, channel: &str, seconds: f64) -> SimConfig {
 #[test]
 fn registry_knows_the_mpc_family() {
     for name in ["mpc-tracking", "networked-mpc"] {
-        assert!(controllers::NAMES.contains(&name));
-        assert_eq!(controllers::family(name).unwrap(), Family::Mpc);
+        let kind: ControllerKind = name.parse().unwrap();
+        assert_eq!(kind.family(), Family::Mpc);
     }
 }
 

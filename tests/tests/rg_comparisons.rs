@@ -14,7 +14,7 @@ fn batch(
     runs: usize,
     disturbance: DisturbanceMode,
 ) -> Summary {
-    let mut cfg = SimConfig::new(plant, controller, reference, channel);
+    let mut cfg = SimConfig::new(plant, controller.parse().unwrap(), reference, channel);
     cfg.duration = duration;
     cfg.disturbance = disturbance;
     run_batch(&cfg, runs, &|| {}).expect("batch").summary

@@ -7,7 +7,7 @@ use netem::channel::ChannelSpec;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use safeloop::controllers::ControllerOptions;
+use safeloop::sim::ControllerOptions;
 use safeloop::sim::{DisturbanceMode, Reference, SimConfig};
 
 fn random_channel(rng: &mut ChaCha8Rng) -> ChannelSpec {
@@ -46,7 +46,7 @@ fn case(k: u64) -> Case {
     let at = if rng.random_bool(0.5) { 0.0 } else { 0.3 };
     let mut cfg = SimConfig::new(
         plant,
-        controller,
+        controller.parse().unwrap(),
         Reference::Step {
             value: vec![sign * amplitude],
             at,

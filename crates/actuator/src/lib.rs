@@ -36,6 +36,15 @@ pub trait SmartActuator: Send {
     }
     /// Packets ignored because they named another step.
     fn rejected(&self) -> u64;
+    /// A copy in the current state, for a loop forked at a branch point; `None` when the
+    /// actuator cannot be copied.
+    fn fork(&self) -> Option<Box<dyn SmartActuator>> {
+        None
+    }
+    /// The concrete actuator, for tests that inspect its state inside a node.
+    fn as_any(&self) -> Option<&dyn std::any::Any> {
+        None
+    }
 }
 
 fn check_initial(u0: &[f64]) -> Result<(), ActuatorError> {

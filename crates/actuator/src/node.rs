@@ -41,6 +41,21 @@ impl ActuatorNode {
         }
     }
 
+    /// A copy in the current state (`None` when its actuator cannot be copied).
+    pub fn fork(&self) -> Option<ActuatorNode> {
+        Some(ActuatorNode {
+            actuator: self.actuator.fork()?,
+            admit: self.admit.clone(),
+            session: self.session,
+            last_t: self.last_t,
+        })
+    }
+
+    /// The smart actuator.
+    pub fn actuator(&self) -> &dyn SmartActuator {
+        self.actuator.as_ref()
+    }
+
     /// The session this node serves.
     pub fn session(&self) -> u64 {
         self.session
@@ -64,6 +79,19 @@ impl ActuatorNode {
     /// Commands the smart actuator itself ignored (wrong dimension or kind).
     pub fn actuator_rejected(&self) -> u64 {
         self.actuator.rejected()
+    }
+
+    /// Step 0 of the session, the known initial condition: the input applied is the one the
+    /// actuator was built with, no packet is applied, and the downlink (0, x_0, u_0, s_0) is
+    /// returned to send. Both the simulator and the actuator daemon start a session here.
+    pub fn start(&mut self, x0: &[f64]) -> Downlink {
+        self.last_t = Some(0);
+        Downlink {
+            step: 0,
+            x: x0.to_vec(),
+            u: self.actuator.current().to_vec(),
+            s: self.actuator.status(),
+        }
     }
 
     /// Step `t`: the packets that arrived since the previous step (authenticated, this

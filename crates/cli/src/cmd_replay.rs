@@ -16,8 +16,8 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use daemon::log::{ActuatorTick, ControllerStep, LoggedMessage, Record, SessionStart, read_log};
 use governor::Controller;
-use governor::daemon::ControllerSection;
 use serde::Serialize;
+use sim::config::{ControllerSection, META_PERIOD, META_SECTION, META_SPEC};
 
 /// `safeloop replay` arguments.
 #[derive(Args, Debug, Clone)]
@@ -96,35 +96,39 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
         truncated: contents.truncated,
         ..ReplayReport::default()
     };
-    let controller_design = match meta.get(governor::daemon::META_SECTION) {
+    let controller_design = match meta.get(META_SECTION) {
         Some(json) => {
             let section: ControllerSection = serde_json::from_str(json).with_context(|| {
                 format!(
                     "{}: metadata `{}` is not a controller section",
                     path.display(),
-                    governor::daemon::META_SECTION
+                    META_SECTION
                 )
             })?;
             let period_s: f64 = meta
-                .get(governor::daemon::META_PERIOD)
+                .get(META_PERIOD)
                 .and_then(|p| p.parse().ok())
                 .with_context(|| {
                     format!(
                         "{}: metadata `{}` missing or not a number",
                         path.display(),
-                        governor::daemon::META_PERIOD
+                        META_PERIOD
                     )
                 })?;
-            Some(governor::daemon::design(&section, period_s, path)?)
+            Some(
+                section
+                    .resolve(period_s, path)
+                    .with_context(|| format!("{}: controller section", path.display()))?,
+            )
         }
         None => None,
     };
-    let actuator_spec: Option<ActuatorSpec> = match meta.get(actuator::daemon::META_SPEC) {
+    let actuator_spec: Option<ActuatorSpec> = match meta.get(META_SPEC) {
         Some(json) => Some(serde_json::from_str(json).with_context(|| {
             format!(
                 "{}: metadata `{}` is not an actuator section",
                 path.display(),
-                actuator::daemon::META_SPEC
+                META_SPEC
             )
         })?),
         None => None,
@@ -133,10 +137,11 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
         bail!(
             "{}: no controller or actuator to replay (metadata has neither `{}` nor `{}`; a plant log records physics, not a state machine)",
             path.display(),
-            governor::daemon::META_SECTION,
-            actuator::daemon::META_SPEC
+            META_SECTION,
+            META_SPEC
         );
     }
+    let cache = sim::DesignCache::new();
     let mut controller: Option<Box<dyn Controller>> = None;
     let mut act: Option<Box<dyn SmartActuator>> = None;
     for (i, m) in contents.messages.iter().enumerate() {
@@ -147,11 +152,12 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
                 };
                 let s: SessionStart = decode(m, i)?;
                 controller = Some(
-                    governor::registry::controller(
-                        &d.section.name,
+                    sim::catalogue::controller(
+                        d.section.name,
                         &d.model,
                         &s.initial,
                         &d.options,
+                        &cache,
                     )
                     .with_context(|| format!("message {i}: session {:#x}", s.session))?,
                 );

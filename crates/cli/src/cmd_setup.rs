@@ -9,7 +9,7 @@ use clap::Args;
 use governor::reference::Reference;
 use rand::RngCore;
 
-use crate::controllers::{self, ControllerOptions};
+use sim::{ControllerKind, ControllerOptions, DesignCache};
 
 /// `safeloop setup` arguments.
 #[derive(Args, Debug, Clone)]
@@ -85,12 +85,12 @@ fn write(path: &Path, text: &str, force: bool) -> Result<()> {
 
 /// The files `safeloop setup` writes, as (name, text).
 pub fn files(args: &SetupArgs) -> Result<Vec<(&'static str, String)>> {
-    let family = controllers::family(&args.controller)?;
+    let kind: ControllerKind = args.controller.parse()?;
     let reference: Reference = args.reference.parse()?;
     if !(args.period_ms.is_finite() && args.period_ms > 0.0) {
         bail!("--period-ms: {} is not a positive number", args.period_ms);
     }
-    let lp = crate::sim::plant_loop(family);
+    let lp = kind.plant_loop();
     let model = plant::builtin::model(&args.plant, lp, Some(args.period_ms / 1000.0))?;
     if reference.dim() != model.c_out.nrows() {
         bail!(
@@ -103,9 +103,10 @@ pub fn files(args: &SetupArgs) -> Result<Vec<(&'static str, String)>> {
     }
     let opts = ControllerOptions {
         margin: args.margin,
+        weights: sim::MpcWeights::for_builtin(&args.plant),
         ..ControllerOptions::default()
     };
-    let spec = controllers::actuator_spec(&args.controller, &model, &opts)?;
+    let spec = sim::catalogue::actuator_spec(kind, &model, &opts, &DesignCache::new())?;
     let spec_toml = toml::to_string(&spec).context("actuator section")?;
     let loop_name = match lp {
         plant::Loop::PreStabilized => "pre-stabilized",

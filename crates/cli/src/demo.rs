@@ -6,19 +6,14 @@ use std::fmt::Write as _;
 use netem::channel::ChannelSpec;
 use serde::Serialize;
 
-use crate::controllers;
-use crate::sim::{DisturbanceMode, LoopInfo, Reference, SimConfig, SimError, StepRecord, Summary};
+use crate::sim::{
+    ControllerKind, DesignCache, DisturbanceMode, LoopInfo, Reference, SimConfig, SimError,
+    StepRecord, Summary,
+};
 
-/// The controllers the demo compares, in table order. Names not (yet) registered in
-/// [`controllers::NAMES`] are skipped, so a newly registered controller joins the demo.
-pub const DEMO_CONTROLLERS: &[&str] = &[
-    "none",
-    "rg-event",
-    "rg-rr",
-    "rg-au",
-    "mpc-tracking",
-    "networked-mpc",
-];
+/// The controllers the demo compares, in table order: every kind of the catalogue, so a new
+/// kind joins the demo by being added to [`ControllerKind::ALL`].
+pub const DEMO_CONTROLLERS: [ControllerKind; 6] = ControllerKind::ALL;
 
 /// The bundled bad channel (both links), compiled into the binary so the demo needs no files:
 /// a synthetic heavy-tailed trace at T = 5 ms, loss 0.7 for 15 s with blackouts over 100
@@ -32,7 +27,7 @@ pub const DEMO_CHANNEL: &str = "trace:traces/bad.trace (bundled)";
 /// governors still plan for W). MPC for Tracking (thesis ch. 4) is a nominal design: with
 /// disturbances drawn in W it rides its limits and exceeds them slightly, so the demo compares
 /// every controller on the nominal plant; `safeloop sim --disturbance uniform` shows the rest.
-pub fn demo_config(controller: &str, seed: u64) -> Result<SimConfig, SimError> {
+pub fn demo_config(controller: ControllerKind, seed: u64) -> Result<SimConfig, SimError> {
     let reference: Reference = "step:5"
         .parse()
         .map_err(|e| SimError::Internal(format!("demo reference: {e}")))?;
@@ -49,10 +44,11 @@ pub fn demo_config(controller: &str, seed: u64) -> Result<SimConfig, SimError> {
 fn run_one_demo(
     cfg: &SimConfig,
     seed: u64,
+    cache: &DesignCache,
 ) -> Result<(LoopInfo, crate::sim::RunStats, Vec<StepRecord>), SimError> {
     let trace = netem::trace::TraceFile::parse(DEMO_TRACE)
         .map_err(|e| SimError::Internal(format!("bundled trace: {e}")))?;
-    let (mut parts, mut info) = cfg.parts(seed)?;
+    let (mut parts, mut info) = cfg.parts(seed, cache)?;
     let period = cfg.period.unwrap_or(0.005);
     let replay = |link| {
         netem::channel::TraceReplay::from_trace(&trace, "traces/bad.trace", link, period)
@@ -80,22 +76,14 @@ pub struct DemoRow {
     pub info: LoopInfo,
 }
 
-/// The controllers of [`DEMO_CONTROLLERS`] that exist today.
-pub fn available_controllers() -> Vec<&'static str> {
-    DEMO_CONTROLLERS
-        .iter()
-        .copied()
-        .filter(|c| controllers::NAMES.contains(c))
-        .collect()
-}
-
-/// Runs every available demo controller once with `seed`.
+/// Runs every demo controller once with `seed`.
 pub fn run_demo(seed: u64) -> Result<Vec<DemoRow>, SimError> {
-    available_controllers()
+    let cache = DesignCache::new();
+    DEMO_CONTROLLERS
         .into_iter()
         .map(|c| {
             let cfg = demo_config(c, seed)?;
-            let (info, stats, records) = run_one_demo(&cfg, seed)?;
+            let (info, stats, records) = run_one_demo(&cfg, seed, &cache)?;
             let summary = Summary::new(&info, seed, std::slice::from_ref(&stats));
             Ok(DemoRow {
                 summary,

@@ -1,4 +1,5 @@
-//! safeloop's command-line library: the closed-loop simulator, the controller registry, plots.
+//! safeloop's command-line library: the subcommands, plots and the demo; the closed loop itself
+//! is the `sim` crate (re-exported as [`sim`]).
 
 pub mod cmd_moas;
 pub mod cmd_netem;
@@ -6,7 +7,11 @@ pub mod cmd_record;
 pub mod cmd_replay;
 pub mod cmd_setup;
 pub mod cmd_trace;
-pub mod controllers;
 pub mod demo;
 pub mod plot;
-pub mod sim;
+pub mod sim_log;
+
+/// The simulator: the `sim` crate, re-exported so the command line's library has one path.
+pub mod sim {
+    pub use ::sim::*;
+}

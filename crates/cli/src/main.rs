@@ -12,9 +12,11 @@ use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use netem::channel::ChannelSpec;
 
-use safeloop::controllers::ControllerOptions;
-use safeloop::sim::{self, DisturbanceMode, Reference, SimConfig, SimError};
-use safeloop::{cmd_moas, cmd_netem, cmd_replay, cmd_setup, cmd_trace, demo, plot};
+use safeloop::sim::{
+    self, CatalogueError, ControllerKind, ControllerOptions, DisturbanceMode, Reference, SimConfig,
+    SimError,
+};
+use safeloop::{cmd_moas, cmd_netem, cmd_replay, cmd_setup, cmd_trace, demo, plot, sim_log};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -44,6 +46,10 @@ enum Command {
     Replay(cmd_replay::ReplayArgs),
     /// Write a key and the three daemons' configuration files for one loop.
     Setup(cmd_setup::SetupArgs),
+}
+
+fn parse_controller(s: &str) -> Result<ControllerKind, String> {
+    s.parse::<ControllerKind>().map_err(|e| e.to_string())
 }
 
 fn parse_channel(s: &str) -> Result<ChannelSpec, String> {
@@ -77,9 +83,9 @@ struct SimArgs {
     /// Builtin plant: segway, segway-nonlinear, double-integrator.
     #[arg(long)]
     plant: String,
-    /// Remote controller (see the README for the list).
-    #[arg(long)]
-    controller: String,
+    /// Remote controller: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc.
+    #[arg(long, value_parser = parse_controller)]
+    controller: ControllerKind,
     /// Desired reference in tracked-output units: step:A, step:A@T (T in s), const:A.
     #[arg(long, value_parser = parse_reference)]
     reference: Reference,
@@ -162,7 +168,7 @@ fn emit(text: &str) -> anyhow::Result<()> {
 fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     let mut cfg = SimConfig::new(
         &args.plant,
-        &args.controller,
+        args.controller,
         args.reference,
         args.channel.clone(),
     );
@@ -172,7 +178,6 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     cfg.period = args.period;
     cfg.seed = args.seed;
     cfg.disturbance = args.disturbance;
-    cfg.log = args.log.clone();
     cfg.options = ControllerOptions {
         max_blackout: args.max_blackout,
         epsilon: args.epsilon,
@@ -192,7 +197,32 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     } else {
         ProgressBar::hidden()
     };
-    let batch = sim::run_batch(&cfg, runs, &|| bar.inc(1))?;
+    let sink: Option<Box<dyn sim::StepSink>> = match &args.log {
+        Some(path) => {
+            let model = cfg.model()?;
+            let spec = sim::catalogue::actuator_spec(
+                cfg.controller,
+                &model,
+                &cfg.effective_options(),
+                &sim::DesignCache::new(),
+            )?;
+            let description = format!(
+                "safeloop sim --plant {} --controller {} --reference {} --uplink {} --downlink {} --seed {}",
+                cfg.plant, cfg.controller, cfg.reference, cfg.uplink, cfg.downlink, cfg.seed
+            );
+            let log = sim_log::SimLog::create(
+                path,
+                &cfg.controller_section(),
+                model.period,
+                &spec,
+                &description,
+            )
+            .map_err(|e| SimError::Log(format!("{}: {e}", path.display())))?;
+            Some(Box::new(log))
+        }
+        None => None,
+    };
+    let batch = sim::run_batch_with(&cfg, runs, sink, &|| bar.inc(1))?;
     bar.finish_and_clear();
     if let Some(path) = &args.plot {
         plot::plot_run(path, &batch.info, &batch.first)?;
@@ -236,9 +266,11 @@ fn exit_code(err: &anyhow::Error) -> u8 {
         cause
             .downcast_ref::<SimError>()
             .is_some_and(SimError::is_user_error)
+            || cause
+                .downcast_ref::<CatalogueError>()
+                .is_some_and(|e| e.exit_code() == 2)
             || cause.is::<netem::NetemError>()
             || cause.is::<plant::PlantError>()
-            || cause.is::<safeloop::controllers::ControllerError>()
             || cause.is::<governor::GovernorError>()
             || cause.is::<wire::KeyError>()
             || cause.is::<sim::ParseError>()

@@ -518,18 +518,15 @@ fn meta_period(meta: &daemon::log::RunMeta) -> Option<f64> {
 fn meta_model(
     meta: &daemon::log::RunMeta,
     period: Option<f64>,
-) -> Option<(
-    plant::LinearModel,
-    plant::Loop,
-    Option<governor::registry::Family>,
-)> {
+) -> Option<(plant::LinearModel, plant::Loop, Option<governor::Family>)> {
     let family = meta
         .get("controller")
-        .and_then(|c| governor::registry::family(c).ok());
+        .and_then(|c| c.parse::<sim::ControllerKind>().ok())
+        .map(sim::ControllerKind::family);
     let lp = match meta.get("loop").map(str::trim) {
         Some("pre-stabilized") => plant::Loop::PreStabilized,
         Some("open-loop") => plant::Loop::OpenLoop,
-        _ => crate::sim::plant_loop(family?),
+        _ => sim::catalogue::plant_loop(family?),
     };
     let model = plant::builtin::model(meta.get("plant")?, lp, period).ok()?;
     Some((model, lp, family))
@@ -756,11 +753,11 @@ impl LogDrawing {
                 panel = Panel::new("tracked output");
                 // The reference the controller was handed, back in tracked-output units.
                 let back = match family {
-                    Some(governor::registry::Family::Mpc) => Some(nalgebra::DMatrix::identity(
+                    Some(governor::Family::Mpc) => Some(nalgebra::DMatrix::identity(
                         m.c_out.nrows(),
                         m.c_out.nrows(),
                     )),
-                    Some(governor::registry::Family::ReferenceGovernor) => m.tracking_gain(),
+                    Some(governor::Family::ReferenceGovernor) => m.tracking_gain(),
                     None => None,
                 };
                 if let Some(g) = back {

@@ -14,7 +14,6 @@ pub mod naive;
 pub mod node;
 pub mod polytope;
 pub mod reference;
-pub mod registry;
 pub mod rg;
 pub mod worst_case;
 
@@ -24,6 +23,15 @@ pub use polytope::Polytope;
 pub use rg::{AdditiveUpdate, EventRg, ReferenceReset, RgDesign, RgOptions, WorstCase};
 
 use wire::{Command, Downlink};
+
+/// Which plant-side configuration a controller family expects.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Family {
+    /// Reference Governor family: the plant is pre-stabilized by its inner loop.
+    ReferenceGovernor,
+    /// MPC family: the plant runs open loop, the actuator carries the fallback law.
+    Mpc,
+}
 
 /// Errors raised while designing a controller.
 #[derive(Debug, thiserror::Error)]
@@ -95,5 +103,14 @@ pub trait Controller: Send {
     /// Counters about the decisions taken so far.
     fn diagnostics(&self) -> Diagnostics {
         Diagnostics::default()
+    }
+    /// A copy in the current state, for a loop forked at a branch point (exhaustive pattern
+    /// tests); `None` when the controller cannot be copied.
+    fn fork(&self) -> Option<Box<dyn Controller>> {
+        None
+    }
+    /// The concrete controller, for tests that inspect its state inside a node.
+    fn as_any(&self) -> Option<&dyn std::any::Any> {
+        None
     }
 }

@@ -14,7 +14,7 @@
 
 use std::collections::VecDeque;
 
-use wire::{Body, Command, Downlink, Key, Receiver, Reject, RejectCounters, Role};
+use wire::{Body, Command, Downlink, Key, Packet, Receiver, Reject, RejectCounters, Role};
 
 use crate::Controller;
 
@@ -109,6 +109,8 @@ pub struct ControllerNode {
     pending: Option<Downlink>,
     /// (step, arrival - step T) of recent packets.
     offsets: VecDeque<i128>,
+    /// min of `offsets`, kept up to date: the epoch is read several times per step.
+    epoch: Option<i128>,
     last_arrival_ns: u64,
     /// A session just started: its first step is computed at once.
     started: bool,
@@ -132,9 +134,34 @@ impl ControllerNode {
             next: 0,
             pending: None,
             offsets: VecDeque::with_capacity(EPOCH_WINDOW),
+            epoch: None,
             last_arrival_ns: 0,
             started: false,
         }
+    }
+
+    /// A copy in the current state with reference `reference` (`None` when the controller
+    /// cannot be copied). The copy serves the current session only: its factory refuses a new
+    /// one.
+    pub fn fork(&self, reference: Box<dyn FnMut(u64) -> Vec<f64> + Send>) -> Option<Self> {
+        let controller = match &self.controller {
+            Some(c) => Some(c.fork()?),
+            None => None,
+        };
+        Some(ControllerNode {
+            timing: self.timing,
+            factory: Box::new(|_| Err("a forked node serves one session".to_string())),
+            reference,
+            rx: self.rx.clone(),
+            session: self.session,
+            controller,
+            next: self.next,
+            pending: self.pending.clone(),
+            offsets: self.offsets.clone(),
+            epoch: self.epoch,
+            last_arrival_ns: self.last_arrival_ns,
+            started: self.started,
+        })
     }
 
     /// The current session.
@@ -158,42 +185,69 @@ impl ControllerNode {
     }
 
     fn epoch(&self) -> Option<i128> {
-        self.offsets.iter().copied().min()
+        self.epoch
     }
 
-    /// A datagram arrived at monotonic time `now_ns`.
+    fn push_offset(&mut self, offset: i128) {
+        if self.offsets.len() == EPOCH_WINDOW
+            && let Some(old) = self.offsets.pop_front()
+            && Some(old) == self.epoch
+        {
+            self.epoch = self.offsets.iter().copied().min();
+        }
+        self.offsets.push_back(offset);
+        self.epoch = Some(self.epoch.map_or(offset, |e| e.min(offset)));
+    }
+
+    /// A datagram arrived at monotonic time `now_ns`: decoded and authenticated, then
+    /// [`ControllerNode::on_packet`].
     pub fn on_datagram(
         &mut self,
         now_ns: u64,
         datagram: &[u8],
     ) -> Result<Result<Accepted, Reject>, NodeError> {
-        if self.session.is_none()
-            && let Some(h) = wire::peek_header(datagram)
-            && h.session != self.rx.session()
-        {
-            // Nothing to compare with yet: take the claimed session, authentication decides.
-            self.rx.reset(h.session);
+        match self.rx.decode(datagram) {
+            Ok(packet) => self.on_packet(now_ns, packet),
+            Err(e) => Ok(Err(e)),
         }
-        let (packet, new_session) = match self.rx.accept_newest(datagram) {
-            Ok(p) => (p, self.session.is_none()),
-            Err(Reject::OtherSession { expected, found }) => {
+    }
+
+    /// An authenticated packet arrived at monotonic time `now_ns` (the in-process loop hands
+    /// packets here directly: they never leave memory, so there is nothing to authenticate).
+    pub fn on_packet(
+        &mut self,
+        now_ns: u64,
+        packet: Packet,
+    ) -> Result<Result<Accepted, Reject>, NodeError> {
+        let mut new_session = self.session.is_none();
+        match self.session {
+            // Nothing to compare with yet: take the claimed session.
+            None => {
+                if packet.session != self.rx.session() {
+                    self.rx.reset(packet.session);
+                }
+            }
+            Some(cur) if packet.session != cur => {
+                let found = packet.session;
+                let reject = Reject::OtherSession {
+                    expected: cur,
+                    found,
+                };
+                self.rx.count_rejection(&reject);
                 let silent =
                     now_ns.saturating_sub(self.last_arrival_ns) > self.timing.session_timeout_ns;
                 // Session ids grow with the actuator's start time: a newer one is a restart; an
                 // older one (a replay) is taken only if the current session went silent.
-                let adopt = match self.session {
-                    None => true,
-                    Some(cur) => found > cur || silent,
-                };
-                if !adopt {
-                    return Ok(Err(Reject::OtherSession { expected, found }));
+                if !(found > cur || silent) {
+                    return Ok(Err(reject));
                 }
                 self.rx.reset(found);
-                match self.rx.accept_newest(datagram) {
-                    Ok(p) => (p, true),
-                    Err(e) => return Ok(Err(e)),
-                }
+                new_session = true;
             }
+            Some(_) => {}
+        }
+        let packet = match self.rx.accept_newest_packet(packet) {
+            Ok(p) => p,
             Err(e) => return Ok(Err(e)),
         };
         let Body::Downlink(d) = packet.body else {
@@ -204,6 +258,7 @@ impl ControllerNode {
         if new_session {
             let session = packet.session;
             self.offsets.clear();
+            self.epoch = None;
             self.session = Some(session);
             self.pending = None;
             self.controller = None;
@@ -214,7 +269,9 @@ impl ControllerNode {
             })?;
             self.controller = Some(c);
             self.next = d.step + 1;
-            self.offsets.push_back(offset);
+            // The packet arrived (gamma = 1): the first step is computed from it too.
+            self.pending = Some(d.clone());
+            self.push_offset(offset);
             self.last_arrival_ns = now_ns;
             self.started = true;
             return Ok(Ok(Accepted::NewSession {
@@ -222,10 +279,7 @@ impl ControllerNode {
                 initial: d,
             }));
         }
-        if self.offsets.len() == EPOCH_WINDOW {
-            self.offsets.pop_front();
-        }
-        self.offsets.push_back(offset);
+        self.push_offset(offset);
         self.last_arrival_ns = now_ns;
         let step = d.step;
         self.pending = Some(d);

@@ -184,13 +184,10 @@ pub enum ReferenceMap {
 
 impl ReferenceMap {
     /// The map a controller family needs on `model`; `Err` says why the RG family cannot track.
-    pub fn for_family(
-        family: crate::registry::Family,
-        model: &plant::LinearModel,
-    ) -> Result<Self, String> {
+    pub fn for_family(family: crate::Family, model: &plant::LinearModel) -> Result<Self, String> {
         match family {
-            crate::registry::Family::Mpc => Ok(ReferenceMap::Identity),
-            crate::registry::Family::ReferenceGovernor => model
+            crate::Family::Mpc => Ok(ReferenceMap::Identity),
+            crate::Family::ReferenceGovernor => model
                 .tracking_gain()
                 .and_then(|g| g.pseudo_inverse(1e-12).ok())
                 .filter(|m| m.iter().all(|v| v.is_finite()))

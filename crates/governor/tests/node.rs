@@ -106,12 +106,14 @@ fn follows_the_actuator_one_command_per_step_in_time() {
         assert!(at < send_by && *send_by <= step * T + LAT);
     }
     let calls = calls.lock().unwrap();
+    // The first packet is the initial condition and it arrived (gamma_0 = 1): the controller
+    // built from it is handed it for step 1 too, as the simulator's timing model has it.
     assert_eq!(
         calls[0],
-        (1, None),
-        "the first packet is the initial condition"
+        (1, Some(0)),
+        "the first packet is handed at step 1"
     );
-    assert!(calls[1..].iter().all(|(t, d)| *d == Some(t - 1)));
+    assert!(calls.iter().all(|(t, d)| *d == Some(t - 1)));
 }
 
 #[test]

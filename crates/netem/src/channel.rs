@@ -18,6 +18,11 @@ use crate::trace::TraceFile;
 pub trait ArrivalProcess: Send {
     /// The flag of the next step; one call per step, in step order.
     fn next(&mut self) -> bool;
+    /// A copy in the current state (the same flags from here on), for a loop forked at a
+    /// branch point; `None` when the process cannot be copied.
+    fn fork(&self) -> Option<Box<dyn ArrivalProcess>> {
+        None
+    }
 }
 
 /// Which direction of the loop a process serves.
@@ -350,21 +355,31 @@ impl<'de> serde::Deserialize<'de> for ChannelSpec {
 }
 
 /// Every packet arrives.
+#[derive(Clone)]
 struct Perfect;
 
 impl ArrivalProcess for Perfect {
+    fn fork(&self) -> Option<Box<dyn ArrivalProcess>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn next(&mut self) -> bool {
         true
     }
 }
 
 /// i.i.d. arrivals.
+#[derive(Clone)]
 struct Bernoulli {
     p: f64,
     rng: ChaCha8Rng,
 }
 
 impl ArrivalProcess for Bernoulli {
+    fn fork(&self) -> Option<Box<dyn ArrivalProcess>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn next(&mut self) -> bool {
         // random() is in [0, 1): p = 1 always arrives, p = 0 never does.
         self.rng.random::<f64>() < self.p
@@ -372,6 +387,7 @@ impl ArrivalProcess for Bernoulli {
 }
 
 /// i.i.d. arrivals with a step-indexed schedule of probabilities.
+#[derive(Clone)]
 struct Piecewise {
     /// `(first step, probability)`, increasing first steps.
     schedule: Vec<(u64, f64)>,
@@ -398,6 +414,10 @@ impl Piecewise {
 }
 
 impl ArrivalProcess for Piecewise {
+    fn fork(&self) -> Option<Box<dyn ArrivalProcess>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn next(&mut self) -> bool {
         while self
             .schedule
@@ -414,6 +434,7 @@ impl ArrivalProcess for Piecewise {
 
 /// Two-state Markov channel; it starts in its stationary distribution so that
 /// statistics over any window are unbiased from step 0.
+#[derive(Clone)]
 struct GilbertElliott {
     p: f64,
     r: f64,
@@ -438,6 +459,10 @@ impl GilbertElliott {
 }
 
 impl ArrivalProcess for GilbertElliott {
+    fn fork(&self) -> Option<Box<dyn ArrivalProcess>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn next(&mut self) -> bool {
         let arrival = self.rng.random::<f64>() < if self.bad { self.h } else { self.k };
         let u = self.rng.random::<f64>();
@@ -448,6 +473,7 @@ impl ArrivalProcess for GilbertElliott {
 
 /// Replays one column of a trace; past the end it repeats from the start, so that
 /// a run longer than the recording keeps realistic (recorded) loss patterns.
+#[derive(Clone)]
 pub struct TraceReplay {
     flags: Vec<bool>,
     pos: usize,
@@ -504,6 +530,10 @@ impl TraceReplay {
 }
 
 impl ArrivalProcess for TraceReplay {
+    fn fork(&self) -> Option<Box<dyn ArrivalProcess>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn next(&mut self) -> bool {
         let flag = self.flags.get(self.pos).copied().unwrap_or(false);
         self.pos += 1;

@@ -44,6 +44,7 @@ impl std::fmt::Display for DisturbanceMode {
 }
 
 /// Seeded disturbance source for one run.
+#[derive(Debug, Clone)]
 pub struct Disturbance {
     mode: DisturbanceMode,
     bw: DMatrix<f64>,

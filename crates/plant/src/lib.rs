@@ -10,6 +10,7 @@ pub mod lqr;
 pub mod model;
 pub mod process;
 pub mod segway;
+pub mod violation;
 
 pub use builtin::Loop;
 pub use disturbance::{Disturbance, DisturbanceMode};

@@ -246,6 +246,11 @@ pub trait Plant: Send {
     fn fallen(&self) -> bool {
         false
     }
+    /// A copy in the current state, for a loop forked at a branch point; `None` when the plant
+    /// cannot be copied.
+    fn fork(&self) -> Option<Box<dyn Plant>> {
+        None
+    }
 }
 
 /// The linear model simulated exactly.
@@ -263,6 +268,10 @@ impl LinearPlant {
 }
 
 impl Plant for LinearPlant {
+    fn fork(&self) -> Option<Box<dyn Plant>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn model(&self) -> &LinearModel {
         &self.model
     }

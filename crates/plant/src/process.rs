@@ -13,7 +13,9 @@
 //! 4. x_{k+1} is measured once and reported as the state of step k+1.
 //!
 //! Each state is measured exactly once, whatever the number of HELLOs that ask for it, so the
-//! sensor-noise stream does not depend on timing.
+//! sensor-noise stream does not depend on timing; x_0, the known initial condition, is reported
+//! as given. A state or output that is not finite counts as a violation
+//! ([`crate::violation`]) and as fallen: the plant stops there.
 //!
 //! Sessions. The plant is physical: it keeps its state across actuator restarts. A HELLO
 //! (new session, or a repeated one of the current session) is answered with the current
@@ -36,9 +38,8 @@ use serde::Serialize;
 use crate::disturbance::Disturbance;
 use crate::model::{LinearModel, Plant};
 
-/// A violation is counted when a row's excess passes this, scaled by max(1, |h_i|): the
-/// tolerance of the simulator's summary (`VIOLATION_TOLERANCE`), so both count alike.
-pub const VIOLATION_TOLERANCE: f64 = 1e-9;
+pub use crate::violation::VIOLATION_TOLERANCE;
+use crate::violation::ViolationRule;
 
 /// What the plant reports to the actuator: x_step of a session.
 #[derive(Debug, Clone, PartialEq)]
@@ -174,7 +175,7 @@ pub struct Stats {
 pub struct PlantProcess {
     plant: Box<dyn Plant>,
     disturbance: Disturbance,
-    tolerance: Vec<f64>,
+    rule: ViolationRule,
     x_meas: DVector<f64>,
     u_held: DVector<f64>,
     session: Option<u64>,
@@ -221,18 +222,17 @@ impl PlantProcess {
                 reason: format!("entry {i} is {v}, not a finite number"),
             });
         }
-        let tolerance = model
-            .h_rhs
-            .iter()
-            .map(|h| VIOLATION_TOLERANCE * h.abs().max(1.0))
-            .collect();
+        let rule = ViolationRule::new(model);
         plant.reset(&DVector::from_column_slice(x0));
-        let x_meas = plant.measure();
+        // x_0 is the known initial condition both sides start from (it is not measured): the
+        // first measurement is x_1's, as in the simulator, so the sensor-noise stream is the
+        // same in both.
+        let x_meas = DVector::from_column_slice(x0);
         let fallen = plant.fallen();
         Ok(PlantProcess {
             plant,
             disturbance,
-            tolerance,
+            rule,
             x_meas,
             u_held: DVector::zeros(m),
             session: None,
@@ -297,12 +297,38 @@ impl PlantProcess {
         }
     }
 
+    /// A copy in the current state (`None` when its plant cannot be copied).
+    pub fn fork(&self) -> Option<PlantProcess> {
+        Some(PlantProcess {
+            plant: self.plant.fork()?,
+            disturbance: self.disturbance.clone(),
+            rule: self.rule.clone(),
+            x_meas: self.x_meas.clone(),
+            u_held: self.u_held.clone(),
+            session: self.session,
+            next_step: self.next_step,
+            stats: self.stats.clone(),
+        })
+    }
+
     /// The input of `step`: advances one period (see the module doc for what is refused).
     pub fn on_input(
         &mut self,
         session: u64,
         step: u64,
         u: &[f64],
+    ) -> Result<Stepped, ProcessError> {
+        self.on_input_with(session, step, u, None)
+    }
+
+    /// [`PlantProcess::on_input`] with the disturbance w_k (state coordinates, Bw w̄) imposed
+    /// instead of drawn, for tests that put it at chosen vertices of W.
+    pub fn on_input_with(
+        &mut self,
+        session: u64,
+        step: u64,
+        u: &[f64],
+        w: Option<&DVector<f64>>,
     ) -> Result<Stepped, ProcessError> {
         let ignored = match (self.session, self.next_step) {
             (None, _) => Some(ProcessError::NoSession { session, step }),
@@ -346,17 +372,15 @@ impl PlantProcess {
 
         let x_true = self.plant.state();
         let y = self.plant.constrained_output(&u_vec);
-        let model = self.plant.model();
-        let excess = model.excess(&y);
-        let violation = excess.iter().zip(&self.tolerance).any(|(e, tol)| *e > *tol);
-        // Signed, as the log's schema has it; a model without rows has no margin to report.
-        let max_excess = if model.q() == 0 {
-            f64::MIN
-        } else {
-            (&model.h * &y - &model.h_rhs).max()
+        // Signed, as the log's schema has it; a non-finite output is a violation of every row.
+        let check = self.rule.check(self.plant.model(), &y);
+        let (violation, max_excess) = (check.violated, check.max_signed);
+        let x_finite = x_true.iter().all(|v| v.is_finite());
+        let fallen = self.plant.fallen() || !x_finite;
+        let w = match w {
+            Some(w) => w.clone(),
+            None => self.disturbance.draw(),
         };
-        let fallen = self.plant.fallen();
-        let w = self.disturbance.draw();
         if !fallen {
             self.plant.step(&u_vec, &w);
         }

@@ -33,7 +33,8 @@ struct ByHand {
 impl ByHand {
     fn new(mut plant: Box<dyn Plant>, dist: Disturbance, x0: &[f64]) -> Self {
         plant.reset(&DVector::from_column_slice(x0));
-        let meas = plant.measure();
+        // x_0 is the known initial condition: reported as given, never measured.
+        let meas = DVector::from_column_slice(x0);
         ByHand { plant, dist, meas }
     }
 
@@ -62,7 +63,7 @@ fn same_trajectory(name: &str, lp: Loop, mode: DisturbanceMode, x0: &[f64], step
 
     let hello = proc.on_hello(SESSION);
     assert_eq!((hello.session, hello.step), (SESSION, 0));
-    assert_eq!(hello.x, hand.meas.as_slice(), "{name}: x_0 as measured");
+    assert_eq!(hello.x, hand.meas.as_slice(), "{name}: x_0 as given");
     for k in 0..steps {
         let u = input(k, m);
         let st = proc.on_input(SESSION, k, &u).expect("accepted");

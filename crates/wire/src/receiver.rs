@@ -171,6 +171,12 @@ impl Receiver {
         self.session
     }
 
+    /// Counts a rejection decided outside the receiver (e.g. a packet of another session that
+    /// the caller chose not to adopt), so the counters stay complete.
+    pub fn count_rejection(&mut self, e: &Reject) {
+        self.counters.count(e);
+    }
+
     /// Switches to another session (e.g. the peer restarted) and forgets the last step.
     pub fn reset(&mut self, session: u64) {
         self.session = session;
@@ -274,6 +280,42 @@ impl Receiver {
     /// Controller (and recorder) side: accepts a packet newer than the newest accepted one.
     pub fn accept_newest(&mut self, datagram: &[u8]) -> Result<Packet, Reject> {
         let r = self.check_common(datagram);
+        self.finish(r)
+    }
+
+    /// Decodes and authenticates a datagram without any session, kind or step check; a failure
+    /// (bad tag, malformed) is counted. The in-process loop skips this step: its packets never
+    /// leave memory.
+    pub fn decode(&mut self, datagram: &[u8]) -> Result<Packet, Reject> {
+        let r = decode(datagram, &self.key).map_err(|e| match e {
+            DecodeError::BadTag => Reject::BadTag,
+            other => Reject::Malformed(other),
+        });
+        if let Err(e) = &r {
+            self.counters.count(e);
+        }
+        r
+    }
+
+    /// [`Receiver::accept_newest`] for a packet already decoded and authenticated: this
+    /// session, this end's kind, newer than the newest accepted. Counted like it.
+    pub fn accept_newest_packet(&mut self, p: Packet) -> Result<Packet, Reject> {
+        let r = if p.session != self.session {
+            Err(Reject::OtherSession {
+                expected: self.session,
+                found: p.session,
+            })
+        } else if !self.kind_ok(&p.body) {
+            Err(Reject::WrongKind)
+        } else {
+            match self.last {
+                Some(last) if p.step() <= last => Err(Reject::Duplicate {
+                    step: p.step(),
+                    last,
+                }),
+                _ => Ok(p),
+            }
+        };
         self.finish(r)
     }
 }

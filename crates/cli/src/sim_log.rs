@@ -8,51 +8,15 @@ use daemon::background::Background;
 use daemon::log::{
     ActuatorTick, Arrival, ControllerStep, LogError, PlantState, RunLog, RunMeta, SessionStart,
 };
-use governor::daemon::ControllerSection;
-use wire::{Command, Downlink, Uplink};
-
-/// The session id a simulated run logs (there is one session, from step 0).
-pub const SIM_SESSION: u64 = 1;
+use sim::config::{ControllerSection, META_PERIOD, META_SECTION, META_SPEC};
+use sim::{SIM_SESSION, StepDetail, StepSink};
+use wire::{Command, Downlink};
 
 /// A run log fed by the engine at every step.
 pub struct SimLog {
     bg: Background,
     period_ns: f64,
     path: std::path::PathBuf,
-}
-
-/// What the engine hands the log at one step.
-pub struct StepLog<'a> {
-    /// Step.
-    pub t: u64,
-    /// The downlink handed to the controller, if gamma_{t-1}.
-    pub handed: Option<&'a Downlink>,
-    /// The reference handed to the controller.
-    pub r: &'a [f64],
-    /// The command it returned.
-    pub command: &'a Command,
-    /// Its computation time, µs.
-    pub solve_us: f64,
-    /// The uplink the actuator got, if theta_t.
-    pub uplink: Option<&'a Uplink>,
-    /// The true state.
-    pub x: &'a [f64],
-    /// The measured state handed to the actuator.
-    pub x_meas: &'a [f64],
-    /// u_t.
-    pub u: &'a [f64],
-    /// s_t.
-    pub s: &'a [f64],
-    /// The true constrained output.
-    pub y: &'a [f64],
-    /// max_i (H y - h)_i.
-    pub max_excess: f64,
-    /// Violation beyond tolerance.
-    pub violation: bool,
-    /// gamma_t.
-    pub gamma: bool,
-    /// The plant has fallen.
-    pub fallen: bool,
 }
 
 impl SimLog {
@@ -66,17 +30,14 @@ impl SimLog {
     ) -> Result<Self, LogError> {
         let meta = RunMeta::new("sim")
             .with("description", description)
-            .with("controller", &section.name)
+            .with("controller", section.name.name())
             .with("plant", &section.plant)
             .with(
-                governor::daemon::META_SECTION,
+                META_SECTION,
                 serde_json::to_string(section).unwrap_or_default(),
             )
-            .with(governor::daemon::META_PERIOD, format!("{period_s:?}"))
-            .with(
-                actuator::daemon::META_SPEC,
-                serde_json::to_string(spec).unwrap_or_default(),
-            )
+            .with(META_PERIOD, format!("{period_s:?}"))
+            .with(META_SPEC, serde_json::to_string(spec).unwrap_or_default())
             .with("version", env!("CARGO_PKG_VERSION"));
         Ok(SimLog {
             bg: Background::spawn(RunLog::create(path, &meta)?)?,
@@ -109,39 +70,40 @@ impl SimLog {
     }
 
     /// One step.
-    pub fn step(&self, s: StepLog<'_>) {
-        let at = self.time(s.t);
+    pub fn step(&self, d: &StepDetail<'_>) {
+        let rec = d.record;
+        let at = self.time(rec.t);
         self.bg.write(
             "/controller/step",
             at,
             ControllerStep {
-                step: s.t,
-                downlink: s.handed.cloned(),
-                r: s.r.to_vec(),
-                command: s.command.clone(),
-                solve_us: s.solve_us,
+                step: rec.t,
+                downlink: d.handed.cloned(),
+                r: d.r.to_vec(),
+                command: d.command.clone(),
+                solve_us: d.solve_us,
                 sent: true,
-                feasible: !matches!(s.command, Command::Empty),
+                feasible: !matches!(d.command, Command::Empty),
             },
         );
         self.bg.write(
             "/link/uplink",
             at,
             Arrival {
-                step: s.t,
-                arrived: s.uplink.is_some(),
+                step: rec.t,
+                arrived: d.uplink.is_some(),
             },
         );
         self.bg.write(
             "/actuator/tick",
             at,
             ActuatorTick {
-                step: s.t,
+                step: rec.t,
                 lateness_us: 0.0,
-                x: s.x_meas.to_vec(),
-                uplink: s.uplink.cloned(),
-                u: s.u.to_vec(),
-                s: s.s.to_vec(),
+                x: rec.x_meas.clone(),
+                uplink: d.uplink.cloned(),
+                u: rec.u.clone(),
+                s: d.s.to_vec(),
                 plant_ok: true,
             },
         );
@@ -149,23 +111,23 @@ impl SimLog {
             "/plant/state",
             at,
             PlantState {
-                step: s.t,
+                step: rec.t,
                 time: at as f64 * 1e-9,
-                x: s.x.to_vec(),
-                x_meas: s.x_meas.to_vec(),
-                u: s.u.to_vec(),
-                y: s.y.to_vec(),
-                violation: s.violation,
-                max_excess: s.max_excess,
-                fallen: s.fallen,
+                x: rec.x.clone(),
+                x_meas: rec.x_meas.clone(),
+                u: rec.u.clone(),
+                y: rec.y.clone(),
+                violation: rec.violation,
+                max_excess: d.max_excess,
+                fallen: rec.fallen,
             },
         );
         self.bg.write(
             "/link/downlink",
             at,
             Arrival {
-                step: s.t,
-                arrived: s.gamma,
+                step: rec.t,
+                arrived: rec.gamma,
             },
         );
     }
@@ -173,5 +135,20 @@ impl SimLog {
     /// Writes everything and closes the file.
     pub fn finish(self) -> Result<(), LogError> {
         self.bg.finish()
+    }
+}
+
+impl StepSink for SimLog {
+    fn start(&mut self, initial: &Downlink) {
+        SimLog::start(self, initial);
+    }
+
+    fn step(&mut self, detail: &StepDetail<'_>) {
+        SimLog::step(self, detail);
+    }
+
+    fn finish(self: Box<Self>) -> Result<(), String> {
+        let path = self.path.display().to_string();
+        SimLog::finish(*self).map_err(|e| format!("{path}: {e}"))
     }
 }

@@ -6,7 +6,9 @@ use std::fmt;
 
 use serde::Serialize;
 
-use super::StepRecord;
+use plant::violation::ViolationRule;
+
+use crate::engine::StepRecord;
 
 /// Fixed facts about a loop that reports need: names, limits, what was simulated.
 #[derive(Debug, Clone, Serialize)]
@@ -68,16 +70,13 @@ pub struct RunStats {
     pub rejected: u64,
 }
 
-/// A violation is counted when the excess passes this tolerance, scaled by max(1, |h_i|), so
-/// that a governor riding exactly on a limit is not charged with float round-off;
-/// `max_violation` still reports the raw excess.
-pub const VIOLATION_TOLERANCE: f64 = 1e-9;
+pub use plant::violation::VIOLATION_TOLERANCE;
 
 /// Builds [`RunStats`] one step at a time.
 #[derive(Debug, Clone)]
 pub(crate) struct StatsAccumulator {
     stats: RunStats,
-    tolerance: Vec<f64>,
+    rule: ViolationRule,
     r_final: Vec<f64>,
     band: Option<Vec<f64>>,
     settle_from: u64,
@@ -112,10 +111,7 @@ impl StatsAccumulator {
                 fallen: false,
                 rejected: 0,
             },
-            tolerance: h_rhs
-                .iter()
-                .map(|h| VIOLATION_TOLERANCE * h.abs().max(1.0))
-                .collect(),
+            rule: ViolationRule::from_rhs(h_rhs),
             r_final,
             band: None,
             settle_from,
@@ -130,7 +126,7 @@ impl StatsAccumulator {
         let s = &mut self.stats;
         let mut violated = false;
         for (i, e) in excess.iter().enumerate() {
-            if *e > self.tolerance[i] {
+            if self.rule.row_violated(i, *e) {
                 s.row_violations[i] += 1;
                 violated = true;
             }
@@ -446,7 +442,7 @@ impl fmt::Display for Summary {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::Sent;
+    use crate::engine::Sent;
 
     fn rec(t: u64, tracked: f64, y: f64) -> StepRecord {
         StepRecord {

@@ -1,0 +1,649 @@
+//! The controller catalogue: every kind of remote controller safeloop knows, with what each
+//! kind needs around it: its family, the plant loop it runs on, the smart actuator it is
+//! designed for, its settings and their validation, and the designs it is built from.
+//!
+//! A kind is a variant of [`ControllerKind`]; every `match` on it below is exhaustive, so a new
+//! kind does not compile until each of its facts is given (docs/architecture.md lists the
+//! places). The sim, `safeloop setup`, the controller daemon, replay and the demo all go
+//! through here.
+//!
+//! Designs (a MOAS family, an MPC terminal set) are expensive and read-only: a
+//! [`DesignCache`] owned by the caller (a batch of runs, a daemon) builds each once, keyed by a
+//! fingerprint of everything the design depends on.
+
+use std::collections::HashMap;
+use std::fmt;
+use std::str::FromStr;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use actuator::{ActuatorSpec, SmartActuator};
+use governor::mpc::{MpcDesign, MpcOptions, MpcTracking, NetworkedMpc, NetworkedOptions, Terminal};
+use governor::rg::{AdditiveUpdate, EventRg, ReferenceReset, RgDesign, RgOptions, WorstCase};
+use governor::{Controller, Family, GovernorError, MoasOptions, Naive};
+use plant::{LinearModel, Loop};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use wire::Downlink;
+
+/// A kind of remote controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// The reference sent as the input, unchecked (the naive design).
+    None,
+    /// Event-based Reference Governor (the baseline of thesis 3.6).
+    RgEvent,
+    /// Reference Governor with Reference Reset (thesis 3.5, zero-order-hold actuator).
+    RgRr,
+    /// Reference Governor with Additive Update (thesis 3.5, integrator actuator).
+    RgAu,
+    /// MPC for Tracking over wireless (thesis ch. 4).
+    MpcTracking,
+    /// The Networked MPC baseline (thesis 4.5).
+    NetworkedMpc,
+}
+
+impl ControllerKind {
+    /// Every kind, in the order the demo and the help list them.
+    pub const ALL: [ControllerKind; 6] = [
+        ControllerKind::None,
+        ControllerKind::RgEvent,
+        ControllerKind::RgRr,
+        ControllerKind::RgAu,
+        ControllerKind::MpcTracking,
+        ControllerKind::NetworkedMpc,
+    ];
+
+    /// The name on the command line and in configuration files.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerKind::None => "none",
+            ControllerKind::RgEvent => "rg-event",
+            ControllerKind::RgRr => "rg-rr",
+            ControllerKind::RgAu => "rg-au",
+            ControllerKind::MpcTracking => "mpc-tracking",
+            ControllerKind::NetworkedMpc => "networked-mpc",
+        }
+    }
+
+    /// Every name, comma separated (for help texts and errors).
+    pub fn names() -> String {
+        Self::ALL.map(Self::name).join(", ")
+    }
+
+    /// The family, which decides the plant loop and how the reference is handed over.
+    pub fn family(self) -> Family {
+        match self {
+            ControllerKind::None
+            | ControllerKind::RgEvent
+            | ControllerKind::RgRr
+            | ControllerKind::RgAu => Family::ReferenceGovernor,
+            ControllerKind::MpcTracking | ControllerKind::NetworkedMpc => Family::Mpc,
+        }
+    }
+
+    /// The plant loop the kind is designed on.
+    pub fn plant_loop(self) -> Loop {
+        plant_loop(self.family())
+    }
+
+    /// The smart actuator this kind is designed for (`None` for the MPC for Tracking: its
+    /// actuator carries the design's terminal gain, see [`actuator_spec`]).
+    fn fixed_actuator(self) -> Option<ActuatorSpec> {
+        match self {
+            ControllerKind::None | ControllerKind::RgEvent | ControllerKind::RgRr => {
+                Some(ActuatorSpec::ZeroOrderHold {})
+            }
+            ControllerKind::RgAu => Some(ActuatorSpec::Integrator {}),
+            ControllerKind::MpcTracking => None,
+            ControllerKind::NetworkedMpc => Some(ActuatorSpec::SequenceBuffer {}),
+        }
+    }
+}
+
+/// The plant loop a controller family runs on.
+pub fn plant_loop(family: Family) -> Loop {
+    match family {
+        Family::ReferenceGovernor => Loop::PreStabilized,
+        Family::Mpc => Loop::OpenLoop,
+    }
+}
+
+impl fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for ControllerKind {
+    type Err = CatalogueError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let s = s.trim();
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| CatalogueError::Unknown {
+                name: s.to_string(),
+                suggestion: suggest(s),
+            })
+    }
+}
+
+/// The known name closest to `s` by edit distance, when it is close enough to be a typo.
+fn suggest(s: &str) -> Option<&'static str> {
+    fn distance(a: &str, b: &str) -> usize {
+        let b: Vec<char> = b.chars().collect();
+        let mut row: Vec<usize> = (0..=b.len()).collect();
+        for (i, ca) in a.chars().enumerate() {
+            let mut prev = row[0];
+            row[0] = i + 1;
+            for (j, cb) in b.iter().enumerate() {
+                let cur = row[j + 1];
+                row[j + 1] = (prev + usize::from(ca != *cb)).min(row[j] + 1).min(cur + 1);
+                prev = cur;
+            }
+        }
+        row[b.len()]
+    }
+    ControllerKind::ALL
+        .into_iter()
+        .map(|k| (distance(s, k.name()), k.name()))
+        .min()
+        .filter(|(d, _)| *d <= 3)
+        .map(|(_, n)| n)
+}
+
+/// Errors of the catalogue: an unknown kind, settings out of their domain, a design that
+/// cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum CatalogueError {
+    /// The name is not a controller kind.
+    #[error("unknown controller `{name}`{} (known: {})", .suggestion.map(|s| format!("; did you mean `{s}`?")).unwrap_or_default(), ControllerKind::names())]
+    Unknown {
+        /// The name as given.
+        name: String,
+        /// The closest known name, if close.
+        suggestion: Option<&'static str>,
+    },
+    /// A setting is outside the domain the kind's design needs.
+    #[error("{field}: {reason}")]
+    Setting {
+        /// The setting, as the command line names it (`epsilon`, `horizon`).
+        field: &'static str,
+        /// Why.
+        reason: String,
+    },
+    /// The design failed for this plant (an empty admissible set, a non-stabilizable plant).
+    #[error("controller `{kind}`: {source}")]
+    Design {
+        /// The kind.
+        kind: ControllerKind,
+        /// What the design reported.
+        #[source]
+        source: GovernorError,
+    },
+    /// The actuator could not be started from the initial condition.
+    #[error("controller `{kind}`: actuator: {source}")]
+    Actuator {
+        /// The kind.
+        kind: ControllerKind,
+        /// Why.
+        #[source]
+        source: actuator::ActuatorError,
+    },
+}
+
+impl CatalogueError {
+    /// 2 when the user's input is at fault (every variant but a solver failure), else 1.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CatalogueError::Design {
+                source: GovernorError::Solver(_),
+                ..
+            } => 1,
+            _ => 2,
+        }
+    }
+}
+
+/// MPC stage weights, diagonal: Q (one entry per state) and R (one per input).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MpcWeights {
+    /// diag(Q).
+    pub q: Vec<f64>,
+    /// diag(R).
+    pub r: Vec<f64>,
+}
+
+impl MpcWeights {
+    /// The weights of thesis sec. 4.6-4.7 for the Segway: Q = diag(10, 1000, 1, 1), R = 1.
+    pub fn segway() -> Self {
+        MpcWeights {
+            q: vec![10.0, 1000.0, 1.0, 1.0],
+            r: vec![1.0],
+        }
+    }
+
+    /// The weights a builtin plant comes with (`None`: identity). A model file is not a
+    /// builtin, whatever the name inside it.
+    pub fn for_builtin(plant: &str) -> Option<Self> {
+        if plant::file::is_model_file(plant) {
+            return None;
+        }
+        match plant {
+            "segway" | "segway-nonlinear" => Some(Self::segway()),
+            _ => None,
+        }
+    }
+}
+
+/// The settings of every kind's design; each kind reads the fields that concern it, and
+/// [`ControllerOptions::validate`] checks those for the kind at every entry point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerOptions {
+    /// Longest downlink blackout L the governor handles; past it, empty packets.
+    pub max_blackout: usize,
+    /// Steady-state margin epsilon in (0, 1): of O_eps (eq. 3.13) for the RG family, of the
+    /// admissible steady states (eq. 4.13) for the MPC family.
+    pub epsilon: f64,
+    /// Õ∞(i) is computed exactly up to this blackout length; longer ones use the tail set.
+    pub exact_blackouts: usize,
+    /// Evaluate the worst case over arrival patterns by enumeration (oracle; short L only).
+    pub brute_force: bool,
+    /// MPC prediction horizon N.
+    pub horizon: usize,
+    /// MPC for Tracking terminal condition.
+    pub terminal: Terminal,
+    /// Networked MPC fictitious delay τ.
+    pub tau: usize,
+    /// MPC solve deadline: a later solution is sent as no packet.
+    pub deadline: Option<Duration>,
+    /// MPC relative constraint margin (robustness to a nonlinear plant), in [0, 1).
+    pub margin: f64,
+    /// MPC stage weights; `None` = identity.
+    pub weights: Option<MpcWeights>,
+}
+
+impl Default for ControllerOptions {
+    fn default() -> Self {
+        Self {
+            max_blackout: 1000,
+            epsilon: 0.01,
+            exact_blackouts: 20,
+            brute_force: false,
+            horizon: 50,
+            terminal: Terminal::Moas,
+            tau: 30,
+            deadline: None,
+            margin: 0.0,
+            weights: None,
+        }
+    }
+}
+
+fn setting(field: &'static str, reason: impl Into<String>) -> CatalogueError {
+    CatalogueError::Setting {
+        field,
+        reason: reason.into(),
+    }
+}
+
+impl ControllerOptions {
+    /// Checks the settings `kind` uses against the domain its design needs, naming the first
+    /// one out of it.
+    pub fn validate(&self, kind: ControllerKind) -> Result<(), CatalogueError> {
+        let unit_open = |v: f64| v.is_finite() && v > 0.0 && v < 1.0;
+        match kind.family() {
+            Family::ReferenceGovernor if kind != ControllerKind::None => {
+                if !unit_open(self.epsilon) {
+                    return Err(setting(
+                        "epsilon",
+                        format!(
+                            "{} is not in (0, 1): the MOAS needs a steady-state margin inside it",
+                            self.epsilon
+                        ),
+                    ));
+                }
+                if self.brute_force && self.max_blackout > governor::rg::BRUTE_FORCE_LIMIT {
+                    return Err(setting(
+                        "max-blackout",
+                        format!(
+                            "{} with brute force: enumeration is limited to {} steps",
+                            self.max_blackout,
+                            governor::rg::BRUTE_FORCE_LIMIT
+                        ),
+                    ));
+                }
+            }
+            Family::ReferenceGovernor => {}
+            Family::Mpc => {
+                if !unit_open(self.epsilon) {
+                    return Err(setting(
+                        "epsilon",
+                        format!(
+                            "{} is not in (0, 1): the admissible steady states need a margin inside it",
+                            self.epsilon
+                        ),
+                    ));
+                }
+                if !(1..=10_000).contains(&self.horizon) {
+                    return Err(setting(
+                        "horizon",
+                        format!("{} is not a horizon from 1 to 10000 steps", self.horizon),
+                    ));
+                }
+                if !(self.margin.is_finite() && (0.0..1.0).contains(&self.margin)) {
+                    return Err(setting(
+                        "margin",
+                        format!("{} is not a margin in [0, 1)", self.margin),
+                    ));
+                }
+                if kind == ControllerKind::NetworkedMpc && self.tau > 100_000 {
+                    return Err(setting(
+                        "tau",
+                        format!("{} is not a delay up to 100000 steps", self.tau),
+                    ));
+                }
+                if let Some(w) = &self.weights
+                    && let Some(bad) =
+                        w.q.iter()
+                            .chain(&w.r)
+                            .find(|v| !(v.is_finite() && **v > 0.0))
+                {
+                    return Err(setting(
+                        "weights",
+                        format!("{bad} is not a positive finite weight"),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A SHA-256 fingerprint of everything a design depends on (the bits of every number).
+pub type Fingerprint = [u8; 32];
+
+/// Feeds a model's every field a design reads into `h`.
+fn hash_model(h: &mut Sha256, model: &LinearModel) {
+    let mut matrix = |name: &str, m: &nalgebra::DMatrix<f64>| {
+        h.update(name.as_bytes());
+        h.update((m.nrows() as u64).to_le_bytes());
+        h.update((m.ncols() as u64).to_le_bytes());
+        for v in m.iter() {
+            h.update(v.to_bits().to_le_bytes());
+        }
+    };
+    matrix("a", &model.a);
+    matrix("b", &model.b);
+    matrix("c", &model.c);
+    matrix("d", &model.d);
+    matrix("h", &model.h);
+    matrix("bw", &model.bw);
+    matrix("c_out", &model.c_out);
+    h.update(b"h_rhs");
+    for v in model.h_rhs.iter() {
+        h.update(v.to_bits().to_le_bytes());
+    }
+    h.update(b"period");
+    h.update(model.period.to_bits().to_le_bytes());
+}
+
+fn fingerprint(model: &LinearModel, what: &str, params: &[u64]) -> Fingerprint {
+    let mut h = Sha256::new();
+    h.update(what.as_bytes());
+    hash_model(&mut h, model);
+    for p in params {
+        h.update(p.to_le_bytes());
+    }
+    h.finalize().into()
+}
+
+/// The designs built so far, by fingerprint; owned by whoever runs loops (a batch, a daemon,
+/// the demo), shared across threads.
+#[derive(Debug, Default)]
+pub struct DesignCache {
+    rg: Mutex<HashMap<Fingerprint, Arc<RgDesign>>>,
+    mpc: Mutex<HashMap<Fingerprint, Arc<MpcDesign>>>,
+}
+
+fn cached<T>(
+    map: &Mutex<HashMap<Fingerprint, Arc<T>>>,
+    key: Fingerprint,
+    build: impl FnOnce() -> Result<Arc<T>, GovernorError>,
+) -> Result<Arc<T>, GovernorError> {
+    // A poisoned lock only means another thread panicked mid-insert: the map is still sound.
+    if let Some(d) = map.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
+        return Ok(d.clone());
+    }
+    let design = build()?;
+    map.lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .insert(key, design.clone());
+    Ok(design)
+}
+
+impl DesignCache {
+    /// An empty cache.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The MOAS family of `model` (pre-stabilized) for the RG kinds.
+    pub fn rg(
+        &self,
+        model: &LinearModel,
+        opts: &ControllerOptions,
+    ) -> Result<Arc<RgDesign>, GovernorError> {
+        let key = fingerprint(
+            model,
+            "rg",
+            &[opts.epsilon.to_bits(), opts.exact_blackouts as u64],
+        );
+        cached(&self.rg, key, || {
+            let moas = MoasOptions {
+                epsilon: opts.epsilon,
+                exact_blackouts: opts.exact_blackouts,
+                ..MoasOptions::default()
+            };
+            RgDesign::new(model.clone(), &moas)
+        })
+    }
+
+    /// The MPC design of `model` (open loop) with terminal condition `terminal`. The Networked
+    /// MPC never uses a terminal set, so it asks for [`Terminal::None`] and skips building one.
+    pub fn mpc(
+        &self,
+        model: &LinearModel,
+        opts: &ControllerOptions,
+        terminal: Terminal,
+    ) -> Result<Arc<MpcDesign>, GovernorError> {
+        let mut params = vec![
+            opts.epsilon.to_bits(),
+            opts.horizon as u64,
+            terminal as u64,
+            opts.deadline.map_or(u64::MAX, |d| d.as_nanos() as u64),
+            opts.margin.to_bits(),
+        ];
+        if let Some(w) = &opts.weights {
+            params.push(w.q.len() as u64);
+            params.extend(w.q.iter().chain(&w.r).map(|v| v.to_bits()));
+        }
+        let key = fingerprint(model, "mpc", &params);
+        cached(&self.mpc, key, || {
+            let (q, r) = match &opts.weights {
+                Some(w) => (
+                    Some(nalgebra::DMatrix::from_diagonal(
+                        &nalgebra::DVector::from_column_slice(&w.q),
+                    )),
+                    Some(nalgebra::DMatrix::from_diagonal(
+                        &nalgebra::DVector::from_column_slice(&w.r),
+                    )),
+                ),
+                None => (None, None),
+            };
+            let mpc = MpcOptions {
+                horizon: opts.horizon,
+                terminal,
+                epsilon: opts.epsilon,
+                deadline: opts.deadline,
+                margin: opts.margin,
+                q,
+                r,
+                ..MpcOptions::default()
+            };
+            MpcDesign::new(model, &mpc)
+        })
+    }
+}
+
+/// The smart actuator `kind` is designed for on `model` (for `mpc-tracking` this builds the MPC
+/// design: its terminal gain K goes to the actuator).
+pub fn actuator_spec(
+    kind: ControllerKind,
+    model: &LinearModel,
+    opts: &ControllerOptions,
+    cache: &DesignCache,
+) -> Result<ActuatorSpec, CatalogueError> {
+    opts.validate(kind)?;
+    if let Some(spec) = kind.fixed_actuator() {
+        return Ok(spec);
+    }
+    let design = cache
+        .mpc(model, opts, opts.terminal)
+        .map_err(|source| CatalogueError::Design { kind, source })?;
+    Ok(ActuatorSpec::Mpc {
+        gain: design.gain_rows(),
+    })
+}
+
+/// The remote controller of `kind`, started from the known initial condition `initial` (the
+/// state measured and the input applied at the step of `initial`; a daemon uses the first
+/// downlink packet it receives).
+pub fn controller(
+    kind: ControllerKind,
+    model: &LinearModel,
+    initial: &Downlink,
+    opts: &ControllerOptions,
+    cache: &DesignCache,
+) -> Result<Box<dyn Controller>, CatalogueError> {
+    opts.validate(kind)?;
+    let design_err = |source: GovernorError| CatalogueError::Design { kind, source };
+    let rg_opts = RgOptions {
+        max_blackout: opts.max_blackout,
+        worst_case: if opts.brute_force {
+            WorstCase::BruteForce
+        } else {
+            WorstCase::DynamicProgram
+        },
+    };
+    let rg = || cache.rg(model, opts).map_err(design_err);
+    Ok(match kind {
+        ControllerKind::None => Box::new(Naive),
+        ControllerKind::RgEvent => Box::new(EventRg::new(rg()?, initial).map_err(design_err)?),
+        ControllerKind::RgRr => {
+            Box::new(ReferenceReset::new(rg()?, initial, rg_opts).map_err(design_err)?)
+        }
+        ControllerKind::RgAu => {
+            Box::new(AdditiveUpdate::new(rg()?, initial, rg_opts).map_err(design_err)?)
+        }
+        ControllerKind::MpcTracking => {
+            let design = cache.mpc(model, opts, opts.terminal).map_err(design_err)?;
+            Box::new(MpcTracking::new(design, initial).map_err(design_err)?)
+        }
+        ControllerKind::NetworkedMpc => {
+            let design = cache.mpc(model, opts, Terminal::None).map_err(design_err)?;
+            Box::new(
+                NetworkedMpc::new(design, initial, NetworkedOptions { tau: opts.tau })
+                    .map_err(design_err)?,
+            )
+        }
+    })
+}
+
+/// A remote controller paired with the smart actuator it is designed for.
+pub type Pair = (Box<dyn Controller>, Box<dyn SmartActuator>);
+
+/// A controller and its actuator, both started from the known initial condition `initial`.
+pub fn build(
+    kind: ControllerKind,
+    model: &LinearModel,
+    initial: &Downlink,
+    opts: &ControllerOptions,
+    cache: &DesignCache,
+) -> Result<Pair, CatalogueError> {
+    let spec = actuator_spec(kind, model, opts, cache)?;
+    let controller = controller(kind, model, initial, opts, cache)?;
+    let actuator = spec
+        .build(&initial.x, initial.u.clone())
+        .map_err(|source| CatalogueError::Actuator { kind, source })?;
+    Ok((controller, actuator))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_typos_get_a_suggestion() {
+        for k in ControllerKind::ALL {
+            assert_eq!(k.name().parse::<ControllerKind>().unwrap(), k);
+            let json = serde_json::to_string(&k).unwrap();
+            assert_eq!(json, format!("\"{}\"", k.name()));
+        }
+        let e = "rg-r".parse::<ControllerKind>().unwrap_err().to_string();
+        assert!(e.contains("did you mean `rg-rr`"), "{e}");
+        let e = "magic-control"
+            .parse::<ControllerKind>()
+            .unwrap_err()
+            .to_string();
+        assert!(!e.contains("did you mean"), "{e}");
+        assert!(e.contains("networked-mpc"), "{e}");
+    }
+
+    #[test]
+    fn every_entry_point_refuses_an_epsilon_the_moas_cannot_use() {
+        let opts = ControllerOptions {
+            epsilon: 0.0,
+            ..ControllerOptions::default()
+        };
+        for k in [
+            ControllerKind::RgRr,
+            ControllerKind::RgAu,
+            ControllerKind::MpcTracking,
+        ] {
+            let e = opts.validate(k).unwrap_err();
+            assert!(
+                e.to_string().starts_with("epsilon: 0 is not in (0, 1)"),
+                "{e}"
+            );
+            assert_eq!(e.exit_code(), 2);
+        }
+        // The naive design does not read epsilon.
+        assert!(opts.validate(ControllerKind::None).is_ok());
+        let model = plant::builtin::model("segway", Loop::PreStabilized, None).unwrap();
+        let initial = Downlink {
+            step: 0,
+            x: vec![0.0; 4],
+            u: vec![0.0],
+            s: vec![],
+        };
+        let cache = DesignCache::new();
+        assert!(build(ControllerKind::RgRr, &model, &initial, &opts, &cache).is_err());
+    }
+
+    #[test]
+    fn the_cache_builds_a_design_once_per_fingerprint() {
+        let model = plant::builtin::model("double-integrator", Loop::PreStabilized, None).unwrap();
+        let cache = DesignCache::new();
+        let opts = ControllerOptions::default();
+        let a = cache.rg(&model, &opts).unwrap();
+        let b = cache.rg(&model, &opts).unwrap();
+        assert!(Arc::ptr_eq(&a, &b));
+        let mut other = model.clone();
+        other.h_rhs[0] *= 1.1;
+        let c = cache.rg(&other, &opts).unwrap();
+        assert!(!Arc::ptr_eq(&a, &c), "a changed limit is another design");
+    }
+}

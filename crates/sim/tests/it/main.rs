@@ -1,0 +1,3 @@
+//! The integration tests of the `sim` crate, one binary: modules by subject.
+
+mod golden;
