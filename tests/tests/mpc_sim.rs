@@ -47,17 +47,25 @@ fn networked_mpc_in_the_engine_tracks_on_a_perfect_channel() {
     assert!((last.tracked[0] - 1.0).abs() < 0.05, "{:?}", last.tracked);
 }
 
+/// The message and its causes, as a chain printer shows them.
+fn chain(e: &(dyn std::error::Error + 'static)) -> String {
+    std::iter::successors(Some(e), |e| e.source())
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join(": ")
+}
+
 #[test]
 fn an_infeasible_start_is_a_design_error_naming_the_controller() {
     let mut cfg = config("mpc-tracking", "perfect", 1.0);
     cfg.x0 = Some(vec![0.0, 0.5, 0.0, 0.0]);
-    let err = cfg.run_one(1, false).unwrap_err().to_string();
+    let err = chain(&cfg.run_one(1, false).unwrap_err());
     assert!(
         err.contains("mpc-tracking") && err.contains("infeasible initial state"),
         "{err}"
     );
     let mut cfg = config("mpc-tracking", "perfect", 1.0);
     cfg.options.horizon = 0;
-    let err = cfg.run_one(1, false).unwrap_err().to_string();
+    let err = chain(&cfg.run_one(1, false).unwrap_err());
     assert!(err.contains("horizon"), "{err}");
 }

@@ -22,6 +22,15 @@ pub enum ActuatorError {
     InitialInput(String),
 }
 
+impl ActuatorError {
+    /// The process exit code this error calls for: 2, the initial input given is at fault.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ActuatorError::InitialInput(_) => 2,
+        }
+    }
+}
+
 /// A plant-side law u_t = f(I_t^P).
 pub trait SmartActuator: Send {
     /// Applies step `t`. `uplink` is the packet that arrived for this step (theta_t = 1), if any;
@@ -187,5 +196,18 @@ mod tests {
         assert_eq!(a.apply(1, Some(&up(1, 0.25)), &[]), vec![1.25]);
         assert_eq!(a.apply(2, None, &[]), vec![1.25]);
         assert_eq!(a.apply(3, Some(&up(3, -1.0)), &[]), vec![0.25]);
+    }
+}
+
+#[cfg(test)]
+mod exit_code_tests {
+    use super::*;
+
+    #[test]
+    fn a_bad_initial_input_is_2() {
+        let e = check_initial(&[]).unwrap_err();
+        assert_eq!(e.exit_code(), 2);
+        let e = check_initial(&[f64::NAN]).unwrap_err();
+        assert_eq!(e.exit_code(), 2);
     }
 }

@@ -3,10 +3,12 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use netem::channel::ChannelSpec;
 use netem::proxy::{self, ProxyConfig, ProxyError};
+
+use crate::error::CmdError;
 
 fn parse_channel(s: &str) -> Result<ChannelSpec, String> {
     s.parse::<ChannelSpec>().map_err(|e| e.to_string())
@@ -55,7 +57,11 @@ pub struct NetemArgs {
 
 fn secs(what: &str, v: f64) -> Result<Duration> {
     if !(0.0..=1e9).contains(&v) {
-        bail!("invalid --{what}: {v} is not a non-negative number of seconds");
+        return Err(CmdError::option(
+            format!("--{what}"),
+            format!("{v} is not a non-negative number of seconds"),
+        )
+        .into());
     }
     Ok(Duration::from_secs_f64(v))
 }

@@ -5,10 +5,12 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use netem::recorder::{self, RecorderConfig};
 use wire::Key;
+
+use crate::error::CmdError;
 
 /// Parses a period: `5ms`, `500us`, `0.005s` or plain seconds `0.005`.
 pub fn parse_period(s: &str) -> Result<Duration, String> {
@@ -101,7 +103,11 @@ pub struct EchoArgs {
 
 fn duration(v: f64) -> Result<Duration> {
     if !v.is_finite() || v <= 0.0 || v > 1e7 {
-        bail!("invalid --duration: {v} is not a positive number of seconds");
+        return Err(CmdError::option(
+            "--duration",
+            format!("{v} is not a positive number of seconds"),
+        )
+        .into());
     }
     Ok(Duration::from_secs_f64(v))
 }

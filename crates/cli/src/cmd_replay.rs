@@ -19,6 +19,8 @@ use governor::Controller;
 use governor::daemon::ControllerSection;
 use serde::Serialize;
 
+use crate::error::CmdError;
+
 /// `safeloop replay` arguments.
 #[derive(Args, Debug, Clone)]
 pub struct ReplayArgs {
@@ -130,12 +132,15 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
         None => None,
     };
     if controller_design.is_none() && actuator_spec.is_none() {
-        bail!(
-            "{}: no controller or actuator to replay (metadata has neither `{}` nor `{}`; a plant log records physics, not a state machine)",
-            path.display(),
-            governor::daemon::META_SECTION,
-            actuator::daemon::META_SPEC
-        );
+        return Err(CmdError::input(
+            path,
+            format!(
+                "no controller or actuator to replay (metadata has neither `{}` nor `{}`; a plant log records physics, not a state machine)",
+                governor::daemon::META_SECTION,
+                actuator::daemon::META_SPEC
+            ),
+        )
+        .into());
     }
     let mut controller: Option<Box<dyn Controller>> = None;
     let mut act: Option<Box<dyn SmartActuator>> = None;
@@ -249,10 +254,13 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         }
     }
     if report.mismatch_count > 0 {
-        bail!("{} outputs differ from the log", report.mismatch_count);
+        return Err(CmdError::Mismatch {
+            count: report.mismatch_count,
+        }
+        .into());
     }
     if report.controller_steps + report.actuator_steps == 0 {
-        bail!("{}: the log holds no step to replay", args.log.display());
+        return Err(CmdError::input(&args.log, "the log holds no step to replay").into());
     }
     Ok(())
 }

@@ -4,12 +4,13 @@
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use governor::reference::Reference;
 use rand::RngCore;
 
 use crate::controllers::{self, ControllerOptions};
+use crate::error::CmdError;
 
 /// `safeloop setup` arguments.
 #[derive(Args, Debug, Clone)]
@@ -78,7 +79,10 @@ fn toml_list(v: &[f64]) -> String {
 
 fn write(path: &Path, text: &str, force: bool) -> Result<()> {
     if path.exists() && !force {
-        bail!("{} exists (use --force to overwrite)", path.display());
+        return Err(CmdError::Exists {
+            path: path.to_path_buf(),
+        }
+        .into());
     }
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
@@ -88,18 +92,25 @@ pub fn files(args: &SetupArgs) -> Result<Vec<(&'static str, String)>> {
     let family = controllers::family(&args.controller)?;
     let reference: Reference = args.reference.parse()?;
     if !(args.period_ms.is_finite() && args.period_ms > 0.0) {
-        bail!("--period-ms: {} is not a positive number", args.period_ms);
+        return Err(CmdError::option(
+            "--period-ms",
+            format!("{} is not a positive number", args.period_ms),
+        )
+        .into());
     }
     let lp = crate::sim::plant_loop(family);
     let model = plant::builtin::model(&args.plant, lp, Some(args.period_ms / 1000.0))?;
     if reference.dim() != model.c_out.nrows() {
-        bail!(
-            "--reference `{}`: {} value(s), plant `{}` tracks {}",
-            args.reference,
-            reference.dim(),
-            model.name,
-            model.c_out.nrows()
-        );
+        return Err(CmdError::option(
+            format!("--reference `{}`", args.reference),
+            format!(
+                "{} value(s), plant `{}` tracks {}",
+                reference.dim(),
+                model.name,
+                model.c_out.nrows()
+            ),
+        )
+        .into());
     }
     let opts = ControllerOptions {
         margin: args.margin,
@@ -175,7 +186,7 @@ pub fn run(args: SetupArgs) -> Result<()> {
         .with_context(|| format!("creating {}", args.dir.display()))?;
     let key_path = args.dir.join("safeloop.key");
     if key_path.exists() && !args.force {
-        bail!("{} exists (use --force to overwrite)", key_path.display());
+        return Err(CmdError::Exists { path: key_path }.into());
     }
     let mut key = [0u8; 32];
     rand::rng().fill_bytes(&mut key);

@@ -86,6 +86,9 @@ pub fn run(cmd: TraceCmd) -> Result<()> {
 }
 
 fn stats(path: &Path, json: bool, plot: Option<&Path>) -> Result<()> {
+    if let Some(png) = plot {
+        crate::error::check_output_dir("--plot", png)?;
+    }
     let trace = TraceFile::read(path)?;
     let stats = TraceStats::of(&trace);
     if let Some(png) = plot {

@@ -22,11 +22,12 @@ pub fn actuator_spec(
         "none" | "rg-event" | "rg-rr" => Ok(ActuatorSpec::ZeroOrderHold {}),
         "rg-au" => Ok(ActuatorSpec::Integrator {}),
         "mpc-tracking" => {
-            let design =
-                mpc_design(model, opts, opts.terminal).map_err(|e| ControllerError::Design {
+            let design = mpc_design(model, opts, opts.terminal).map_err(|source| {
+                ControllerError::Governor {
                     name: name.to_string(),
-                    reason: e.to_string(),
-                })?;
+                    source,
+                }
+            })?;
             Ok(ActuatorSpec::Mpc {
                 gain: design.gain_rows(),
             })

@@ -8,5 +8,6 @@ pub mod cmd_setup;
 pub mod cmd_trace;
 pub mod controllers;
 pub mod demo;
+pub mod error;
 pub mod plot;
 pub mod sim;

@@ -1,7 +1,8 @@
 //! `safeloop`: the command line. Thin: parsing, printing, exit codes; the work is in the library.
 //!
 //! Exit codes: 0 success, 1 failure that is not the input's fault (an output file that cannot
-//! be written, a bug), 2 bad input (clap's own usage errors are 2 as well).
+//! be written, a solver failure, a bug), 2 bad input (clap's own usage errors are 2 as well).
+//! The innermost typed error of the chain decides, through its `exit_code`.
 
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -13,6 +14,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use netem::channel::ChannelSpec;
 
 use safeloop::controllers::ControllerOptions;
+use safeloop::error::{CmdError, check_output_dir};
 use safeloop::sim::{self, DisturbanceMode, Reference, SimConfig, SimError};
 use safeloop::{cmd_moas, cmd_netem, cmd_replay, cmd_setup, cmd_trace, demo, plot};
 
@@ -182,6 +184,13 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         margin: args.margin,
         ..ControllerOptions::default()
     };
+    // Refused before the runs: a long batch must not end in "cannot write the plot".
+    if let Some(path) = &args.plot {
+        check_output_dir("--plot", path)?;
+    }
+    if let Some(path) = &args.log {
+        check_output_dir("--log", path)?;
+    }
     let runs = args.runs as usize;
     let bar = if runs > 1 {
         let bar = ProgressBar::new(args.runs);
@@ -230,20 +239,60 @@ fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
     }
 }
 
-/// 2 when the error is the input's fault, 1 otherwise.
+/// The exit code one typed error of the workspace calls for; `None` for any other error
+/// (an `std::io::Error` from a context, a third-party error), which says nothing by itself.
+fn code_of(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
+    macro_rules! typed {
+        ($($t:ty),* $(,)?) => {
+            $(if let Some(e) = cause.downcast_ref::<$t>() {
+                return Some(e.exit_code());
+            })*
+        };
+    }
+    typed!(
+        SimError,
+        CmdError,
+        safeloop::controllers::ControllerError,
+        governor::GovernorError,
+        governor::node::NodeError,
+        governor::reference::ParseError,
+        plant::PlantError,
+        plant::process::ProcessError,
+        plant::process::InputError,
+        actuator::ActuatorError,
+        netem::NetemError,
+        netem::proxy::ProxyError,
+        netem::recorder::RecorderError,
+        wire::KeyError,
+        wire::DecodeError,
+        wire::EncodeError,
+    );
+    // The plot module is being split elsewhere; its variants are classified here until
+    // `PlotError` has an `exit_code` of its own.
+    cause.downcast_ref::<plot::PlotError>().map(|e| match e {
+        plot::PlotError::Empty { .. } | plot::PlotError::Log(_) => 2,
+        plot::PlotError::Draw { .. } => 1,
+    })
+}
+
+/// The code of the innermost typed error in the chain (the one that knows what went wrong),
+/// 1 when there is none: a failure that no typed error blames on the input is not its fault.
 fn exit_code(err: &anyhow::Error) -> u8 {
-    let user = err.chain().any(|cause| {
-        cause
-            .downcast_ref::<SimError>()
-            .is_some_and(SimError::is_user_error)
-            || cause.is::<netem::NetemError>()
-            || cause.is::<plant::PlantError>()
-            || cause.is::<safeloop::controllers::ControllerError>()
-            || cause.is::<governor::GovernorError>()
-            || cause.is::<wire::KeyError>()
-            || cause.is::<sim::ParseError>()
-    });
-    if user { 2 } else { 1 }
+    err.chain().filter_map(code_of).last().unwrap_or(1)
+}
+
+/// `error: <message>` then each cause on its own line, skipping a cause whose text an outer
+/// message already carries (a wrapper that quotes its source).
+fn render(err: &anyhow::Error) -> String {
+    let mut out = format!("error: {err}");
+    for cause in err.chain().skip(1) {
+        let text = cause.to_string();
+        if !text.is_empty() && !out.contains(&text) {
+            out.push_str("\n  caused by: ");
+            out.push_str(&text);
+        }
+    }
+    out
 }
 
 fn main() -> ExitCode {
@@ -260,7 +309,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("{}", render(&err));
             ExitCode::from(exit_code(&err))
         }
     }

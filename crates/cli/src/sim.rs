@@ -44,24 +44,26 @@ pub use summary::{LoopInfo, PerLink, RunStats, Summary};
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     /// `--plant` could not be built.
-    #[error("--plant `{name}`: {error}")]
+    #[error("--plant `{name}`")]
     Plant {
         /// The plant name as given.
         name: String,
-        /// Why (kept out of the error chain: the message already carries it).
+        /// Why.
+        #[source]
         error: PlantError,
     },
     /// `--controller` is unknown or cannot be designed for this plant.
-    #[error("--controller: {0}")]
-    Controller(ControllerError),
+    #[error("--controller")]
+    Controller(#[source] ControllerError),
     /// A channel spec could not be turned into an arrival process (bad trace file, period).
-    #[error("{link} channel `{spec}`: {error}")]
+    #[error("{link} channel `{spec}`")]
     Channel {
         /// The link.
         link: Link,
         /// The spec as given.
         spec: String,
         /// Why.
+        #[source]
         error: NetemError,
     },
     /// The reference does not fit the plant.
@@ -100,9 +102,16 @@ impl From<ControllerError> for SimError {
 }
 
 impl SimError {
-    /// Whether the error comes from the user's input (exit code 2) rather than a bug.
-    pub fn is_user_error(&self) -> bool {
-        !matches!(self, SimError::Internal(_) | SimError::Log { .. })
+    /// The process exit code this error calls for: the cause's code for a plant, controller
+    /// or channel, 2 for a bad reference or option, 1 for a log that cannot be written or a bug.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            SimError::Plant { error, .. } => error.exit_code(),
+            SimError::Controller(e) => e.exit_code(),
+            SimError::Channel { error, .. } => error.exit_code(),
+            SimError::Reference { .. } | SimError::Param { .. } => 2,
+            SimError::Log { .. } | SimError::Internal(_) => 1,
+        }
     }
 }
 

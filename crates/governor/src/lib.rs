@@ -57,12 +57,34 @@ pub enum GovernorError {
     /// Clarabel failed.
     #[error("solver: {0}")]
     Solver(String),
+    /// A broken invariant of the crate itself (a bug, or a numerical breakdown on valid data).
+    #[error("internal: {0}")]
+    Internal(String),
     /// (A, B) has no stabilizing Riccati solution, so no terminal law exists (MPC, Assumption 4.1).
     #[error("model `{model}`: (A, B) is not stabilizable: {reason}")]
     NotStabilizable { model: String, reason: String },
     /// The MPC problem has no feasible point from the initial condition (Proposition 4.1).
     #[error("infeasible initial state: {reason}")]
     InfeasibleInitialState { reason: String },
+}
+
+impl GovernorError {
+    /// The process exit code this error calls for: 2 when the model, an option or the design
+    /// they ask for is at fault (e.g. an empty MOAS for the given constraints), 1 when a solver
+    /// failed numerically or an invariant broke.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            GovernorError::Model(e) => e.exit_code(),
+            GovernorError::Dimension { .. }
+            | GovernorError::NotStable { .. }
+            | GovernorError::EmptySet { .. }
+            | GovernorError::NotFinitelyDetermined { .. }
+            | GovernorError::Invalid(_)
+            | GovernorError::NotStabilizable { .. }
+            | GovernorError::InfeasibleInitialState { .. } => 2,
+            GovernorError::Solver(_) | GovernorError::Internal(_) => 1,
+        }
+    }
 }
 
 /// Counters a controller keeps about its own decisions.
@@ -95,5 +117,112 @@ pub trait Controller: Send {
     /// Counters about the decisions taken so far.
     fn diagnostics(&self) -> Diagnostics {
         Diagnostics::default()
+    }
+}
+
+#[cfg(test)]
+mod exit_code_tests {
+    use super::*;
+    use crate::node::NodeError;
+    use crate::registry::ControllerError;
+
+    fn input_errors() -> Vec<GovernorError> {
+        vec![
+            GovernorError::Model(plant::PlantError::Invalid {
+                model: "m".into(),
+                field: "A".into(),
+                reason: "r".into(),
+            }),
+            GovernorError::Dimension {
+                what: "x".into(),
+                expected: "2".into(),
+                found: "3".into(),
+            },
+            GovernorError::NotStable {
+                spectral_radius: 1.5,
+            },
+            GovernorError::EmptySet {
+                row: 0,
+                margin: -1.0,
+            },
+            GovernorError::NotFinitelyDetermined { steps: 10 },
+            GovernorError::Invalid("epsilon".into()),
+            GovernorError::NotStabilizable {
+                model: "m".into(),
+                reason: "r".into(),
+            },
+            GovernorError::InfeasibleInitialState { reason: "r".into() },
+        ]
+    }
+
+    #[test]
+    fn designs_the_inputs_make_impossible_are_2_solver_failures_1() {
+        for e in input_errors() {
+            assert_eq!(e.exit_code(), 2, "{e}");
+        }
+        for e in [
+            GovernorError::Solver("stalled".into()),
+            GovernorError::Internal("cache".into()),
+            GovernorError::Model(plant::PlantError::Numerical {
+                operation: "riccati".into(),
+                reason: "diverged".into(),
+            }),
+        ] {
+            assert_eq!(e.exit_code(), 1, "{e}");
+        }
+    }
+
+    #[test]
+    fn an_empty_moas_is_the_inputs_fault() {
+        let model = plant::builtin::model("segway", plant::Loop::PreStabilized, None).unwrap();
+        let e = Moas::build(
+            &model,
+            &MoasOptions {
+                epsilon: 0.0,
+                ..MoasOptions::default()
+            },
+        )
+        .err()
+        .expect("epsilon 0 is outside (0, 1)");
+        assert_eq!(e.exit_code(), 2);
+        assert!(e.to_string().contains("epsilon"), "{e}");
+    }
+
+    #[test]
+    fn controller_errors_take_the_code_of_their_cause() {
+        let unknown = ControllerError::Unknown { name: "pid".into() };
+        assert_eq!(unknown.exit_code(), 2);
+        let design = ControllerError::Design {
+            name: "rg-rr".into(),
+            reason: "r".into(),
+        };
+        assert_eq!(design.exit_code(), 2);
+        let infeasible = ControllerError::Governor {
+            name: "rg-rr".into(),
+            source: GovernorError::Invalid("epsilon".into()),
+        };
+        assert_eq!(infeasible.exit_code(), 2);
+        let solver = ControllerError::Governor {
+            name: "mpc-tracking".into(),
+            source: GovernorError::Solver("stalled".into()),
+        };
+        assert_eq!(solver.exit_code(), 1);
+        // The cause is the source, not repeated in the message.
+        assert!(!solver.to_string().contains("stalled"), "{solver}");
+        assert!(std::error::Error::source(&solver).is_some());
+    }
+
+    #[test]
+    fn node_and_parse_errors_are_2() {
+        let start = NodeError::Start {
+            session: 1,
+            step: 0,
+            reason: "r".into(),
+        };
+        assert_eq!(start.exit_code(), 2);
+        let parse = "ramp:1"
+            .parse::<reference::Reference>()
+            .expect_err("ramp is no reference");
+        assert_eq!(parse.exit_code(), 2);
     }
 }

@@ -92,6 +92,16 @@ pub enum NodeError {
     },
 }
 
+impl NodeError {
+    /// The process exit code this error calls for: 2, the session's initial packet or the
+    /// configured design cannot start a controller.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            NodeError::Start { .. } => 2,
+        }
+    }
+}
+
 const EPOCH_WINDOW: usize = 256;
 
 /// The remote side of one loop, across actuator sessions.

@@ -31,6 +31,13 @@ pub struct ParseError {
     pub reason: String,
 }
 
+impl ParseError {
+    /// The process exit code this error calls for: 2, the text given is at fault.
+    pub fn exit_code(&self) -> u8 {
+        2
+    }
+}
+
 fn parse_error(text: &str, reason: impl Into<String>) -> ParseError {
     ParseError {
         text: text.to_string(),

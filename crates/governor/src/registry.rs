@@ -79,6 +79,24 @@ pub enum ControllerError {
     /// The controller could not be designed for this plant.
     #[error("controller `{name}`: {reason}")]
     Design { name: String, reason: String },
+    /// The design or the start of the controller failed; the cause says why.
+    #[error("controller `{name}` cannot be built")]
+    Governor {
+        name: String,
+        #[source]
+        source: GovernorError,
+    },
+}
+
+impl ControllerError {
+    /// The process exit code this error calls for: 2 for a name or a design the inputs make
+    /// impossible, the cause's code when the governor failed.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ControllerError::Unknown { .. } | ControllerError::Design { .. } => 2,
+            ControllerError::Governor { source, .. } => source.exit_code(),
+        }
+    }
 }
 
 /// The family a controller name belongs to, so the right plant variant can be built first.
@@ -102,7 +120,7 @@ fn cached<T: Send + Sync + 'static>(
     let cache = cache.get_or_init(|| Mutex::new(HashMap::new()));
     if let Some(d) = cache
         .lock()
-        .map_err(|_| GovernorError::Invalid("design cache poisoned".into()))?
+        .map_err(|_| GovernorError::Internal("design cache poisoned".into()))?
         .get(&key)
     {
         return Ok(d.clone());
@@ -196,9 +214,9 @@ pub fn controller(
     initial: &Downlink,
     opts: &ControllerOptions,
 ) -> Result<Box<dyn Controller>, ControllerError> {
-    let design_err = |reason: String| ControllerError::Design {
+    let design_err = |source: GovernorError| ControllerError::Governor {
         name: name.to_string(),
-        reason,
+        source,
     };
     let rg_opts = RgOptions {
         max_blackout: opts.max_blackout,
@@ -208,34 +226,30 @@ pub fn controller(
             WorstCase::DynamicProgram
         },
     };
-    let design = || rg_design(model, opts).map_err(|e| design_err(e.to_string()));
+    let design = || rg_design(model, opts).map_err(design_err);
     match name {
         "none" => Ok(Box::new(Naive)),
         "rg-event" => {
-            let c = EventRg::new(design()?, initial).map_err(|e| design_err(e.to_string()))?;
+            let c = EventRg::new(design()?, initial).map_err(design_err)?;
             Ok(Box::new(c))
         }
         "rg-rr" => {
-            let c = ReferenceReset::new(design()?, initial, rg_opts)
-                .map_err(|e| design_err(e.to_string()))?;
+            let c = ReferenceReset::new(design()?, initial, rg_opts).map_err(design_err)?;
             Ok(Box::new(c))
         }
         "rg-au" => {
-            let c = AdditiveUpdate::new(design()?, initial, rg_opts)
-                .map_err(|e| design_err(e.to_string()))?;
+            let c = AdditiveUpdate::new(design()?, initial, rg_opts).map_err(design_err)?;
             Ok(Box::new(c))
         }
         "mpc-tracking" => {
-            let design =
-                mpc_design(model, opts, opts.terminal).map_err(|e| design_err(e.to_string()))?;
-            let c = MpcTracking::new(design, initial).map_err(|e| design_err(e.to_string()))?;
+            let design = mpc_design(model, opts, opts.terminal).map_err(design_err)?;
+            let c = MpcTracking::new(design, initial).map_err(design_err)?;
             Ok(Box::new(c))
         }
         "networked-mpc" => {
-            let design =
-                mpc_design(model, opts, Terminal::None).map_err(|e| design_err(e.to_string()))?;
+            let design = mpc_design(model, opts, Terminal::None).map_err(design_err)?;
             let c = NetworkedMpc::new(design, initial, NetworkedOptions { tau: opts.tau })
-                .map_err(|e| design_err(e.to_string()))?;
+                .map_err(design_err)?;
             Ok(Box::new(c))
         }
         _ => Err(ControllerError::Unknown {

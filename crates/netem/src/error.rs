@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-/// Everything that can go wrong in netem; every variant names the input at fault.
+/// Everything that can go wrong in netem; every variant names the input or output at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum NetemError {
     /// A channel spec string (`bernoulli:0.9`, ...) that does not parse or is out of range.
@@ -15,14 +15,22 @@ pub enum NetemError {
         /// Why it was rejected.
         reason: String,
     },
-    /// A file could not be read or written.
-    // The OS error is part of the message, not a `source`: printers of error chains
-    // would otherwise say it twice.
-    #[error("{}: {error}", path.display())]
+    /// An input file (a trace) could not be read.
+    #[error("{}: cannot be read", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The OS error.
+        #[source]
+        error: std::io::Error,
+    },
+    /// An output file could not be written.
+    #[error("{}: cannot be written", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
         error: std::io::Error,
     },
     /// A trace file whose text is malformed.
@@ -61,6 +69,19 @@ fn path_prefix(path: Option<&Path>) -> String {
 }
 
 impl NetemError {
+    /// The process exit code this error calls for: 2 when a spec, a parameter or an input
+    /// file is at fault, 1 when an output cannot be written.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            NetemError::Spec { .. }
+            | NetemError::Io { .. }
+            | NetemError::Trace { .. }
+            | NetemError::TraceUse { .. }
+            | NetemError::Param { .. } => 2,
+            NetemError::Write { .. } => 1,
+        }
+    }
+
     pub(crate) fn spec(spec: &str, field: impl Into<String>, reason: impl Into<String>) -> Self {
         NetemError::Spec {
             spec: spec.to_string(),
@@ -102,5 +123,88 @@ pub(crate) fn check_period(period: f64) -> Result<(), NetemError> {
             "period",
             format!("{period} s is not a positive finite number of seconds"),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::net::SocketAddr;
+
+    use super::*;
+    use crate::TraceFile;
+    use crate::proxy::ProxyError;
+    use crate::recorder::RecorderError;
+
+    #[test]
+    fn inputs_are_2_outputs_1() {
+        let io = || std::io::Error::other("x");
+        for e in [
+            NetemError::spec("wifi:1", "kind", "unknown"),
+            NetemError::Io {
+                path: "a.trace".into(),
+                error: io(),
+            },
+            NetemError::Trace {
+                path: None,
+                line: 3,
+                reason: "r".into(),
+            },
+            NetemError::TraceUse {
+                path: "a.trace".into(),
+                reason: "r".into(),
+            },
+            NetemError::param("period", "r"),
+        ] {
+            assert_eq!(e.exit_code(), 2, "{e}");
+        }
+        let write = NetemError::Write {
+            path: "a.trace".into(),
+            error: io(),
+        };
+        assert_eq!(write.exit_code(), 1);
+    }
+
+    #[test]
+    fn reading_and_writing_a_trace_are_told_apart() {
+        let read = TraceFile::read("/nonexistent/in.trace").unwrap_err();
+        assert!(matches!(read, NetemError::Io { .. }), "{read:?}");
+        assert_eq!(read.exit_code(), 2);
+        let trace = TraceFile::parse(
+            "# safeloop-trace v1\n# period: 0.01 s\n# links: uplink downlink\n# delays: no\n\
+             # steps: 1\n# provenance: test\n0 1 1\n",
+        )
+        .unwrap();
+        let write = trace.write("/nonexistent/out.trace").unwrap_err();
+        assert!(matches!(write, NetemError::Write { .. }), "{write:?}");
+        assert_eq!(write.exit_code(), 1);
+        // The OS error is the source, said once by whoever prints the chain.
+        assert!(std::error::Error::source(&write).is_some());
+        assert!(!write.to_string().contains("os error"), "{write}");
+    }
+
+    #[test]
+    fn proxy_and_recorder_errors() {
+        let addr: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        let io = || std::io::Error::other("x");
+        let channel = ProxyError::Channel(NetemError::param("period", "r"));
+        assert_eq!(channel.exit_code(), 2);
+        let socket = ProxyError::Socket {
+            what: "listen",
+            addr,
+            error: io(),
+        };
+        assert_eq!(socket.exit_code(), 1);
+        assert_eq!(ProxyError::Runtime("r".into()).exit_code(), 1);
+        let param = RecorderError::Param {
+            field: "duration",
+            reason: "r".into(),
+        };
+        assert_eq!(param.exit_code(), 2);
+        let socket = RecorderError::Socket {
+            what: "bind".into(),
+            error: io(),
+        };
+        assert_eq!(socket.exit_code(), 1);
+        assert_eq!(RecorderError::NoPeer(addr).exit_code(), 1);
     }
 }

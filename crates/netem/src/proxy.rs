@@ -270,18 +270,30 @@ pub enum ProxyError {
     #[error(transparent)]
     Channel(#[from] NetemError),
     /// A socket that could not be bound or configured.
-    #[error("{what} {addr}: {error}")]
+    #[error("{what} {addr}")]
     Socket {
         /// Which socket.
         what: &'static str,
         /// Its address.
         addr: SocketAddr,
         /// The OS error.
+        #[source]
         error: std::io::Error,
     },
     /// The runtime could not start or the proxy thread died.
     #[error("proxy runtime: {0}")]
     Runtime(String),
+}
+
+impl ProxyError {
+    /// The process exit code this error calls for: the channel error's own code, else 1 (the
+    /// network or the runtime failed).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ProxyError::Channel(e) => e.exit_code(),
+            ProxyError::Socket { .. } | ProxyError::Runtime(_) => 1,
+        }
+    }
 }
 
 /// A running proxy (on its own thread); [`ProxyHandle::stop`] or the end of the configured

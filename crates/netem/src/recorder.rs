@@ -366,11 +366,12 @@ impl RecorderConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum RecorderError {
     /// A socket could not be bound or used.
-    #[error("{what}: {error}")]
+    #[error("{what}")]
     Socket {
         /// Which operation.
         what: String,
         /// The OS error.
+        #[source]
         error: std::io::Error,
     },
     /// A setting outside its domain.
@@ -386,6 +387,17 @@ pub enum RecorderError {
         "no probe from the peer {0} arrived: is `safeloop trace echo` running there, and the address right?"
     )]
     NoPeer(SocketAddr),
+}
+
+impl RecorderError {
+    /// The process exit code this error calls for: 2 for a setting out of its domain, 1 when
+    /// the network failed (a socket, a peer that never answered).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            RecorderError::Param { .. } => 2,
+            RecorderError::Socket { .. } | RecorderError::NoPeer(_) => 1,
+        }
+    }
 }
 
 /// Counts of one side's run.

@@ -364,7 +364,7 @@ impl TraceFile {
     pub fn write(&self, path: impl AsRef<Path>) -> Result<(), NetemError> {
         let path = path.as_ref();
         self.validate()?;
-        std::fs::write(path, self.to_string()).map_err(|error| NetemError::Io {
+        std::fs::write(path, self.to_string()).map_err(|error| NetemError::Write {
             path: path.to_path_buf(),
             error,
         })

@@ -282,7 +282,12 @@ fn missing_trace_file_is_a_clear_error() {
     let lo: SocketAddr = "127.0.0.1:0".parse().unwrap();
     let mut cfg = ProxyConfig::new(lo, lo);
     cfg.uplink = "trace:/nonexistent/x.trace".parse().unwrap();
-    let e = proxy::spawn(cfg).err().unwrap().to_string();
+    let e = proxy::spawn(cfg).err().unwrap();
+    // The OS error is the source of the message, not part of it: read the whole chain.
+    let e = std::iter::successors(Some(&e as &dyn std::error::Error), |e| e.source())
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join(": ");
     assert!(
         e.contains("/nonexistent/x.trace") && e.contains("No such file"),
         "{e}"

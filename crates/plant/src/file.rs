@@ -113,9 +113,9 @@ pub fn parse(text: &str, origin: &str) -> Result<LinearModel, PlantError> {
 
 /// Reads a model file.
 pub fn read(path: &Path) -> Result<LinearModel, PlantError> {
-    let text = std::fs::read_to_string(path).map_err(|e| PlantError::File {
+    let text = std::fs::read_to_string(path).map_err(|source| PlantError::Read {
         path: path.display().to_string(),
-        reason: e.to_string(),
+        source,
     })?;
     parse(&text, &path.display().to_string())
 }

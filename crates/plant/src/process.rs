@@ -101,6 +101,15 @@ pub enum InputError {
     },
 }
 
+impl InputError {
+    /// The process exit code this error calls for: 2, the input sent is at fault.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            InputError::Length { .. } | InputError::NonFinite { .. } => 2,
+        }
+    }
+}
+
 /// Why a message was ignored (the plant did not move).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ProcessError {
@@ -136,6 +145,19 @@ pub enum ProcessError {
         /// Why.
         reason: String,
     },
+}
+
+impl ProcessError {
+    /// The process exit code this error calls for: 2, the message or initial state handed to
+    /// the plant is at fault (a peer's or the configuration's), not the plant.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ProcessError::NoSession { .. }
+            | ProcessError::WrongSession { .. }
+            | ProcessError::Step { .. }
+            | ProcessError::X0 { .. } => 2,
+        }
+    }
 }
 
 /// One accepted input: the state to report and the record of the step.

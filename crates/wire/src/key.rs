@@ -7,11 +7,12 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum KeyError {
     /// The file could not be read (missing, permissions, ...).
-    #[error("key file {}: {error}", path.display())]
+    #[error("key file {}: cannot be read", path.display())]
     Io {
         /// The key file.
         path: PathBuf,
         /// The OS error.
+        #[source]
         error: std::io::Error,
     },
     /// Neither 32 raw bytes nor 64 hex digits.
@@ -25,6 +26,16 @@ pub enum KeyError {
         /// What the file holds instead.
         found: String,
     },
+}
+
+impl KeyError {
+    /// The process exit code this error calls for: 2, the key file named by the user is at
+    /// fault (missing, unreadable or not a key).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            KeyError::Io { .. } | KeyError::Format { .. } => 2,
+        }
+    }
 }
 
 /// A 32-byte pre-shared key; its `Debug` output never shows the bytes.
@@ -91,5 +102,25 @@ fn hex_val(c: u8) -> u8 {
 impl fmt::Debug for Key {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str("Key(<redacted>)")
+    }
+}
+
+#[cfg(test)]
+mod exit_code_tests {
+    use super::*;
+
+    #[test]
+    fn key_errors_are_the_inputs_fault() {
+        let missing = Key::from_file("/nonexistent/safeloop.key").unwrap_err();
+        assert!(matches!(missing, KeyError::Io { .. }));
+        assert_eq!(missing.exit_code(), 2);
+        // The OS error is the source, not part of the message: a chain printer says it once.
+        assert!(std::error::Error::source(&missing).is_some());
+        assert!(!missing.to_string().contains("os error"), "{missing}");
+        let format = KeyError::Format {
+            path: "k".into(),
+            found: "3 bytes".into(),
+        };
+        assert_eq!(format.exit_code(), 2);
     }
 }

@@ -222,6 +222,33 @@ pub enum EncodeError {
     Report(&'static str),
 }
 
+impl DecodeError {
+    /// The process exit code this error calls for: 2, the bytes handed in are at fault (a
+    /// datagram or a logged packet), never the decoder.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            DecodeError::Length(_)
+            | DecodeError::Magic
+            | DecodeError::Version(_)
+            | DecodeError::BadTag
+            | DecodeError::Kind(_)
+            | DecodeError::Payload(_) => 2,
+        }
+    }
+}
+
+impl EncodeError {
+    /// The process exit code this error calls for: 1, every variant is a caller bug.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            EncodeError::TooLarge(_)
+            | EncodeError::Ragged
+            | EncodeError::NonFinite(_)
+            | EncodeError::Report(_) => 1,
+        }
+    }
+}
+
 fn mac(key: &Key) -> HmacSha256 {
     match HmacSha256::new_from_slice(key.as_bytes()) {
         Ok(m) => m,
@@ -554,4 +581,31 @@ pub fn decode(datagram: &[u8], key: &Key) -> Result<Packet, DecodeError> {
         flags: h.flags,
         body,
     })
+}
+
+#[cfg(test)]
+mod exit_code_tests {
+    use super::*;
+
+    #[test]
+    fn decode_errors_blame_the_bytes_encode_errors_the_caller() {
+        for e in [
+            DecodeError::Length("short"),
+            DecodeError::Magic,
+            DecodeError::Version(9),
+            DecodeError::BadTag,
+            DecodeError::Kind(7),
+            DecodeError::Payload("m"),
+        ] {
+            assert_eq!(e.exit_code(), 2, "{e}");
+        }
+        for e in [
+            EncodeError::TooLarge("x"),
+            EncodeError::Ragged,
+            EncodeError::NonFinite("u"),
+            EncodeError::Report("bits"),
+        ] {
+            assert_eq!(e.exit_code(), 1, "{e}");
+        }
+    }
 }

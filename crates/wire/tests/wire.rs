@@ -322,7 +322,12 @@ fn key_files() {
         e.contains("4 hex digits") && e.contains("expected 32 raw bytes"),
         "{e}"
     );
-    let e = Key::from_file(dir.join("missing")).unwrap_err().to_string();
+    let e = Key::from_file(dir.join("missing")).unwrap_err();
+    // The OS error is the source of the message, not part of it: read the whole chain.
+    let e = std::iter::successors(Some(&e as &dyn std::error::Error), |e| e.source())
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join(": ");
     assert!(e.contains("missing") && e.contains("No such file"), "{e}");
     assert_eq!(format!("{:?}", Key::from_bytes([1; 32])), "Key(<redacted>)");
     std::fs::remove_dir_all(&dir).unwrap();

@@ -144,7 +144,7 @@ impl DenseTemplate {
         let l = chol.l();
         let linv = l
             .solve_lower_triangular(&DMatrix::identity(nv, nv))
-            .ok_or_else(|| GovernorError::Invalid("singular Cholesky factor".into()))?;
+            .ok_or_else(|| GovernorError::Internal("singular Cholesky factor".into()))?;
         tpl.j0 = linv.transpose();
         tpl.ux = -chol.solve(&gx);
         tpl.ur = -chol.solve(&gr);

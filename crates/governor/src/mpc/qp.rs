@@ -281,7 +281,7 @@ impl QpTemplate {
         match terminal {
             Terminal::Moas => {
                 let t = design.terminal_rows.as_ref().ok_or_else(|| {
-                    GovernorError::Invalid("the design has no terminal set".into())
+                    GovernorError::Internal("the design has no terminal set".into())
                 })?;
                 // v = ū - K x̄ = (M_u - K M_x) θ.
                 let gth = &t.g_v * (&design.m_u - &design.k * &design.m_x);
