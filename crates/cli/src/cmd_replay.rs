@@ -12,7 +12,7 @@
 use std::path::{Path, PathBuf};
 
 use actuator::{ActuatorSpec, SmartActuator};
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use daemon::log::{ActuatorTick, ControllerStep, LoggedMessage, Record, SessionStart, read_log};
 use governor::Controller;
@@ -165,9 +165,13 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
             "/controller/step" => {
                 let Some(c) = controller.as_mut() else {
                     if controller_design.is_some() {
-                        bail!(
-                            "message {i}: a controller step before any /controller/session record"
-                        );
+                        return Err(CmdError::input(
+                            path,
+                            format!(
+                                "message {i}: a controller step before any /controller/session record"
+                            ),
+                        )
+                        .into());
                     }
                     continue;
                 };
@@ -195,7 +199,13 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
             "/actuator/tick" => {
                 let Some(a) = act.as_mut() else {
                     if actuator_spec.is_some() {
-                        bail!("message {i}: an actuator tick before any /actuator/session record");
+                        return Err(CmdError::input(
+                            path,
+                            format!(
+                                "message {i}: an actuator tick before any /actuator/session record"
+                            ),
+                        )
+                        .into());
                     }
                     continue;
                 };
