@@ -182,8 +182,8 @@ mod exit_code_tests {
                 ..MoasOptions::default()
             },
         )
-        .err()
-        .expect("epsilon 0 is outside (0, 1)");
+        .map(|_| ())
+        .expect_err("epsilon 0 is outside (0, 1)");
         assert_eq!(e.exit_code(), 2);
         assert!(e.to_string().contains("epsilon"), "{e}");
     }
