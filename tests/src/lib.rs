@@ -97,7 +97,6 @@ where
             parts: PhantomData,
         }
     }
-
 }
 
 impl<C, A> ClosedLoop<C, A> {

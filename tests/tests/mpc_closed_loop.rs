@@ -19,10 +19,10 @@ use nalgebra::DVector;
 use netem::channel::{ChannelSpec, Link};
 use plant::disturbance::{Disturbance, DisturbanceMode};
 use plant::{LinearModel, LinearPlant, Loop};
-use safeloop::sim::{Engine, Forced, Forkable, Parts};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+use safeloop::sim::{Engine, Forced, Forkable, Parts};
 use wire::Downlink;
 
 fn segway() -> LinearModel {

@@ -12,12 +12,14 @@
 use std::path::{Path, PathBuf};
 
 use actuator::{ActuatorSpec, SmartActuator};
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use daemon::log::{ActuatorTick, ControllerStep, LoggedMessage, Record, SessionStart, read_log};
 use governor::Controller;
 use serde::Serialize;
 use sim::config::{ControllerSection, META_PERIOD, META_SECTION, META_SPEC};
+
+use crate::error::CmdError;
 
 /// `safeloop replay` arguments.
 #[derive(Args, Debug, Clone)]
@@ -134,12 +136,15 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
         None => None,
     };
     if controller_design.is_none() && actuator_spec.is_none() {
-        bail!(
-            "{}: no controller or actuator to replay (metadata has neither `{}` nor `{}`; a plant log records physics, not a state machine)",
-            path.display(),
-            META_SECTION,
-            META_SPEC
-        );
+        return Err(CmdError::input(
+            path,
+            format!(
+                "no controller or actuator to replay (metadata has neither `{}` nor `{}`; a plant log records physics, not a state machine)",
+                META_SECTION,
+                META_SPEC
+            ),
+        )
+        .into());
     }
     let cache = sim::DesignCache::new();
     let mut controller: Option<Box<dyn Controller>> = None;
@@ -166,9 +171,13 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
             "/controller/step" => {
                 let Some(c) = controller.as_mut() else {
                     if controller_design.is_some() {
-                        bail!(
-                            "message {i}: a controller step before any /controller/session record"
-                        );
+                        return Err(CmdError::input(
+                            path,
+                            format!(
+                                "message {i}: a controller step before any /controller/session record"
+                            ),
+                        )
+                        .into());
                     }
                     continue;
                 };
@@ -196,7 +205,13 @@ pub fn replay(path: &Path) -> Result<ReplayReport> {
             "/actuator/tick" => {
                 let Some(a) = act.as_mut() else {
                     if actuator_spec.is_some() {
-                        bail!("message {i}: an actuator tick before any /actuator/session record");
+                        return Err(CmdError::input(
+                            path,
+                            format!(
+                                "message {i}: an actuator tick before any /actuator/session record"
+                            ),
+                        )
+                        .into());
                     }
                     continue;
                 };
@@ -255,10 +270,13 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         }
     }
     if report.mismatch_count > 0 {
-        bail!("{} outputs differ from the log", report.mismatch_count);
+        return Err(CmdError::Mismatch {
+            count: report.mismatch_count,
+        }
+        .into());
     }
     if report.controller_steps + report.actuator_steps == 0 {
-        bail!("{}: the log holds no step to replay", args.log.display());
+        return Err(CmdError::input(&args.log, "the log holds no step to replay").into());
     }
     Ok(())
 }

@@ -8,6 +8,7 @@ pub mod cmd_replay;
 pub mod cmd_setup;
 pub mod cmd_trace;
 pub mod demo;
+pub mod error;
 pub mod plot;
 pub mod sim_log;
 

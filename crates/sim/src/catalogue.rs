@@ -174,8 +174,9 @@ pub enum CatalogueError {
         /// Why.
         reason: String,
     },
-    /// The design failed for this plant (an empty admissible set, a non-stabilizable plant).
-    #[error("controller `{kind}`: {source}")]
+    /// The design failed for this plant (an empty admissible set, a non-stabilizable plant,
+    /// a solver failure); the cause says which.
+    #[error("controller `{kind}` cannot be built")]
     Design {
         /// The kind.
         kind: ControllerKind,
@@ -184,7 +185,7 @@ pub enum CatalogueError {
         source: GovernorError,
     },
     /// The actuator could not be started from the initial condition.
-    #[error("controller `{kind}`: actuator: {source}")]
+    #[error("controller `{kind}`: its actuator cannot be started")]
     Actuator {
         /// The kind.
         kind: ControllerKind,
@@ -195,14 +196,13 @@ pub enum CatalogueError {
 }
 
 impl CatalogueError {
-    /// 2 when the user's input is at fault (every variant but a solver failure), else 1.
+    /// The process exit code this error calls for: 2 for an unknown kind or a setting out of
+    /// its domain, the cause's code when the design or the actuator failed.
     pub fn exit_code(&self) -> u8 {
         match self {
-            CatalogueError::Design {
-                source: GovernorError::Solver(_),
-                ..
-            } => 1,
-            _ => 2,
+            CatalogueError::Unknown { .. } | CatalogueError::Setting { .. } => 2,
+            CatalogueError::Design { source, .. } => source.exit_code(),
+            CatalogueError::Actuator { source, .. } => source.exit_code(),
         }
     }
 }
@@ -645,5 +645,24 @@ mod tests {
         other.h_rhs[0] *= 1.1;
         let c = cache.rg(&other, &opts).unwrap();
         assert!(!Arc::ptr_eq(&a, &c), "a changed limit is another design");
+    }
+
+    #[test]
+    fn catalogue_errors_take_the_code_of_their_cause() {
+        let unknown = "pid".parse::<ControllerKind>().unwrap_err();
+        assert_eq!(unknown.exit_code(), 2);
+        let infeasible = CatalogueError::Design {
+            kind: ControllerKind::RgRr,
+            source: GovernorError::Invalid("epsilon".into()),
+        };
+        assert_eq!(infeasible.exit_code(), 2);
+        let solver = CatalogueError::Design {
+            kind: ControllerKind::MpcTracking,
+            source: GovernorError::Solver("stalled".into()),
+        };
+        assert_eq!(solver.exit_code(), 1);
+        // The cause is the source, not repeated in the message.
+        assert!(!solver.to_string().contains("stalled"), "{solver}");
+        assert!(std::error::Error::source(&solver).is_some());
     }
 }

@@ -67,6 +67,13 @@ pub struct FieldError {
     pub reason: String,
 }
 
+impl FieldError {
+    /// Always 2: a value in a configuration is the input's fault.
+    pub fn exit_code(&self) -> u8 {
+        2
+    }
+}
+
 fn field(field: &'static str, reason: impl Into<String>) -> FieldError {
     FieldError {
         field,

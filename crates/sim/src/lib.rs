@@ -32,11 +32,12 @@ use plant::PlantError;
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     /// `--plant` could not be built.
-    #[error("--plant `{name}`: {error}")]
+    #[error("--plant `{name}`")]
     Plant {
         /// The plant name as given.
         name: String,
-        /// Why (kept out of the error chain: the message already carries it).
+        /// Why.
+        #[source]
         error: PlantError,
     },
     /// `--controller` is unknown, its settings are out of their domain, or it cannot be
@@ -44,13 +45,14 @@ pub enum SimError {
     #[error(transparent)]
     Controller(#[from] CatalogueError),
     /// A channel spec could not be turned into an arrival process (bad trace file, period).
-    #[error("{link} channel `{spec}`: {error}")]
+    #[error("{link} channel `{spec}`")]
     Channel {
         /// The link.
         link: Link,
         /// The spec as given.
         spec: String,
         /// Why.
+        #[source]
         error: NetemError,
     },
     /// The reference does not fit the plant.
@@ -78,18 +80,15 @@ pub enum SimError {
 }
 
 impl SimError {
-    /// The exit code: 2 when the user's input is at fault, 1 for a runtime failure (a log that
-    /// cannot be written, a solver failure, a bug).
+    /// The process exit code this error calls for: the cause's code for a plant, controller
+    /// or channel, 2 for a bad reference or option, 1 for a log that cannot be written or a bug.
     pub fn exit_code(&self) -> u8 {
         match self {
+            SimError::Plant { error, .. } => error.exit_code(),
             SimError::Controller(e) => e.exit_code(),
+            SimError::Channel { error, .. } => error.exit_code(),
+            SimError::Reference { .. } | SimError::Param { .. } => 2,
             SimError::Log(_) | SimError::Internal(_) => 1,
-            _ => 2,
         }
-    }
-
-    /// Whether the error comes from the user's input (exit code 2).
-    pub fn is_user_error(&self) -> bool {
-        self.exit_code() == 2
     }
 }

@@ -179,8 +179,15 @@ impl SimConfig {
                 reason: format!("{p} is not a positive finite number of seconds"),
             });
         }
-        self.effective_options().validate(self.controller)?;
-        Ok(())
+        // A setting out of its domain is named as the flag that set it.
+        self.effective_options()
+            .validate(self.controller)
+            .map_err(|e| match e {
+                crate::CatalogueError::Setting { field, reason } => {
+                    SimError::Param { field, reason }
+                }
+                other => SimError::Controller(other),
+            })
     }
 
     /// The design model of the loop (the plant's linear model in the controller's loop).
