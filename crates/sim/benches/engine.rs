@@ -1,0 +1,90 @@
+//! The one loop's cost: a closed-loop run of the linear Segway with `rg-rr` through the engine
+//! (the daemons' nodes on a virtual clock) against the same run with the controller, actuator and
+//! plant called directly (what the simulator did before it ran the nodes), in the same run. The
+//! ratio is the price of running the real state machines.
+
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use nalgebra::DVector;
+use netem::channel::{ArrivalProcess, ChannelSpec};
+use sim::{ControllerKind, DesignCache, Engine, SimConfig};
+use wire::{Downlink, Uplink};
+
+const STEPS: u64 = 1000;
+
+fn config() -> SimConfig {
+    let mut cfg = SimConfig::new(
+        "segway",
+        ControllerKind::RgRr,
+        "step:1".parse().expect("reference"),
+        "bernoulli:0.5".parse::<ChannelSpec>().expect("channel"),
+    );
+    cfg.duration = STEPS as f64 * 0.01;
+    cfg
+}
+
+/// The same loop by hand: compute, arrival, apply, check, step (no nodes, no packets).
+fn by_hand(cfg: &SimConfig, cache: &DesignCache) -> f64 {
+    let (mut parts, _) = cfg.parts(1, cache).expect("parts");
+    let model = parts.plant.model().clone();
+    let map = sim::ReferenceMap::for_family(cfg.controller.family(), &model).expect("map");
+    let r = map.apply(&parts.reference.at_step(1, model.period));
+    let mut up: Box<dyn ArrivalProcess> = parts.uplink;
+    let mut down: Box<dyn ArrivalProcess> = parts.downlink;
+    let (_, _) = (up.next(), down.next());
+    let mut last = Downlink {
+        step: 0,
+        x: parts.x0.clone(),
+        u: parts.u0.clone(),
+        s: vec![],
+    };
+    let mut gamma = true;
+    let mut worst = f64::MIN;
+    let zero = DVector::zeros(model.n());
+    for t in 1..=STEPS {
+        let cmd = parts.controller.compute(t, gamma.then_some(&last), &r);
+        let theta = up.next();
+        let x = parts.plant.measure();
+        let uplink = Uplink {
+            step: t,
+            command: cmd,
+        };
+        let u = parts
+            .actuator
+            .apply(t, theta.then_some(&uplink), x.as_slice());
+        let u = DVector::from_vec(u);
+        let y = parts.plant.constrained_output(&u);
+        worst = worst.max(model.excess(&y).max());
+        last = Downlink {
+            step: t,
+            x: x.as_slice().to_vec(),
+            u: u.as_slice().to_vec(),
+            s: vec![],
+        };
+        gamma = down.next();
+        parts.plant.step(&u, &zero);
+    }
+    worst
+}
+
+fn engine(cfg: &SimConfig, cache: &DesignCache) -> u64 {
+    let (parts, _) = cfg.parts(1, cache).expect("parts");
+    let (stats, _) = Engine::new(parts).expect("engine").run(false).expect("run");
+    stats.violations
+}
+
+fn one_loop(c: &mut Criterion) {
+    let cfg = config();
+    let cache = DesignCache::new();
+    // Build the design once, outside the measurement.
+    let _ = engine(&cfg, &cache);
+    let mut group = c.benchmark_group("rg_rr_segway_1000_steps");
+    group.sample_size(20);
+    group.bench_function("by_hand", |b| b.iter(|| black_box(by_hand(&cfg, &cache))));
+    group.bench_function("engine", |b| b.iter(|| black_box(engine(&cfg, &cache))));
+    group.finish();
+}
+
+criterion_group!(benches, one_loop);
+criterion_main!(benches);
