@@ -12,8 +12,10 @@
 //! `actuator::mpc`, which must not depend on a solver.
 
 mod dense;
+mod layout;
 mod networked;
 pub mod qp;
+mod template;
 mod tracking;
 
 use std::sync::{Arc, OnceLock};

@@ -10,11 +10,12 @@ pub mod lqr;
 pub mod model;
 pub mod process;
 pub mod segway;
+mod thesis;
 
-pub use builtin::Loop;
 pub use disturbance::{Disturbance, DisturbanceMode};
 pub use model::{LinearModel, LinearPlant, Plant};
 pub use process::PlantProcess;
+pub use thesis::Loop;
 
 /// Errors raised while building or validating a plant model.
 #[derive(Debug, thiserror::Error)]

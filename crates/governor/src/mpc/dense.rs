@@ -21,7 +21,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::MpcDesign;
-use super::qp::{Layout, stage_row_posed};
+use super::layout::{Layout, stage_row_posed};
 use crate::GovernorError;
 
 /// A row is violated when it exceeds its bound by more than this (units of the sparse row; the

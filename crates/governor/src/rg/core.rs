@@ -1,0 +1,273 @@
+//! What RR and AU share: the history of the blackout, the prediction of the rows of Õ∞(i),
+//! the admissible set of the new input, and the per-step bookkeeping.
+
+use std::sync::Arc;
+
+use nalgebra::{DMatrix, DVector};
+use wire::{Command, Downlink};
+
+use super::design::{BRUTE_FORCE_LIMIT, RgDesign, WorstCase};
+use crate::lp::{self, QpOutcome};
+use crate::{Diagnostics, GovernorError};
+
+/// Tuning of the RR / AU governors.
+#[derive(Debug, Clone)]
+pub struct RgOptions {
+    /// Longest downlink blackout L handled; past it, empty packets.
+    pub max_blackout: usize,
+    /// Worst-case evaluation method.
+    pub worst_case: WorstCase,
+}
+
+impl Default for RgOptions {
+    fn default() -> Self {
+        Self {
+            max_blackout: 1000,
+            worst_case: WorstCase::DynamicProgram,
+        }
+    }
+}
+
+/// What the controller knows: the last reported (x_s, u_s) and what it sent since.
+#[derive(Debug, Clone)]
+pub(super) struct History {
+    pub(super) s: u64,
+    pub(super) x_s: DVector<f64>,
+    pub(super) u_s: DVector<f64>,
+    /// sent[k] is the command (input or increment) sent for step s + 1 + k; `None` = empty.
+    pub(super) sent: Vec<Option<DVector<f64>>>,
+}
+
+impl History {
+    pub(super) fn new(initial: &Downlink, n: usize, m: usize) -> Result<Self, GovernorError> {
+        check_downlink(initial, n, m)?;
+        Ok(Self {
+            s: initial.step,
+            x_s: DVector::from_column_slice(&initial.x),
+            u_s: DVector::from_column_slice(&initial.u),
+            sent: Vec::new(),
+        })
+    }
+
+    /// Takes a newer report; stale, duplicate or malformed ones are ignored (returns false).
+    pub(super) fn on_downlink(&mut self, d: &Downlink, n: usize, m: usize) -> bool {
+        if d.step <= self.s || check_downlink(d, n, m).is_err() {
+            return false;
+        }
+        let drop = ((d.step - self.s) as usize).min(self.sent.len());
+        self.sent.drain(..drop);
+        self.s = d.step;
+        self.x_s = DVector::from_column_slice(&d.x);
+        self.u_s = DVector::from_column_slice(&d.u);
+        true
+    }
+
+    /// Blackout length i_t for computing step t, padding steps nothing was sent for.
+    pub(super) fn prepare(&mut self, t: u64) -> Option<usize> {
+        if t <= self.s {
+            return None;
+        }
+        let i = (t - 1 - self.s) as usize;
+        if self.sent.len() < i {
+            self.sent.resize(i, None);
+        }
+        self.sent.truncate(i);
+        Some(i)
+    }
+}
+
+pub(super) fn check_downlink(d: &Downlink, n: usize, m: usize) -> Result<(), GovernorError> {
+    if d.x.len() != n || d.u.len() != m {
+        return Err(GovernorError::Dimension {
+            what: "downlink (x, u)".into(),
+            expected: format!("({n}, {m})"),
+            found: format!("({}, {})", d.x.len(), d.u.len()),
+        });
+    }
+    if d.x.iter().chain(&d.u).any(|v| !v.is_finite()) {
+        return Err(GovernorError::Invalid(
+            "downlink carries a non-finite value".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// For blackout i: the rows of Õ∞(i) split into (G, g, b) and the per-row coefficients of the
+/// inputs applied during the blackout, with the nominal free response G A^{i+1} x_s.
+pub(super) struct Prediction {
+    pub(super) g_u: DMatrix<f64>,
+    pub(super) rhs: DVector<f64>,
+    pub(super) free: DVector<f64>,
+    /// Column r holds G_r A^l B for l = 0..=i (m entries each, l-major).
+    pub(super) coef: DMatrix<f64>,
+    pub(super) i: usize,
+    pub(super) m: usize,
+}
+
+impl Prediction {
+    pub(super) fn new(design: &RgDesign, h: &History, i: usize) -> Self {
+        let (a, b) = (&design.model.a, &design.model.b);
+        let (n, m) = (design.model.n(), design.model.m());
+        let set = design.moas.set(i);
+        let mut x = h.x_s.clone();
+        let mut powers = DMatrix::zeros(n, (i + 1) * m);
+        let mut ab = b.clone();
+        for l in 0..=i {
+            x = a * x;
+            powers.columns_mut(l * m, m).copy_from(&ab);
+            ab = a * ab;
+        }
+        let free = &set.g_x * x;
+        let coef = powers.transpose() * set.g_x.transpose();
+        Self {
+            g_u: set.g_u.clone(),
+            rhs: set.poly.b.clone(),
+            free,
+            coef,
+            i,
+            m,
+        }
+    }
+
+    /// Coefficient slices of row r in relative-step order j = 0..=i (j = 0 is u_s).
+    pub(super) fn row_coef(&self, r: usize) -> Vec<&[f64]> {
+        let len = self.coef.nrows();
+        let col = &self.coef.as_slice()[r * len..(r + 1) * len];
+        (0..=self.i)
+            .map(|j| &col[(self.i - j) * self.m..(self.i - j + 1) * self.m])
+            .collect()
+    }
+
+    pub(super) fn rows(&self) -> usize {
+        self.rhs.len()
+    }
+}
+
+/// A row that does not depend on v (its state part rides exactly on a limit) is taken as
+/// satisfied within this rounding tolerance: no choice of v could change it, and refusing to
+/// send anything because of a -1e-13 would only stall the governor.
+pub(super) const V_FREE_ROW_TOL: f64 = 1e-9;
+
+/// Feasible set of the new input as rows g v <= c; `None` when some row is violated whatever v.
+pub(super) fn scalar_interval(g: &DMatrix<f64>, c: &[f64]) -> Option<(f64, f64)> {
+    let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+    for (r, c_r) in c.iter().enumerate() {
+        let g_r = g[(r, 0)];
+        if g_r.abs() < 1e-14 {
+            if *c_r < -V_FREE_ROW_TOL {
+                return None;
+            }
+        } else if g_r > 0.0 {
+            hi = hi.min(c_r / g_r);
+        } else {
+            lo = lo.max(c_r / g_r);
+        }
+    }
+    (lo <= hi).then_some((lo, hi))
+}
+
+/// The point of {v : g v <= c} closest to `target`, or `None` if the set is empty.
+pub(super) fn closest_admissible(
+    g: &DMatrix<f64>,
+    c: &[f64],
+    target: &DVector<f64>,
+) -> Result<Option<DVector<f64>>, GovernorError> {
+    if g.ncols() == 1 {
+        return Ok(
+            scalar_interval(g, c).map(|(lo, hi)| DVector::from_element(1, target[0].clamp(lo, hi)))
+        );
+    }
+    match lp::project(target, g, &DVector::from_column_slice(c)) {
+        QpOutcome::Optimal(v) => {
+            // The QP is solved to ~1e-10; never send a point outside the set.
+            let slack = g * &v - DVector::from_column_slice(c);
+            Ok((slack.max() <= 0.0).then_some(v))
+        }
+        QpOutcome::Infeasible => Ok(None),
+        QpOutcome::Failed(e) => Err(GovernorError::Solver(e)),
+    }
+}
+
+/// What RR and AU share: the design, the bookkeeping of the blackout, the counters.
+#[derive(Clone)]
+pub(super) struct Core {
+    pub(super) design: Arc<RgDesign>,
+    pub(super) opts: RgOptions,
+    pub(super) history: History,
+    pub(super) diag: Diagnostics,
+}
+
+/// One governor decision: the new input (or increment) for blackout `i`, or `None` (empty).
+pub(super) type Decide =
+    fn(&mut Core, usize, &DVector<f64>) -> Result<Option<DVector<f64>>, GovernorError>;
+
+impl Core {
+    pub(super) fn new(
+        design: Arc<RgDesign>,
+        initial: &Downlink,
+        opts: RgOptions,
+    ) -> Result<Self, GovernorError> {
+        if opts.worst_case == WorstCase::BruteForce && opts.max_blackout > BRUTE_FORCE_LIMIT {
+            return Err(GovernorError::Invalid(format!(
+                "brute-force worst case enumerates 2^L patterns: max_blackout {} exceeds {BRUTE_FORCE_LIMIT}",
+                opts.max_blackout
+            )));
+        }
+        let history = History::new(initial, design.model.n(), design.model.m())?;
+        Ok(Self {
+            design,
+            opts,
+            history,
+            diag: Diagnostics::default(),
+        })
+    }
+
+    /// The candidates of the blackout: u_s, then what was sent for each step since.
+    pub(super) fn inputs(&self) -> Vec<Option<&[f64]>> {
+        std::iter::once(Some(self.history.u_s.as_slice()))
+            .chain(
+                self.history
+                    .sent
+                    .iter()
+                    .map(|v| v.as_ref().map(|v| v.as_slice())),
+            )
+            .collect()
+    }
+
+    /// Takes the downlink packet, decides, records what was sent for step t.
+    pub(super) fn compute(
+        &mut self,
+        t: u64,
+        downlink: Option<&Downlink>,
+        r: &[f64],
+        decide: Decide,
+    ) -> Command {
+        let (n, m) = (self.design.model.n(), self.design.model.m());
+        if let Some(d) = downlink
+            && !self.history.on_downlink(d, n, m)
+        {
+            self.diag.ignored_downlinks += 1;
+        }
+        self.diag.computed += 1;
+        let Some(i) = self.history.prepare(t) else {
+            return Command::Empty;
+        };
+        let v = if r.len() != m || r.iter().any(|x| !x.is_finite()) {
+            self.diag.infeasible += 1;
+            None
+        } else if i > self.opts.max_blackout {
+            self.diag.beyond_limit += 1;
+            None
+        } else {
+            decide(self, i, &DVector::from_column_slice(r)).unwrap_or_else(|_| {
+                self.diag.solver_failures += 1;
+                None
+            })
+        };
+        self.history.sent.push(v.clone());
+        match v {
+            Some(v) => Command::Input(v.as_slice().to_vec()),
+            None => Command::Empty,
+        }
+    }
+}
