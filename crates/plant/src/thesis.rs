@@ -22,6 +22,7 @@ pub const THESIS_PERIOD: f64 = 0.01;
 /// Inner-loop gains (K, Nr) of u = -K x + Nr v: K is m x n, Nr is m x m.
 pub type InnerLoop = (DMatrix<f64>, DMatrix<f64>);
 
+/// The period `period` asks for (default: the thesis period), checked positive and finite.
 pub(crate) fn resolve_period(name: &str, period: Option<f64>) -> Result<f64, PlantError> {
     let t = period.unwrap_or(THESIS_PERIOD);
     if !(t.is_finite() && t > 0.0) {
@@ -34,6 +35,7 @@ pub(crate) fn resolve_period(name: &str, period: Option<f64>) -> Result<f64, Pla
     Ok(t)
 }
 
+/// Whether `t` is the thesis period, at which the printed matrices hold as they are.
 pub(crate) fn is_thesis_period(t: f64) -> bool {
     (t - THESIS_PERIOD).abs() <= 1e-12
 }

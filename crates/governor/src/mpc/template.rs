@@ -63,6 +63,7 @@ fn upper_csc(p: &DMatrix<f64>) -> CscMatrix<f64> {
     crate::lp::csc(&u)
 }
 
+/// A sparse matrix as a dense one (duplicate entries summed).
 pub(super) fn dense(c: &CscMatrix<f64>) -> DMatrix<f64> {
     let mut d = DMatrix::zeros(c.m, c.n);
     for j in 0..c.n {
