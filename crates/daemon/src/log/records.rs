@@ -13,6 +13,7 @@ use super::schemas::{
 };
 use crate::ticker::LatenessSummary;
 
+/// Severity of a [`LogEvent`], numbered as `foxglove.LogLevel` (0 = UNKNOWN is not written).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(into = "u8", try_from = "u8")]
 pub enum Level {

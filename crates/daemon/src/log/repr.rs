@@ -70,6 +70,7 @@ pub(super) mod command_repr {
         u: Vec<f64>,
     }
 
+    /// Writes `c` in the logged form.
     pub fn serialize<S: Serializer>(c: &Command, s: S) -> Result<S::Ok, S::Error> {
         let out = match c {
             Command::Empty => Out {
@@ -94,6 +95,7 @@ pub(super) mod command_repr {
         out.serialize(s)
     }
 
+    /// Reads the logged form, rejecting fields of another kind.
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Command, D::Error> {
         let c = LoggedCommand::deserialize(d)?;
         match (c.kind, c.input, c.q, c.inputs) {
@@ -144,6 +146,7 @@ pub(super) mod uplink_repr {
         command: Command,
     }
 
+    /// Writes the uplink with its command in the logged form.
     pub fn serialize<S: Serializer>(u: &Option<Uplink>, s: S) -> Result<S::Ok, S::Error> {
         match u {
             Some(u) => Out {
@@ -155,6 +158,7 @@ pub(super) mod uplink_repr {
         }
     }
 
+    /// Reads the logged form back.
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Uplink>, D::Error> {
         Ok(Option::<LoggedUplink>::deserialize(d)?.map(|u| Uplink {
             step: u.step,

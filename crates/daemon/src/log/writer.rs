@@ -14,6 +14,7 @@ use mcap::{Compression, WriteOptions, Writer};
 use super::records::{Level, LogEvent, Timestamp};
 use super::{EVENTS_TOPIC, LogError, META_NAME, Record, RunMeta};
 
+/// How a [`RunLog`] cuts chunks; the defaults are what the daemons use.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct LogOptions {
     /// Target uncompressed chunk size in bytes (a chunk is written once it exceeds this).

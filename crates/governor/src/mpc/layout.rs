@@ -49,8 +49,6 @@ impl Layout {
     }
 }
 
-/// Linear slack penalty: large enough to make the soft problem exact whenever the hard one is
-
 /// Whether stage row `l` of step `k` is a row of the problem (`hd` = H D). A row on x(0) alone
 /// is data, not a decision: the previous plan already kept it, and a solver-tolerance excess
 /// (1e-9) would make the QP infeasible. The condensed form relies on the same row order.

@@ -44,6 +44,7 @@ use crate::GovernorError;
 pub use super::layout::Layout;
 pub use super::template::{QpData, QpTemplate};
 
+/// How a solve ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QpStatus {
     /// Solved (possibly to reduced accuracy).

@@ -9,6 +9,7 @@ use super::layout::{Layout, stage_row_posed};
 use super::{MpcDesign, Terminal};
 use crate::GovernorError;
 
+/// Linear slack penalty: large enough to make the soft problem exact whenever the hard one is
 /// feasible for the constraint scales of the builtin plants (rad, V).
 const SLACK_L1: f64 = 1e5;
 /// Linear slack penalty of the MPC for Tracking's recovery problem. Its offset cost weighs
