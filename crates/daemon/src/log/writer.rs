@@ -129,7 +129,7 @@ impl RunLog {
         }
     }
 
-    /// Appends `rec` to `topic` at `log_time_ns` (see [`now_ns`]), registering the topic's
+    /// Appends `rec` to `topic` at `log_time_ns` (see [`now_ns`](super::now_ns)), registering the topic's
     /// channel on first use.
     pub fn write<T: Record>(
         &mut self,

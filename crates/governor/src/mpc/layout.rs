@@ -5,7 +5,7 @@ use nalgebra::DMatrix;
 
 use super::Terminal;
 
-/// Which variant of the problem a [`QpTemplate`] encodes.
+/// Which variant of the problem a [`QpTemplate`](super::QpTemplate) encodes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Layout {
     /// State dimension.

@@ -89,14 +89,14 @@
 //! - IMU (MPU6050 class): tilt with Gaussian noise σ = 1e-3 rad (a complementary filter's
 //!   output), tilt rate with σ = 1e-3 rad/s (gyro noise density 0.005 °/s/√Hz over ~100 Hz).
 //! - One reading per sample, drawn when the sample begins (at reset and after each step) from a
-//!   `ChaCha8Rng` seeded by the plant's seed: the controller's [`Plant::measure`] and the inner
+//!   `ChaCha8Rng` seeded by the plant's seed: the controller's [`Plant::measure`](crate::Plant::measure) and the inner
 //!   loop see the same reading, and the same seed gives bit-identical readings.
 //!
 //! # Actuation and falling
 //!
 //! The motor voltage saturates at ±11 V (battery/driver) and is held over the period; RK4
 //! integrates with an internal step of at most 0.5 ms. A tilt beyond π/2 means the body
-//! touched the ground: [`Plant::fallen`] becomes true and the state is frozen there.
+//! touched the ground: [`Plant::fallen`](crate::Plant::fallen) becomes true and the state is frozen there.
 
 pub(crate) mod linear;
 mod params;
