@@ -76,7 +76,8 @@ impl Timestamp {
     }
 }
 
-/// An event on [`EVENTS_TOPIC`](super::EVENTS_TOPIC), in the standard `foxglove.Log` schema (the Log panel).
+/// An event on [`EVENTS_TOPIC`](super::EVENTS_TOPIC), in the standard `foxglove.Log` schema
+/// (the Log panel).
 #[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
 pub struct LogEvent {
     /// When it happened.

@@ -129,8 +129,8 @@ impl RunLog {
         }
     }
 
-    /// Appends `rec` to `topic` at `log_time_ns` (see [`now_ns`](super::now_ns)), registering the topic's
-    /// channel on first use.
+    /// Appends `rec` to `topic` at `log_time_ns` (see [`now_ns`](super::now_ns)), registering
+    /// the topic's channel on first use.
     pub fn write<T: Record>(
         &mut self,
         topic: &str,

@@ -89,8 +89,9 @@
 //! - IMU (MPU6050 class): tilt with Gaussian noise σ = 1e-3 rad (a complementary filter's
 //!   output), tilt rate with σ = 1e-3 rad/s (gyro noise density 0.005 °/s/√Hz over ~100 Hz).
 //! - One reading per sample, drawn when the sample begins (at reset and after each step) from a
-//!   `ChaCha8Rng` seeded by the plant's seed: the controller's [`Plant::measure`](crate::Plant::measure) and the inner
-//!   loop see the same reading, and the same seed gives bit-identical readings.
+//!   `ChaCha8Rng` seeded by the plant's seed: the controller's
+//!   [`Plant::measure`](crate::Plant::measure) and the inner loop see the same reading, and
+//!   the same seed gives bit-identical readings.
 //!
 //! # Actuation and falling
 //!
