@@ -10,6 +10,7 @@
 pub mod catalogue;
 pub mod config;
 pub mod engine;
+pub mod record;
 pub mod run;
 pub mod summary;
 

@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use plant::violation::ViolationRule;
 
-use crate::engine::StepRecord;
+use crate::record::StepRecord;
 
 /// Fixed facts about a loop that reports need: names, limits, what was simulated.
 #[derive(Debug, Clone, Serialize)]
@@ -442,7 +442,7 @@ impl fmt::Display for Summary {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::engine::Sent;
+    use crate::record::Sent;
 
     fn rec(t: u64, tracked: f64, y: f64) -> StepRecord {
         StepRecord {
