@@ -4,8 +4,6 @@
 //! tests can impose arrival patterns and disturbances exactly and clone the state machines at
 //! a branch point (the engine behind `safeloop sim` draws them from channel models instead).
 
-pub mod daemons;
-
 use std::sync::Arc;
 
 use actuator::SmartActuator;

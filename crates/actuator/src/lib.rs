@@ -4,8 +4,6 @@
 //! call [`SmartActuator::apply`] once per step with whatever packet arrived for that step.
 //! This crate must stay free of solvers (it runs on small plant-side boards).
 
-#[cfg(feature = "daemon")]
-pub mod daemon;
 pub mod mpc;
 pub mod node;
 pub mod spec;

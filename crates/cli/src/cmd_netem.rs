@@ -5,8 +5,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use daemon::proxy::{self, ProxyConfig, ProxyError};
 use netem::channel::ChannelSpec;
-use netem::proxy::{self, ProxyConfig, ProxyError};
 
 fn parse_channel(s: &str) -> Result<ChannelSpec, String> {
     s.parse::<ChannelSpec>().map_err(|e| e.to_string())

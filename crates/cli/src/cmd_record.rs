@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use netem::recorder::{self, RecorderConfig};
+use daemon::recorder::{self, RecorderConfig};
 use wire::Key;
 
 /// Parses a period: `5ms`, `500us`, `0.005s` or plain seconds `0.005`.

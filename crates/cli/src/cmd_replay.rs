@@ -1,23 +1,12 @@
 //! `safeloop replay RUN.mcap`: feeds the logged inputs of a run to the same state machines again
-//! and fails if any output differs.
-//!
-//! A controller log (`safeloop-controller` or `safeloop sim`) is replayed through the controller
-//! registry: each `/controller/session` record starts a controller from its initial downlink,
-//! each `/controller/step` record hands it the same (step, downlink, reference) and the command
-//! must be the logged one, bit for bit. An actuator log is replayed through the smart actuator:
-//! each `/actuator/tick` hands it the same (step, uplink, measured state) and u_t and s_t must
-//! match. Whether a command was sent in time is a fact of the run, not of the state machine,
-//! and is taken from the log.
+//! and fails if any output differs. The replay itself is `daemon::replay`; this is the command
+//! line around it (printing, `--json`, `--plot`).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use actuator::{ActuatorSpec, SmartActuator};
-use anyhow::{Context, Result, bail};
+use anyhow::Result;
 use clap::Args;
-use daemon::log::{ActuatorTick, ControllerStep, LoggedMessage, Record, SessionStart, read_log};
-use governor::Controller;
-use governor::daemon::ControllerSection;
-use serde::Serialize;
+pub use daemon::replay::{Mismatch, ReplayReport, replay};
 
 /// `safeloop replay` arguments.
 #[derive(Args, Debug, Clone)]
@@ -32,187 +21,6 @@ pub struct ReplayArgs {
     pub json: bool,
 }
 
-/// One output that differs.
-#[derive(Debug, Clone, Serialize)]
-pub struct Mismatch {
-    /// Which state machine.
-    pub role: &'static str,
-    /// The step.
-    pub step: u64,
-    /// What was logged.
-    pub logged: String,
-    /// What the replay produced.
-    pub replayed: String,
-}
-
-/// What a replay checked.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct ReplayReport {
-    /// Controller steps recomputed.
-    pub controller_steps: u64,
-    /// Controller sessions restarted.
-    pub controller_sessions: u64,
-    /// Actuator steps re-applied.
-    pub actuator_steps: u64,
-    /// Actuator sessions restarted.
-    pub actuator_sessions: u64,
-    /// The outputs that differ (the first 20).
-    pub mismatches: Vec<Mismatch>,
-    /// How many outputs differ in all.
-    pub mismatch_count: u64,
-    /// The log was cut short (a killed process); everything readable was replayed.
-    pub truncated: bool,
-}
-
-fn decode<T: Record>(m: &LoggedMessage, i: usize) -> Result<T> {
-    serde_json::from_value(m.json.clone()).with_context(|| {
-        format!(
-            "message {i} on `{}` is not a valid {}",
-            m.topic,
-            T::SCHEMA_NAME
-        )
-    })
-}
-
-impl ReplayReport {
-    fn mismatch(&mut self, role: &'static str, step: u64, logged: String, replayed: String) {
-        self.mismatch_count += 1;
-        if self.mismatches.len() < 20 {
-            self.mismatches.push(Mismatch {
-                role,
-                step,
-                logged,
-                replayed,
-            });
-        }
-    }
-}
-
-/// Replays the log at `path`.
-pub fn replay(path: &Path) -> Result<ReplayReport> {
-    let contents = read_log(path)?;
-    let meta = &contents.meta;
-    let mut report = ReplayReport {
-        truncated: contents.truncated,
-        ..ReplayReport::default()
-    };
-    let controller_design = match meta.get(governor::daemon::META_SECTION) {
-        Some(json) => {
-            let section: ControllerSection = serde_json::from_str(json).with_context(|| {
-                format!(
-                    "{}: metadata `{}` is not a controller section",
-                    path.display(),
-                    governor::daemon::META_SECTION
-                )
-            })?;
-            let period_s: f64 = meta
-                .get(governor::daemon::META_PERIOD)
-                .and_then(|p| p.parse().ok())
-                .with_context(|| {
-                    format!(
-                        "{}: metadata `{}` missing or not a number",
-                        path.display(),
-                        governor::daemon::META_PERIOD
-                    )
-                })?;
-            Some(governor::daemon::design(&section, period_s, path)?)
-        }
-        None => None,
-    };
-    let actuator_spec: Option<ActuatorSpec> = match meta.get(actuator::daemon::META_SPEC) {
-        Some(json) => Some(serde_json::from_str(json).with_context(|| {
-            format!(
-                "{}: metadata `{}` is not an actuator section",
-                path.display(),
-                actuator::daemon::META_SPEC
-            )
-        })?),
-        None => None,
-    };
-    if controller_design.is_none() && actuator_spec.is_none() {
-        bail!(
-            "{}: no controller or actuator to replay (metadata has neither `{}` nor `{}`; a plant log records physics, not a state machine)",
-            path.display(),
-            governor::daemon::META_SECTION,
-            actuator::daemon::META_SPEC
-        );
-    }
-    let mut controller: Option<Box<dyn Controller>> = None;
-    let mut act: Option<Box<dyn SmartActuator>> = None;
-    for (i, m) in contents.messages.iter().enumerate() {
-        match m.topic.as_str() {
-            "/controller/session" => {
-                let Some(d) = &controller_design else {
-                    continue;
-                };
-                let s: SessionStart = decode(m, i)?;
-                controller = Some(
-                    governor::registry::controller(
-                        &d.section.name,
-                        &d.model,
-                        &s.initial,
-                        &d.options,
-                    )
-                    .with_context(|| format!("message {i}: session {:#x}", s.session))?,
-                );
-                report.controller_sessions += 1;
-            }
-            "/controller/step" => {
-                let Some(c) = controller.as_mut() else {
-                    if controller_design.is_some() {
-                        bail!(
-                            "message {i}: a controller step before any /controller/session record"
-                        );
-                    }
-                    continue;
-                };
-                let s: ControllerStep = decode(m, i)?;
-                let cmd = c.compute(s.step, s.downlink.as_ref(), &s.r);
-                report.controller_steps += 1;
-                if cmd != s.command {
-                    report.mismatch(
-                        "controller",
-                        s.step,
-                        format!("{:?}", s.command),
-                        format!("{cmd:?}"),
-                    );
-                }
-            }
-            "/actuator/session" => {
-                let Some(spec) = &actuator_spec else { continue };
-                let s: SessionStart = decode(m, i)?;
-                act = Some(
-                    spec.build(&s.initial.x, s.initial.u.clone())
-                        .with_context(|| format!("message {i}: session {:#x}", s.session))?,
-                );
-                report.actuator_sessions += 1;
-            }
-            "/actuator/tick" => {
-                let Some(a) = act.as_mut() else {
-                    if actuator_spec.is_some() {
-                        bail!("message {i}: an actuator tick before any /actuator/session record");
-                    }
-                    continue;
-                };
-                let s: ActuatorTick = decode(m, i)?;
-                let u = a.apply(s.step, s.uplink.as_ref(), &s.x);
-                let st = a.status();
-                report.actuator_steps += 1;
-                if u != s.u || st != s.s {
-                    report.mismatch(
-                        "actuator",
-                        s.step,
-                        format!("u {:?} s {:?}", s.u, s.s),
-                        format!("u {u:?} s {st:?}"),
-                    );
-                }
-            }
-            _ => {}
-        }
-    }
-    Ok(report)
-}
-
 /// Runs `safeloop replay`.
 pub fn run(args: ReplayArgs) -> Result<()> {
     let report = replay(&args.log)?;
@@ -223,36 +31,8 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!(
-            "{}: replayed {} controller steps ({} sessions) and {} actuator steps ({} sessions){}: {}",
-            args.log.display(),
-            report.controller_steps,
-            report.controller_sessions,
-            report.actuator_steps,
-            report.actuator_sessions,
-            if report.truncated {
-                " from a log cut short"
-            } else {
-                ""
-            },
-            if report.mismatch_count == 0 {
-                "identical".to_string()
-            } else {
-                format!("{} outputs differ", report.mismatch_count)
-            }
-        );
-        for m in &report.mismatches {
-            println!(
-                "  {} step {}: logged {} replayed {}",
-                m.role, m.step, m.logged, m.replayed
-            );
-        }
+        println!("{}", report.display(&args.log));
     }
-    if report.mismatch_count > 0 {
-        bail!("{} outputs differ from the log", report.mismatch_count);
-    }
-    if report.controller_steps + report.actuator_steps == 0 {
-        bail!("{}: the log holds no step to replay", args.log.display());
-    }
+    report.verdict(&args.log)?;
     Ok(())
 }

@@ -1,15 +1,12 @@
 //! `safeloop setup DIR`: a key and the three configuration files of one loop, consistent with
-//! each other (same period, same key, the actuator law the controller is designed for).
+//! each other (same period, same key, the actuator law the controller is designed for). The
+//! files are `daemon::setup`'s; this is the command line around it.
 
-use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::Result;
 use clap::Args;
-use governor::reference::Reference;
-use rand::RngCore;
-
-use crate::controllers::{self, ControllerOptions};
+use daemon::setup::SetupOptions;
 
 /// `safeloop setup` arguments.
 #[derive(Args, Debug, Clone)]
@@ -51,151 +48,27 @@ pub struct SetupArgs {
     pub force: bool,
 }
 
-fn listen_any(host: &str, port: u16) -> String {
-    if host.contains(':') && !host.starts_with('[') {
-        format!("[::]:{port}")
-    } else {
-        format!("0.0.0.0:{port}")
+impl SetupArgs {
+    /// The loop these arguments describe.
+    pub fn options(&self) -> SetupOptions {
+        SetupOptions {
+            plant: self.plant.clone(),
+            controller: self.controller.clone(),
+            period_ms: self.period_ms,
+            reference: self.reference.clone(),
+            actuator_host: self.actuator_host.clone(),
+            controller_host: self.controller_host.clone(),
+            actuator_port: self.actuator_port,
+            controller_port: self.controller_port,
+            service: self.service.clone(),
+            margin: self.margin,
+        }
     }
-}
-
-fn addr(host: &str, port: u16) -> String {
-    if host.contains(':') && !host.starts_with('[') {
-        format!("[{host}]:{port}")
-    } else {
-        format!("{host}:{port}")
-    }
-}
-
-fn loopback(host: &str) -> bool {
-    host == "127.0.0.1" || host == "localhost" || host == "::1"
-}
-
-fn toml_list(v: &[f64]) -> String {
-    let items: Vec<String> = v.iter().map(|x| format!("{x:?}")).collect();
-    format!("[{}]", items.join(", "))
-}
-
-fn write(path: &Path, text: &str, force: bool) -> Result<()> {
-    if path.exists() && !force {
-        bail!("{} exists (use --force to overwrite)", path.display());
-    }
-    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
-}
-
-/// The files `safeloop setup` writes, as (name, text).
-pub fn files(args: &SetupArgs) -> Result<Vec<(&'static str, String)>> {
-    let family = controllers::family(&args.controller)?;
-    let reference: Reference = args.reference.parse()?;
-    if !(args.period_ms.is_finite() && args.period_ms > 0.0) {
-        bail!("--period-ms: {} is not a positive number", args.period_ms);
-    }
-    let lp = crate::sim::plant_loop(family);
-    let model = plant::builtin::model(&args.plant, lp, Some(args.period_ms / 1000.0))?;
-    if reference.dim() != model.c_out.nrows() {
-        bail!(
-            "--reference `{}`: {} value(s), plant `{}` tracks {}",
-            args.reference,
-            reference.dim(),
-            model.name,
-            model.c_out.nrows()
-        );
-    }
-    let opts = ControllerOptions {
-        margin: args.margin,
-        ..ControllerOptions::default()
-    };
-    let spec = controllers::actuator_spec(&args.controller, &model, &opts)?;
-    let spec_toml = toml::to_string(&spec).context("actuator section")?;
-    let loop_name = match lp {
-        plant::Loop::PreStabilized => "pre-stabilized",
-        plant::Loop::OpenLoop => "open-loop",
-    };
-    let service = args
-        .service
-        .clone()
-        .unwrap_or_else(|| format!("safeloop/{}", args.plant.replace(['/', '.', ' '], "-")));
-    let (a_listen, c_listen) = if loopback(&args.actuator_host) && loopback(&args.controller_host) {
-        (
-            addr(&args.actuator_host, args.actuator_port),
-            addr(&args.controller_host, args.controller_port),
-        )
-    } else {
-        (
-            listen_any(&args.actuator_host, args.actuator_port),
-            listen_any(&args.controller_host, args.controller_port),
-        )
-    };
-    let u0 = vec![0.0; model.m()];
-    let x0 = vec![0.0; model.n()];
-    let plant = format!(
-        "# safeloop-plant: the plant process, on the robot's board next to the actuator.\n\
-         [plant]\nmodel = \"{}\"\nloop = \"{loop_name}\"\nperiod_ms = {:?}\nx0 = {}\ndisturbance = \"none\"\nseed = 1\n\n\
-         [link]\nservice = \"{service}\"\n\n[log]\npath = \"plant.mcap\"\n",
-        args.plant,
-        args.period_ms,
-        toml_list(&x0)
-    );
-    let actuator = format!(
-        "# safeloop-actuator: the clock master, on the robot's board.\n\
-         [network]\nlisten = \"{a_listen}\"\ncontroller = \"{}\"\nkey_file = \"safeloop.key\"\n\n\
-         [loop]\nperiod_ms = {:?}\nu0 = {}\n\n[actuator]\n{spec_toml}\n\
-         [plant]\nservice = \"{service}\"\n\n[log]\npath = \"actuator.mcap\"\n",
-        addr(&args.controller_host, args.controller_port),
-        args.period_ms,
-        toml_list(&u0)
-    );
-    let margin = if args.margin > 0.0 {
-        format!("margin = {:?}\n", args.margin)
-    } else {
-        String::new()
-    };
-    let controller = format!(
-        "# safeloop-controller: the remote controller, on the PC.\n\
-         [network]\nlisten = \"{c_listen}\"\nactuator = \"{}\"\nkey_file = \"safeloop.key\"\n\n\
-         [loop]\nperiod_ms = {:?}\n\n[controller]\nname = \"{}\"\nplant = \"{}\"\nreference = \"{}\"\n{margin}\n\
-         [log]\npath = \"controller.mcap\"\n",
-        addr(&args.actuator_host, args.actuator_port),
-        args.period_ms,
-        args.controller,
-        args.plant,
-        reference
-    );
-    Ok(vec![
-        ("plant.toml", plant),
-        ("actuator.toml", actuator),
-        ("controller.toml", controller),
-    ])
 }
 
 /// Runs `safeloop setup`.
 pub fn run(args: SetupArgs) -> Result<()> {
-    let files = files(&args)?;
-    std::fs::create_dir_all(&args.dir)
-        .with_context(|| format!("creating {}", args.dir.display()))?;
-    let key_path = args.dir.join("safeloop.key");
-    if key_path.exists() && !args.force {
-        bail!("{} exists (use --force to overwrite)", key_path.display());
-    }
-    let mut key = [0u8; 32];
-    rand::rng().fill_bytes(&mut key);
-    let hex: String = key.iter().map(|b| format!("{b:02x}")).collect();
-    {
-        let mut opts = std::fs::OpenOptions::new();
-        opts.write(true).create(true).truncate(true);
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::OpenOptionsExt as _;
-            opts.mode(0o600);
-        }
-        let mut f = opts
-            .open(&key_path)
-            .with_context(|| format!("writing {}", key_path.display()))?;
-        writeln!(f, "{hex}").with_context(|| format!("writing {}", key_path.display()))?;
-    }
-    for (name, text) in &files {
-        write(&args.dir.join(name), text, args.force)?;
-    }
+    daemon::setup::write(&args.options(), &args.dir, args.force)?;
     let d = args.dir.display();
     println!(
         "wrote {d}/{{safeloop.key, plant.toml, actuator.toml, controller.toml}}\n\

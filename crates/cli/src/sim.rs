@@ -537,7 +537,7 @@ impl SimConfig {
 
     /// The controller as a daemon's `[controller]` section would name it (what a replay of a
     /// simulated run rebuilds it from).
-    pub fn controller_section(&self) -> governor::daemon::ControllerSection {
+    pub fn controller_section(&self) -> daemon::controller::ControllerSection {
         let o = &self.options;
         let plant = if plant::file::is_model_file(&self.plant) {
             let p = std::path::Path::new(&self.plant);
@@ -548,7 +548,7 @@ impl SimConfig {
         } else {
             self.plant.clone()
         };
-        governor::daemon::ControllerSection {
+        daemon::controller::ControllerSection {
             name: self.controller.clone(),
             plant,
             reference: self.reference.to_string(),

@@ -5,8 +5,6 @@
 //! The sets and solvers behind the Reference Governors live in [`polytope`], [`moas`], [`lp`]
 //! and [`worst_case`].
 
-#[cfg(feature = "daemon")]
-pub mod daemon;
 pub mod lp;
 pub mod moas;
 pub mod mpc;

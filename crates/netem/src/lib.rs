@@ -5,6 +5,11 @@
 //! - [`trace`]: the trace file format of `traces/README.md`.
 //! - [`stats`]: blackout lengths, tails and the i.i.d. reference (thesis Fig. 2.2).
 //! - [`synth`]: the synthetic heavy-tailed model behind the bundled traces.
+//! - [`proxy`]: the loss proxy's decisions by step index (the sockets are the daemon crate's).
+//! - [`recorder`]: the trace recorder's state: what to send when, what a reply means, the
+//!   trace rows it yields (the sockets and threads are the daemon crate's).
+//!
+//! Nothing here does IO beyond reading and writing trace files.
 
 #![warn(missing_docs)]
 

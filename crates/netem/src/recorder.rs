@@ -1,9 +1,9 @@
-//! The two-host trace recorder behind `safeloop trace record` / `safeloop trace echo`
-//! (thesis A.3): both sides send a time-stamped probe every period and log the arrival
+//! The pure state of the two-host trace recorder behind `safeloop trace record` / `safeloop
+//! trace echo` (thesis A.3); the daemon crate's `recorder` module runs it on sockets and threads: both sides send a time-stamped probe every period and log the arrival
 //! process of the other side's probes.
 //!
 //! Timing. The recorder is the clock: it sends its probe k at `t0 + k T` (absolute
-//! deadlines on a dedicated thread). The echo locks onto the recorder's schedule (a sliding
+//! deadlines, kept by the shell). The echo locks onto the recorder's schedule (a sliding
 //! minimum of `arrival_k - k T` over the last second, robust to delayed packets and to clock
 //! drift) and sends its own probe k half a period after the recorder's probe k is due to
 //! arrive. So probe k of each side answers the same step k, as packets do in the control
@@ -24,10 +24,7 @@
 //! only when `same_clock` says so and `-` otherwise.
 
 use std::collections::VecDeque;
-use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 use wire::{ArrivalReport, Body, FLAG_FIN, Key, Packet, Probe};
@@ -49,43 +46,6 @@ pub enum Fate {
     Lost,
     /// No report about it reached the recorder (uplink side of a long reporting gap).
     Unknown,
-}
-
-/// A clock giving Unix-epoch nanoseconds that never jumps: wall clock at creation plus
-/// monotonic time since.
-#[derive(Debug, Clone, Copy)]
-pub struct Clock {
-    start: Instant,
-    start_ns: u64,
-}
-
-impl Default for Clock {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl Clock {
-    /// Reads the wall clock once.
-    pub fn new() -> Self {
-        let start_ns = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
-        Clock {
-            start: Instant::now(),
-            start_ns,
-        }
-    }
-
-    /// Now, in ns since the Unix epoch.
-    pub fn now_ns(&self) -> u64 {
-        self.start_ns + self.start.elapsed().as_nanos() as u64
-    }
-
-    /// The instant corresponding to a timestamp of this clock.
-    pub fn instant_of(&self, ns: u64) -> Instant {
-        self.start + Duration::from_nanos(ns.saturating_sub(self.start_ns))
-    }
 }
 
 /// Send times of this side's probes and arrival times of the peer's, indexed by step.
@@ -322,72 +282,6 @@ impl PhaseLock {
     }
 }
 
-/// Settings of either side.
-#[derive(Debug, Clone)]
-pub struct RecorderConfig {
-    /// Local address.
-    pub bind: SocketAddr,
-    /// Where this side sends (the peer, or the proxy in between).
-    pub peer: SocketAddr,
-    /// Probe period T.
-    pub period: Duration,
-    /// Recorded duration (recorder) / longest run (echo).
-    pub duration: Duration,
-    /// Authentication key (see [`DEFAULT_KEY`]).
-    pub key: Key,
-    /// Both sides read the same clock (same machine), so one-way delays are recorded.
-    pub same_clock: bool,
-    /// Steps covered by each report (multiple of 8, at most 4096).
-    pub report_bits: usize,
-    /// Delay samples per report.
-    pub report_delays: usize,
-    /// The recorder plays the controller (its probes are the `uplink` column) or the plant.
-    pub recorder_is_controller: bool,
-}
-
-impl RecorderConfig {
-    /// Defaults: T = 5 ms, 30 s, the default key, 1024-step reports with 8 delays.
-    pub fn new(bind: SocketAddr, peer: SocketAddr) -> Self {
-        RecorderConfig {
-            bind,
-            peer,
-            period: Duration::from_millis(5),
-            duration: Duration::from_secs(30),
-            key: Key::from_bytes(DEFAULT_KEY),
-            same_clock: peer.ip().is_loopback(),
-            report_bits: 1024,
-            report_delays: 8,
-            recorder_is_controller: true,
-        }
-    }
-}
-
-/// Why a recording failed.
-#[derive(Debug, thiserror::Error)]
-pub enum RecorderError {
-    /// A socket could not be bound or used.
-    #[error("{what}: {error}")]
-    Socket {
-        /// Which operation.
-        what: String,
-        /// The OS error.
-        error: std::io::Error,
-    },
-    /// A setting outside its domain.
-    #[error("invalid {field}: {reason}")]
-    Param {
-        /// The setting.
-        field: &'static str,
-        /// Why.
-        reason: String,
-    },
-    /// The echo never answered (or the recorder never reached it).
-    #[error(
-        "no probe from the peer {0} arrived: is `safeloop trace echo` running there, and the address right?"
-    )]
-    NoPeer(SocketAddr),
-}
-
 /// Counts of one side's run.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct SideStats {
@@ -426,30 +320,46 @@ pub struct RecordSummary {
     pub fates: Vec<[Fate; 2]>,
 }
 
-fn sock_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> RecorderError {
-    let what = what.into();
-    move |error| RecorderError::Socket { what, error }
+/// What the echo side did.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct EchoSummary {
+    /// Counters.
+    pub side: SideStats,
+    /// Its probes were steps `first_step ..= last_step`.
+    pub first_step: Option<u64>,
+    /// See `first_step`.
+    pub last_step: Option<u64>,
 }
 
-fn check(cfg: &RecorderConfig) -> Result<(), RecorderError> {
-    if cfg.period.is_zero() || cfg.period > Duration::from_secs(10) {
-        return Err(RecorderError::Param {
+/// A setting outside its domain.
+#[derive(Debug, thiserror::Error)]
+#[error("invalid {field}: {reason}")]
+pub struct ParamError {
+    /// The setting.
+    pub field: &'static str,
+    /// Why.
+    pub reason: String,
+}
+
+/// Checks the settings both sides share: the period and the report's size.
+pub fn check(period: Duration, report_bits: usize, report_delays: usize) -> Result<(), ParamError> {
+    if period.is_zero() || period > Duration::from_secs(10) {
+        return Err(ParamError {
             field: "period",
-            reason: format!("{:?} not in (0, 10 s]", cfg.period),
+            reason: format!("{period:?} not in (0, 10 s]"),
         });
     }
-    if !cfg.report_bits.is_multiple_of(8) || cfg.report_bits > wire::packet::MAX_REPORT_BITS {
-        return Err(RecorderError::Param {
+    if !report_bits.is_multiple_of(8) || report_bits > wire::packet::MAX_REPORT_BITS {
+        return Err(ParamError {
             field: "report bits",
             reason: format!(
-                "{} must be a multiple of 8 and at most {}",
-                cfg.report_bits,
+                "{report_bits} must be a multiple of 8 and at most {}",
                 wire::packet::MAX_REPORT_BITS
             ),
         });
     }
-    if cfg.report_delays > wire::packet::MAX_REPORT_DELAYS {
-        return Err(RecorderError::Param {
+    if report_delays > wire::packet::MAX_REPORT_DELAYS {
+        return Err(ParamError {
             field: "report delays",
             reason: format!("at most {}", wire::packet::MAX_REPORT_DELAYS),
         });
@@ -457,317 +367,281 @@ fn check(cfg: &RecorderConfig) -> Result<(), RecorderError> {
     Ok(())
 }
 
-/// Sleeps until `deadline` or until `stop` is set (checked every 50 ms).
-fn sleep_until(deadline: Instant, stop: &AtomicBool) {
-    loop {
-        let now = Instant::now();
-        if now >= deadline || stop.load(Ordering::Relaxed) {
-            return;
-        }
-        std::thread::sleep((deadline - now).min(Duration::from_millis(50)));
-    }
+/// Steps of a recording of `duration` at `period`.
+pub fn steps_of(period: Duration, duration: Duration) -> u64 {
+    (duration.as_nanos() / period.as_nanos().max(1)) as u64
 }
 
-/// The state both threads of one side share.
-struct Shared {
+/// Closing probes after the recorded steps: enough for the echo to report the last recorded
+/// step through a long downlink blackout, bounded so a dead peer does not hold the recorder.
+pub fn closing_probes(period: Duration) -> u64 {
+    (Duration::from_secs(1).as_nanos() / period.as_nanos().max(1)).max(64) as u64
+}
+
+/// One side's state, fed by the shell with datagrams and times: what arrived, what the peer
+/// reported, the phase lock and the counters.
+#[derive(Debug, Clone)]
+pub struct Side {
     log: ArrivalLog,
     view: PeerView,
     /// Created from the first probe's period: the echo follows the recorder's period.
     lock: Option<PhaseLock>,
     session: Option<u64>,
-    stats: SideStats,
-    fin_seen: bool,
-    last_rx: Option<Instant>,
-}
-
-fn steps_of(cfg: &RecorderConfig) -> u64 {
-    (cfg.duration.as_nanos() / cfg.period.as_nanos().max(1)) as u64
-}
-
-/// Receives peer probes until `stop`, logging them into `shared`.
-fn receive_loop(
-    sock: UdpSocket,
-    key: Key,
-    clock: Clock,
-    shared: Arc<Mutex<Shared>>,
-    stop: Arc<AtomicBool>,
     adopt_session: bool,
     fallback_period: Duration,
-) {
-    let mut buf = vec![0u8; 65_536];
-    while !stop.load(Ordering::Relaxed) {
-        let Ok((n, _src)) = sock.recv_from(&mut buf) else {
-            continue; // timeout (to check `stop`) or a transient error
-        };
-        let now = clock.now_ns();
-        let decoded = wire::decode(&buf[..n], &key);
-        let Ok(mut sh) = shared.lock() else { return };
-        let p = match decoded {
+    stats: SideStats,
+    fin_seen: bool,
+    last_rx_ns: Option<u64>,
+}
+
+/// What the echo does next (see [`Side::echo_plan`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EchoPlan {
+    /// The session is over: the recorder closed and went quiet, or died.
+    Done,
+    /// Nothing to send yet (no recorder heard, or no phase yet).
+    Wait,
+    /// Send probe `step` of `session` at `at_ns`; the recorder's period is `period`.
+    Send {
+        /// The step.
+        step: u64,
+        /// When (the shell's clock, Unix-epoch ns).
+        at_ns: u64,
+        /// The period the phase lock follows.
+        period: Duration,
+        /// The recorder's session.
+        session: u64,
+    },
+}
+
+impl Side {
+    /// A side logging steps `0 .. max_steps`. `session`: the recorder's own; `None` for the
+    /// echo, which adopts the session of the first recorder it hears. `fallback_period`:
+    /// the period assumed for probes that do not carry one.
+    pub fn new(max_steps: usize, session: Option<u64>, fallback_period: Duration) -> Self {
+        Side {
+            log: ArrivalLog::new(max_steps),
+            view: PeerView::new(max_steps),
+            lock: None,
+            session,
+            adopt_session: session.is_none(),
+            fallback_period,
+            stats: SideStats::default(),
+            fin_seen: false,
+            last_rx_ns: None,
+        }
+    }
+
+    /// What a datagram that arrived at `now_ns` means: a peer probe of this session is
+    /// logged (arrival, the peer's report, the phase), anything else is counted.
+    pub fn on_datagram(&mut self, bytes: &[u8], key: &Key, now_ns: u64) {
+        let p = match wire::decode(bytes, key) {
             Ok(Packet {
                 session,
                 flags,
                 body: Body::Probe(p),
             }) => {
-                match sh.session {
+                match self.session {
                     Some(s) if s != session => {
-                        sh.stats.other_session += 1;
-                        continue;
+                        self.stats.other_session += 1;
+                        return;
                     }
-                    None if adopt_session => sh.session = Some(session),
+                    None if self.adopt_session => self.session = Some(session),
                     None => {
-                        sh.stats.other_session += 1;
-                        continue;
+                        self.stats.other_session += 1;
+                        return;
                     }
                     Some(_) => {}
                 }
                 if flags & FLAG_FIN != 0 {
-                    sh.fin_seen = true;
+                    self.fin_seen = true;
                 }
                 p
             }
             _ => {
-                sh.stats.rejected += 1;
-                continue;
+                self.stats.rejected += 1;
+                return;
             }
         };
-        sh.stats.received += 1;
-        sh.last_rx = Some(Instant::now());
-        sh.log.on_arrival(p.step, p.sent_ns, now);
+        self.stats.received += 1;
+        self.last_rx_ns = Some(now_ns);
+        self.log.on_arrival(p.step, p.sent_ns, now_ns);
         let period = match p.period_us {
-            0 => fallback_period,
+            0 => self.fallback_period,
             us => Duration::from_micros(u64::from(us)),
         };
-        sh.lock
+        self.lock
             .get_or_insert_with(|| {
                 let window = Duration::from_secs(1).as_nanos() / period.as_nanos().max(1);
                 PhaseLock::new(period, window as u64)
             })
-            .on_arrival(p.step, now);
-        sh.view.apply(&p.report);
+            .on_arrival(p.step, now_ns);
+        self.view.apply(&p.report);
     }
-}
 
-/// One running side: its socket, the shared state and the receiver thread.
-struct SideRt {
-    sock: UdpSocket,
-    shared: Arc<Mutex<Shared>>,
-    rx_stop: Arc<AtomicBool>,
-    rx: std::thread::JoinHandle<()>,
-    clock: Clock,
-}
-
-impl SideRt {
-    fn stop(self) -> Arc<Mutex<Shared>> {
-        self.rx_stop.store(true, Ordering::Relaxed);
-        let _ = self.rx.join();
-        self.shared
+    /// This side's probe `step` of `session`, sent now (`now_ns`), with the current report
+    /// over `report_bits` steps and up to `report_delays` delays; `late` says it leaves over
+    /// half a period after its due time (counted as an own stall).
+    #[allow(clippy::too_many_arguments)]
+    pub fn probe(
+        &mut self,
+        session: u64,
+        step: u64,
+        flags: u16,
+        period: Duration,
+        now_ns: u64,
+        (report_bits, report_delays): (usize, usize),
+        late: bool,
+    ) -> Packet {
+        let report = self.log.report(step, now_ns, report_bits, report_delays);
+        let mut p = Packet::new(
+            session,
+            Body::Probe(Probe {
+                step,
+                sent_ns: now_ns,
+                period_us: u32::try_from(period.as_micros()).unwrap_or(u32::MAX),
+                report,
+            }),
+        );
+        p.flags = flags;
+        self.log.on_send(step, now_ns);
+        if late {
+            self.stats.sent_late += 1;
+        }
+        p
     }
-}
 
-fn start_side(
-    cfg: &RecorderConfig,
-    clock: Clock,
-    session: Option<u64>,
-    max_steps: usize,
-) -> Result<SideRt, RecorderError> {
-    check(cfg)?;
-    let sock = UdpSocket::bind(cfg.bind).map_err(sock_err(format!("bind {}", cfg.bind)))?;
-    let rx = sock.try_clone().map_err(sock_err("clone socket"))?;
-    rx.set_read_timeout(Some(Duration::from_millis(50)))
-        .map_err(sock_err("set read timeout"))?;
-    let shared = Arc::new(Mutex::new(Shared {
-        log: ArrivalLog::new(max_steps),
-        view: PeerView::new(max_steps),
-        lock: None,
-        session,
-        stats: SideStats::default(),
-        fin_seen: false,
-        last_rx: None,
-    }));
-    let stop = Arc::new(AtomicBool::new(false));
-    let (k, sh, st) = (cfg.key.clone(), shared.clone(), stop.clone());
-    let adopt = session.is_none();
-    let period = cfg.period;
-    let handle = std::thread::Builder::new()
-        .name("trace-rx".into())
-        .spawn(move || receive_loop(rx, k, clock, sh, st, adopt, period))
-        .map_err(sock_err("spawn receiver thread"))?;
-    Ok(SideRt {
-        sock,
-        shared,
-        rx_stop: stop,
-        rx: handle,
-        clock,
-    })
-}
-
-/// Sends probe `step` (due at `due`) with the current report.
-fn send_probe(
-    rt: &SideRt,
-    cfg: &RecorderConfig,
-    period: Duration,
-    session: u64,
-    step: u64,
-    flags: u16,
-    due: Instant,
-) {
-    let (sock, clock, shared) = (&rt.sock, &rt.clock, &*rt.shared);
-    let Ok(mut sh) = shared.lock() else { return };
-    let now = clock.now_ns();
-    let report = sh.log.report(step, now, cfg.report_bits, cfg.report_delays);
-    let mut p = Packet::new(
-        session,
-        Body::Probe(Probe {
-            step,
-            sent_ns: now,
-            period_us: u32::try_from(period.as_micros()).unwrap_or(u32::MAX),
-            report,
-        }),
-    );
-    p.flags = flags;
-    sh.log.on_send(step, now);
-    if Instant::now() > due + period / 2 {
-        sh.stats.sent_late += 1;
+    /// Counts a probe that left the socket.
+    pub fn on_sent(&mut self) {
+        self.stats.sent += 1;
     }
-    drop(sh);
-    if let Ok(bytes) = wire::try_encode(&p, &cfg.key)
-        && sock.send_to(&bytes, cfg.peer).is_ok()
-        && let Ok(mut sh) = shared.lock()
-    {
-        sh.stats.sent += 1;
-    }
-}
 
-fn session_id() -> u64 {
-    let t = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64);
-    t ^ (u64::from(std::process::id()) << 32) ^ 0x9e37_79b9_7f4a_7c15
-}
-
-/// Runs the recording side: sends probes for `cfg.duration`, then closing probes until the
-/// echo has reported on all of them (or 1 s), and returns the two-link trace.
-pub fn record(
-    cfg: &RecorderConfig,
-    stop: Arc<AtomicBool>,
-) -> Result<(TraceFile, RecordSummary), RecorderError> {
-    let steps = steps_of(cfg);
-    if steps == 0 {
-        return Err(RecorderError::Param {
-            field: "duration",
-            reason: "shorter than one period".into(),
-        });
+    /// Whether the echo has reported on every probe before `steps` (the recorder may stop
+    /// its closing probes).
+    pub fn reported_beyond(&self, steps: u64) -> bool {
+        self.view.newest_next > steps
     }
-    // Closing probes: enough for the echo to report the last recorded step through a
-    // long downlink blackout, bounded so a dead peer does not hold the recorder.
-    let tail = (Duration::from_secs(1).as_nanos() / cfg.period.as_nanos()).max(64) as u64;
-    let clock = Clock::new();
-    let session = session_id();
-    let max_steps = (steps + tail + 1) as usize;
-    let rt = start_side(cfg, clock, Some(session), max_steps)?;
-    let started = chrono_like_utc(clock.now_ns());
-    let t0 = Instant::now() + Duration::from_millis(20);
-    let mut k = 0u64;
-    while k < steps + tail && !stop.load(Ordering::Relaxed) {
-        let due = t0 + Duration::from_nanos((cfg.period.as_nanos() as u64).saturating_mul(k));
-        sleep_until(due, &stop);
-        let flags = if k >= steps { FLAG_FIN } else { 0 };
-        send_probe(&rt, cfg, cfg.period, session, k, flags, due);
-        k += 1;
-        if k > steps
-            && rt
-                .shared
-                .lock()
-                .map(|s| s.view.newest_next > steps)
-                .unwrap_or(true)
+
+    /// Valid peer probes received so far.
+    pub fn received(&self) -> u64 {
+        self.stats.received
+    }
+
+    /// The counters, with the duplicates the log kept out.
+    pub fn side_stats(&self) -> SideStats {
+        SideStats {
+            duplicates: self.log.duplicates,
+            ..self.stats.clone()
+        }
+    }
+
+    /// The echo's next move at `now_ns`, `next` being the step after its last probe. After
+    /// the recorder's closing probes a short silence (0.5 s) ends the session; a recorder
+    /// that died without closing is given up on after 10 s.
+    pub fn echo_plan(&self, next: Option<u64>, now_ns: u64) -> EchoPlan {
+        let silent = |d: Duration| {
+            self.last_rx_ns
+                .is_some_and(|t| u128::from(now_ns.saturating_sub(t)) > d.as_nanos())
+        };
+        if (self.fin_seen && silent(Duration::from_millis(500))) || silent(Duration::from_secs(10))
         {
-            break;
+            return EchoPlan::Done;
+        }
+        let Some(step) = next.or(self.log.first_arrival()) else {
+            return EchoPlan::Wait;
+        };
+        let (Some(lock), Some(session)) = (&self.lock, self.session) else {
+            return EchoPlan::Wait;
+        };
+        match lock.send_time_ns(step) {
+            Some(at_ns) => EchoPlan::Send {
+                step,
+                at_ns,
+                period: lock.period(),
+                session,
+            },
+            None => EchoPlan::Wait,
         }
     }
-    // A last period for the reply to the final probe.
-    std::thread::sleep(cfg.period * 2);
-    let shared = rt.stop();
-    let sh = shared.lock().map_err(|_| RecorderError::Param {
-        field: "state",
-        reason: "receiver thread panicked".into(),
-    })?;
-    if sh.stats.received == 0 {
-        return Err(RecorderError::NoPeer(cfg.peer));
-    }
-    let recorded = steps.min(k);
-    let now = clock.now_ns();
-    // Column 0 = uplink, 1 = downlink; "mine" = the recorder's probes (seen by the echo).
-    let (mine, theirs) = if cfg.recorder_is_controller {
-        (0, 1)
-    } else {
-        (1, 0)
-    };
-    let mut summary = RecordSummary {
-        steps: recorded,
-        in_time: [0; 2],
-        late: [0; 2],
-        lost: [0; 2],
-        unknown: [0; 2],
-        echo_first_step: sh.log.first_arrival(),
-        side: SideStats {
-            duplicates: sh.log.duplicates,
-            ..sh.stats.clone()
-        },
-        fates: Vec::with_capacity(recorded as usize),
-    };
-    let mut rows = Vec::with_capacity(recorded as usize);
-    for step in 0..recorded {
-        let mut fates = [Fate::Unknown; 2];
-        let mut delays = [None; 2];
-        fates[mine] = sh.view.fate(step);
-        fates[theirs] = sh.log.fate(step, now);
-        if cfg.same_clock {
-            delays[mine] = sh.view.delay_us(step);
-            delays[theirs] = sh.log.delay_us(step);
-        }
-        summary.fates.push(fates);
-        for (l, f) in fates.iter().enumerate() {
-            match f {
-                Fate::InTime => summary.in_time[l] += 1,
-                Fate::Late => summary.late[l] += 1,
-                Fate::Lost => summary.lost[l] += 1,
-                Fate::Unknown => summary.unknown[l] += 1,
+
+    /// The recorder's result over its first `recorded` steps at `now_ns`: one trace row per
+    /// step (column 0 = uplink, 1 = downlink; the recorder's probes are the uplink when
+    /// `recorder_is_controller`) and the counts. Delays only with `same_clock`.
+    pub fn recording(
+        &self,
+        recorded: u64,
+        now_ns: u64,
+        same_clock: bool,
+        recorder_is_controller: bool,
+    ) -> (Vec<TraceRow>, RecordSummary) {
+        // "mine" = the recorder's probes (seen by the echo).
+        let (mine, theirs) = if recorder_is_controller {
+            (0, 1)
+        } else {
+            (1, 0)
+        };
+        let mut summary = RecordSummary {
+            steps: recorded,
+            in_time: [0; 2],
+            late: [0; 2],
+            lost: [0; 2],
+            unknown: [0; 2],
+            echo_first_step: self.log.first_arrival(),
+            side: self.side_stats(),
+            fates: Vec::with_capacity(recorded as usize),
+        };
+        let mut rows = Vec::with_capacity(recorded as usize);
+        for step in 0..recorded {
+            let mut fates = [Fate::Unknown; 2];
+            let mut delays = [None; 2];
+            fates[mine] = self.view.fate(step);
+            fates[theirs] = self.log.fate(step, now_ns);
+            if same_clock {
+                delays[mine] = self.view.delay_us(step);
+                delays[theirs] = self.log.delay_us(step);
             }
+            summary.fates.push(fates);
+            for (l, f) in fates.iter().enumerate() {
+                match f {
+                    Fate::InTime => summary.in_time[l] += 1,
+                    Fate::Late => summary.late[l] += 1,
+                    Fate::Lost => summary.lost[l] += 1,
+                    Fate::Unknown => summary.unknown[l] += 1,
+                }
+            }
+            rows.push(TraceRow {
+                step,
+                arrivals: fates.iter().map(|f| *f == Fate::InTime).collect(),
+                delays_us: if same_clock {
+                    delays.to_vec()
+                } else {
+                    Vec::new()
+                },
+            });
         }
-        rows.push(TraceRow {
-            step,
-            arrivals: fates.iter().map(|f| *f == Fate::InTime).collect(),
-            delays_us: if cfg.same_clock {
-                delays.to_vec()
-            } else {
-                Vec::new()
-            },
-        });
+        (rows, summary)
     }
-    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|s| s.trim().to_string())
-        .unwrap_or_else(|_| "unknown host".into());
+}
+
+/// The trace file of a recording: `rows` at `period` under the `provenance` line, with the
+/// comments that explain the arrival rule and the counts of `summary`.
+pub fn trace_file(
+    period: Duration,
+    provenance: String,
+    same_clock: bool,
+    rows: Vec<TraceRow>,
+    summary: &RecordSummary,
+) -> TraceFile {
     let mut trace = TraceFile::new(
-        cfg.period.as_secs_f64(),
+        period.as_secs_f64(),
         vec!["uplink".into(), "downlink".into()],
-        format!(
-            "recorded {started} on {host} ({}) <-> echo at {}, safeloop trace record {}, UDP probes every {} s, {} side is the controller",
-            cfg.bind,
-            cfg.peer,
-            env!("CARGO_PKG_VERSION"),
-            cfg.period.as_secs_f64(),
-            if cfg.recorder_is_controller {
-                "recorder"
-            } else {
-                "echo"
-            },
-        ),
+        provenance,
     );
-    trace.has_delays = cfg.same_clock;
+    trace.has_delays = same_clock;
     trace.comments = vec![
         format!(
             "arrival = probe t arrived before the receiver sent probe t+1 (thesis A.3); delays {}",
-            if cfg.same_clock {
+            if same_clock {
                 "in us on a clock both sides share (same machine)"
             } else {
                 "not recorded: the two clocks are not known to agree"
@@ -792,98 +666,7 @@ pub fn record(
         ),
     ];
     trace.rows = rows;
-    Ok((trace, summary))
-}
-
-/// What the echo side did.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-pub struct EchoSummary {
-    /// Counters.
-    pub side: SideStats,
-    /// Its probes were steps `first_step ..= last_step`.
-    pub first_step: Option<u64>,
-    /// See `first_step`.
-    pub last_step: Option<u64>,
-}
-
-/// Runs the echo side: locks onto the first recorder it hears, answers every step until
-/// the recorder closes (then goes quiet for 0.5 s), `cfg.duration` passes or `stop` is set.
-pub fn echo(cfg: &RecorderConfig, stop: Arc<AtomicBool>) -> Result<EchoSummary, RecorderError> {
-    let clock = Clock::new();
-    // Enough room for a long recording at 1 kHz; steps beyond it are counted, not stored.
-    let max_steps = (steps_of(cfg) as usize)
-        .saturating_add(1 << 16)
-        .min(1 << 26);
-    let rt = start_side(cfg, clock, None, max_steps)?;
-    let end = Instant::now() + cfg.duration;
-    let mut summary = EchoSummary::default();
-    let mut next: Option<u64> = None;
-    while Instant::now() < end && !stop.load(Ordering::Relaxed) {
-        let (plan, session, done) = {
-            let Ok(sh) = rt.shared.lock() else { break };
-            let silent = |d| sh.last_rx.is_some_and(|t| t.elapsed() > d);
-            // After the recorder's closing probes a short silence ends the session; a
-            // recorder that died without closing is given up on after 10 s.
-            let quiet = (sh.fin_seen && silent(Duration::from_millis(500)))
-                || silent(Duration::from_secs(10));
-            let first = sh.log.first_arrival();
-            let step = next.or(first);
-            let plan = step.and_then(|s| {
-                let lock = sh.lock.as_ref()?;
-                Some((s, lock.send_time_ns(s)?, lock.period()))
-            });
-            (plan, sh.session, quiet)
-        };
-        if done {
-            break;
-        }
-        let (Some((step, t_ns, period)), Some(session)) = (plan, session) else {
-            std::thread::sleep(Duration::from_micros(200));
-            continue;
-        };
-        let due = rt.clock.instant_of(t_ns);
-        // Re-plan at least every period: an early arrival can move the schedule forward.
-        if due > Instant::now() + period {
-            std::thread::sleep(period);
-            continue;
-        }
-        sleep_until(due, &stop);
-        send_probe(&rt, cfg, period, session, step, 0, due);
-        summary.first_step.get_or_insert(step);
-        summary.last_step = Some(step);
-        next = Some(step + 1);
-    }
-    let shared = rt.stop();
-    if let Ok(sh) = shared.lock() {
-        summary.side = SideStats {
-            duplicates: sh.log.duplicates,
-            ..sh.stats.clone()
-        };
-    }
-    Ok(summary)
-}
-
-/// A flag that SIGINT (Ctrl-C) sets, for [`record`] and [`echo`] run from a command line:
-/// the recorder then stops early and still returns what it recorded.
-pub fn stop_on_sigint() -> Arc<AtomicBool> {
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    let spawned = std::thread::Builder::new()
-        .name("sigint".into())
-        .spawn(move || {
-            let Ok(rt) = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-            else {
-                return;
-            };
-            if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
-                s.store(true, Ordering::Relaxed);
-            }
-        });
-    // Without the handler Ctrl-C still ends the process, only less gracefully.
-    drop(spawned);
-    stop
+    trace
 }
 
 /// `YYYY-MM-DD HH:MM:SS UTC` of a Unix-epoch ns timestamp (civil-from-days, no time crate).
@@ -907,4 +690,143 @@ pub fn chrono_like_utc(ns: u64) -> String {
         (rem / 60) % 60,
         rem % 60
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const KEY: [u8; 32] = [7; 32];
+
+    fn probe_bytes(session: u64, step: u64, flags: u16, report: ArrivalReport) -> Vec<u8> {
+        let mut p = Packet::new(
+            session,
+            Body::Probe(Probe {
+                step,
+                sent_ns: 1_000 * step,
+                period_us: 1_000,
+                report,
+            }),
+        );
+        p.flags = flags;
+        wire::try_encode(&p, &Key::from_bytes(KEY)).unwrap()
+    }
+
+    fn empty_report(next: u64) -> ArrivalReport {
+        ArrivalReport {
+            next,
+            in_time: vec![0; 2],
+            late: vec![0; 2],
+            delays: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn report_bitmaps_carry_fates() {
+        let mut log = ArrivalLog::new(100);
+        for k in 0..10u64 {
+            log.on_send(k, 1000 * k);
+        }
+        // peer step 2 in time, 3 late (after our send of 4 at t = 4000), 4 lost
+        log.on_arrival(2, 0, 2500);
+        log.on_arrival(3, 0, 4500);
+        log.on_arrival(2, 0, 2600);
+        assert_eq!(log.duplicates, 1);
+        let r = log.report(5, 5000, 16, 4);
+        let mut v = PeerView::new(10);
+        v.apply(&r);
+        assert_eq!(v.fate(2), Fate::InTime);
+        assert_eq!(v.fate(3), Fate::Late);
+        assert_eq!(v.fate(4), Fate::Lost);
+        assert_eq!(v.fate(7), Fate::Unknown);
+        // an older report does not overwrite a newer one
+        let old = log.report(3, 3000, 16, 4);
+        v.apply(&old);
+        assert_eq!(v.fate(2), Fate::InTime);
+    }
+
+    #[test]
+    fn utc_dates() {
+        assert_eq!(chrono_like_utc(0), "1970-01-01 00:00:00 UTC");
+        assert_eq!(
+            chrono_like_utc(1_765_539_000 * 1_000_000_000),
+            "2025-12-12 11:30:00 UTC"
+        );
+    }
+
+    #[test]
+    fn the_echo_adopts_the_first_session_and_counts_the_others() {
+        let key = Key::from_bytes(KEY);
+        let mut echo = Side::new(100, None, Duration::from_millis(1));
+        assert_eq!(echo.echo_plan(None, 0), EchoPlan::Wait);
+        echo.on_datagram(&probe_bytes(9, 0, 0, empty_report(0)), &key, 500);
+        echo.on_datagram(&probe_bytes(8, 1, 0, empty_report(0)), &key, 1_500);
+        echo.on_datagram(b"junk", &key, 1_600);
+        let s = echo.side_stats();
+        assert_eq!((s.received, s.other_session, s.rejected), (1, 1, 1));
+        // Half a period after the recorder's probe 0 arrived (at 500 ns, period 1 ms).
+        assert_eq!(
+            echo.echo_plan(None, 1_000),
+            EchoPlan::Send {
+                step: 0,
+                at_ns: 500_500,
+                period: Duration::from_millis(1),
+                session: 9,
+            }
+        );
+        // Closed by the recorder, then quiet for over 0.5 s: done.
+        echo.on_datagram(&probe_bytes(9, 1, FLAG_FIN, empty_report(0)), &key, 2_000);
+        assert!(matches!(
+            echo.echo_plan(Some(1), 2_000 + 400_000_000),
+            EchoPlan::Send { step: 1, .. }
+        ));
+        assert_eq!(echo.echo_plan(Some(1), 2_000 + 600_000_000), EchoPlan::Done);
+    }
+
+    #[test]
+    fn the_recording_joins_both_links_into_trace_rows() {
+        let key = Key::from_bytes(KEY);
+        let mut rec = Side::new(100, Some(9), Duration::from_millis(1));
+        for k in 0..4u64 {
+            let p = rec.probe(
+                9,
+                k,
+                0,
+                Duration::from_millis(1),
+                1_000 * k,
+                (16, 4),
+                k == 3,
+            );
+            assert_eq!(p.session, 9);
+            rec.on_sent();
+        }
+        // The echo's probes 0 and 2 arrive in time; its report says our 0 and 1 arrived.
+        let mut report = empty_report(2);
+        report.in_time[0] = 0b11;
+        rec.on_datagram(&probe_bytes(9, 0, 0, report), &key, 500);
+        rec.on_datagram(&probe_bytes(9, 2, 0, empty_report(2)), &key, 2_500);
+        assert!(rec.reported_beyond(1) && !rec.reported_beyond(2));
+        let (rows, sum) = rec.recording(3, 4_000, false, true);
+        assert_eq!(rows.len(), 3);
+        assert_eq!(rows[0].arrivals, vec![true, true]);
+        assert_eq!(rows[1].arrivals, vec![true, false]);
+        assert_eq!(sum.fates[2], [Fate::Unknown, Fate::InTime]);
+        assert_eq!(sum.in_time, [2, 2]);
+        assert_eq!(sum.lost, [0, 1]);
+        assert_eq!(sum.unknown, [1, 0]);
+        assert_eq!((sum.side.sent, sum.side.sent_late), (4, 1));
+        assert!(rows.iter().all(|r| r.delays_us.is_empty()));
+        // The recorder as the plant: its probes are the downlink column.
+        let (rows, _) = rec.recording(3, 4_000, false, false);
+        assert_eq!(rows[1].arrivals, vec![false, true]);
+    }
+
+    #[test]
+    fn settings_outside_their_domain_are_named() {
+        let ms = Duration::from_millis(5);
+        assert!(check(ms, 1024, 8).is_ok());
+        assert_eq!(check(Duration::ZERO, 1024, 8).unwrap_err().field, "period");
+        assert_eq!(check(ms, 1001, 8).unwrap_err().field, "report bits");
+        assert_eq!(check(ms, 1024, 10_000).unwrap_err().field, "report delays");
+    }
 }

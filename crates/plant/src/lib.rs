@@ -1,8 +1,6 @@
 //! Plant models for safeloop.
 
 pub mod builtin;
-#[cfg(feature = "daemon")]
-pub mod daemon;
 pub mod discretize;
 pub mod disturbance;
 pub mod file;

@@ -5,10 +5,10 @@ use std::path::Path;
 
 use actuator::ActuatorSpec;
 use daemon::background::Background;
+use daemon::controller::ControllerSection;
 use daemon::log::{
     ActuatorTick, Arrival, ControllerStep, LogError, PlantState, RunLog, RunMeta, SessionStart,
 };
-use governor::daemon::ControllerSection;
 use wire::{Command, Downlink, Uplink};
 
 /// The session id a simulated run logs (there is one session, from step 0).
@@ -69,12 +69,12 @@ impl SimLog {
             .with("controller", &section.name)
             .with("plant", &section.plant)
             .with(
-                governor::daemon::META_SECTION,
+                daemon::controller::META_SECTION,
                 serde_json::to_string(section).unwrap_or_default(),
             )
-            .with(governor::daemon::META_PERIOD, format!("{period_s:?}"))
+            .with(daemon::controller::META_PERIOD, format!("{period_s:?}"))
             .with(
-                actuator::daemon::META_SPEC,
+                daemon::actuator::META_SPEC,
                 serde_json::to_string(spec).unwrap_or_default(),
             )
             .with("version", env!("CARGO_PKG_VERSION"));

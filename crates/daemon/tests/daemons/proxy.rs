@@ -1,7 +1,5 @@
 //! The loss-injection proxy: sans-IO decisions by step, and the real thing on loopback.
 
-mod common;
-
 use std::collections::BTreeSet;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::PathBuf;
@@ -9,9 +7,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use daemon::proxy::{self, ProxyConfig, ProxyCore, Verdict};
 use netem::TraceFile;
 use netem::channel::{ChannelSpec, Link};
-use netem::proxy::{self, ProxyConfig, ProxyCore, Verdict};
 use wire::{Body, Downlink, Key, Packet, Uplink};
 
 fn key() -> Key {
@@ -43,7 +41,7 @@ fn test_trace(period: f64, name: &str) -> (PathBuf, TraceFile) {
     let mut t = TraceFile::read(&bundled).unwrap();
     t.period = period;
     t.provenance = format!("synthetic: traces/bad.trace relabeled to T = {period} s for a test");
-    let path = common::temp_path(name);
+    let path = crate::harness::temp_path(name);
     t.write(&path).unwrap();
     (path, t)
 }
@@ -191,6 +189,7 @@ fn run_through_proxy(
 /// says, by count and by position, and drops (and counts) junk instead of crashing.
 #[test]
 fn trace_at_1khz_for_20s_drops_exactly_the_trace() {
+    let _g = crate::harness::serial();
     let (path, t) = test_trace(0.001, "1khz.trace");
     let spec = ChannelSpec::Trace { path };
     let steps = 20_000u64;
@@ -231,6 +230,7 @@ fn trace_at_1khz_for_20s_drops_exactly_the_trace() {
 /// A Bernoulli spec delivers its arrival probability within 4 sigma (1 kHz, 5 s, both ways).
 #[test]
 fn bernoulli_rate_within_4_sigma() {
+    let _g = crate::harness::serial();
     let p = 0.7;
     let steps = 5000u64;
     let r = run_through_proxy(
@@ -257,6 +257,7 @@ fn bernoulli_rate_within_4_sigma() {
 
 #[test]
 fn delay_is_added() {
+    let _g = crate::harness::serial();
     let lo: SocketAddr = "127.0.0.1:0".parse().unwrap();
     let ctl = UdpSocket::bind(lo).unwrap();
     let act = UdpSocket::bind(lo).unwrap();
@@ -279,6 +280,7 @@ fn delay_is_added() {
 
 #[test]
 fn missing_trace_file_is_a_clear_error() {
+    let _g = crate::harness::serial();
     let lo: SocketAddr = "127.0.0.1:0".parse().unwrap();
     let mut cfg = ProxyConfig::new(lo, lo);
     cfg.uplink = "trace:/nonexistent/x.trace".parse().unwrap();

@@ -1,4 +1,4 @@
-//! The three daemons and the loss proxy as real processes on loopback: the Reference Governor
+//! The three daemons as real processes on loopback, with the loss proxy: the Reference Governor
 //! over the bundled bad trace, a controller killed and restarted, a 60 s uplink blackout,
 //! forged / replayed / duplicated packets and a junk flood at the actuator, the 1 ms loop, and
 //! the MPC path. Violations are judged on the plant process's TRUE state (its MCAP log).
@@ -13,7 +13,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use daemon::log::{ActuatorTick, ControllerStep, PlantState, read_log};
-use safeloop_tests::daemons::{Daemons, LoopSpec, binaries, kill9, serial};
+
+use crate::harness::{self, Daemons, LoopSpec, bin, kill9, serial};
 use wire::{Body, Command, Key, Packet, Uplink, encode};
 
 /// The plant's log: every step's true state, and the tracked output (wheel position, m).
@@ -31,20 +32,19 @@ fn tracked(plant: &str, loop_: plant::Loop, period_s: f64, x: &[f64]) -> f64 {
     (&m.c_out * nalgebra::DVector::from_column_slice(x))[0]
 }
 
+/// What `safeloop replay LOG` decides and prints: whether the log replays identically (and
+/// holds a step), and the report or the error.
 fn replay(log: &Path) -> (bool, String) {
-    let out = std::process::Command::new(binaries().join("safeloop"))
-        .arg("replay")
-        .arg(log)
-        .output()
-        .expect("safeloop replay");
-    (
-        out.status.success(),
-        format!(
-            "{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        ),
-    )
+    match daemon::replay::replay(log) {
+        Ok(report) => {
+            let text = report.display(log).to_string();
+            match report.verdict(log) {
+                Ok(()) => (true, text),
+                Err(e) => (false, format!("{text}\n{}", daemon::shell::render(&e))),
+            }
+        }
+        Err(e) => (false, daemon::shell::render(&e)),
+    }
 }
 
 fn violations(states: &[PlantState]) -> (usize, f64) {
@@ -71,8 +71,8 @@ fn rg_over_the_bad_trace_is_safe_reaches_the_reference_and_replays() {
     let p = out.plant.expect("plant ran");
     let proxy = out.proxy.expect("proxy ran");
     eprintln!(
-        "actuator {a}\ncontroller {c}\nplant {}\nproxy {}",
-        p.stdout, proxy.stdout
+        "actuator {a}\ncontroller {c}\nplant {}\nproxy {proxy}",
+        p.stdout
     );
 
     let states = plant_log(&d.dir);
@@ -423,9 +423,7 @@ fn the_mpc_runs_across_the_daemons_on_the_nonlinear_segway() {
     let _g = serial();
     let trace = format!(
         "trace:{}",
-        safeloop_tests::daemons::repo()
-            .join("traces/bad.trace")
-            .display()
+        harness::repo().join("traces/bad.trace").display()
     );
     let spec = LoopSpec {
         plant: "segway-nonlinear".into(),
@@ -435,7 +433,7 @@ fn the_mpc_runs_across_the_daemons_on_the_nonlinear_segway() {
         steps: 2000,
         uplink: Some(trace.clone()),
         downlink: Some(trace),
-        setup_args: vec!["--margin".into(), "0.3".into()],
+        margin: 0.3,
     };
     // The default timing (wait 0.3 T for the downlink, guard 0.1 T): 3 ms of the 5 ms period
     // are left for the solve, ~0.25 ms median with the dense active-set solver.
@@ -492,14 +490,13 @@ fn the_actuator_refuses_to_start_without_a_plant_and_holds_when_it_goes_away() {
     });
     // (a) No plant: stop the one `prepare` started, shorten the wait, expect a clear refusal.
     let plant = d.plant.take().unwrap();
-    let _ = safeloop_tests::daemons::terminate(plant, Duration::from_secs(10));
+    let _ = harness::terminate(plant, Duration::from_secs(10));
     let path = d.dir.join("actuator.toml");
     let text = std::fs::read_to_string(&path).unwrap();
     let text = text.replacen("[plant]\n", "[plant]\nhello_timeout_ms = 500\n", 1);
     std::fs::write(&path, text).unwrap();
     d.start_actuator();
-    let refused =
-        safeloop_tests::daemons::wait_for(d.actuator.take().unwrap(), Duration::from_secs(20));
+    let refused = harness::wait_for(d.actuator.take().unwrap(), Duration::from_secs(20));
     assert_eq!(refused.code, Some(1), "{}", refused.stderr);
     assert!(
         refused.stderr.contains("no plant answered on service")
@@ -509,7 +506,7 @@ fn the_actuator_refuses_to_start_without_a_plant_and_holds_when_it_goes_away() {
     );
 
     // (b) With a plant that is killed after ~2 s: the actuator holds, logs, and keeps ticking.
-    d.plant = Some(safeloop_tests::daemons::spawn_plant(&d.dir));
+    d.plant = Some(harness::spawn_plant(&d.dir));
     d.start_controller("controller.mcap");
     d.start_actuator();
     std::thread::sleep(Duration::from_secs(2));
@@ -542,7 +539,6 @@ fn the_actuator_refuses_to_start_without_a_plant_and_holds_when_it_goes_away() {
 
 #[test]
 fn bad_configuration_fields_are_named_with_exit_code_2() {
-    let bins = binaries();
     let dir = std::env::temp_dir().join(format!("safeloop-badcfg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let cases: &[(&str, &str, &str)] = &[
@@ -578,16 +574,16 @@ fn bad_configuration_fields_are_named_with_exit_code_2() {
         ),
     ];
     std::fs::write(dir.join("k"), "00".repeat(32)).unwrap();
-    for (i, (bin, text, needle)) in cases.iter().enumerate() {
+    for (i, (name, text, needle)) in cases.iter().enumerate() {
         let path = dir.join(format!("case{i}.toml"));
         std::fs::write(&path, text).unwrap();
-        let out = std::process::Command::new(bins.join(bin))
+        let out = std::process::Command::new(bin(name))
             .arg("--config")
             .arg(&path)
             .output()
             .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "case {i} ({bin}): {err}");
+        assert_eq!(out.status.code(), Some(2), "case {i} ({name}): {err}");
         assert!(
             err.contains(needle),
             "case {i}: `{needle}` not named in: {err}"

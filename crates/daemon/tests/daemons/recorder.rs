@@ -2,57 +2,22 @@
 //! the proxy in between replaying a trace it recovers that trace, the differences being
 //! probes that arrived late (the machine's own stalls), never probes that vanished.
 
-mod common;
-
 use std::net::{SocketAddr, UdpSocket};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
+use daemon::proxy::{self, ProxyConfig};
+use daemon::recorder::{self, Fate, RecorderConfig};
 use netem::TraceFile;
 use netem::channel::ChannelSpec;
-use netem::proxy::{self, ProxyConfig};
-use netem::recorder::{self, Fate, PeerView, RecorderConfig};
 
 fn free_addr() -> SocketAddr {
     UdpSocket::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
         .unwrap()
-}
-
-#[test]
-fn report_bitmaps_carry_fates() {
-    let mut log = recorder::ArrivalLog::new(100);
-    for k in 0..10u64 {
-        log.on_send(k, 1000 * k);
-    }
-    // peer step 2 in time, 3 late (after our send of 4 at t = 4000), 4 lost
-    log.on_arrival(2, 0, 2500);
-    log.on_arrival(3, 0, 4500);
-    log.on_arrival(2, 0, 2600);
-    assert_eq!(log.duplicates, 1);
-    let r = log.report(5, 5000, 16, 4);
-    let mut v = PeerView::new(10);
-    v.apply(&r);
-    assert_eq!(v.fate(2), Fate::InTime);
-    assert_eq!(v.fate(3), Fate::Late);
-    assert_eq!(v.fate(4), Fate::Lost);
-    assert_eq!(v.fate(7), Fate::Unknown);
-    // an older report does not overwrite a newer one
-    let old = log.report(3, 3000, 16, 4);
-    v.apply(&old);
-    assert_eq!(v.fate(2), Fate::InTime);
-}
-
-#[test]
-fn utc_dates() {
-    assert_eq!(recorder::chrono_like_utc(0), "1970-01-01 00:00:00 UTC");
-    assert_eq!(
-        recorder::chrono_like_utc(1_765_539_000 * 1_000_000_000),
-        "2025-12-12 11:30:00 UTC"
-    );
 }
 
 fn cfgs(
@@ -76,6 +41,7 @@ fn cfgs(
 
 #[test]
 fn clean_loopback_run_sees_every_probe() {
+    let _g = crate::harness::serial();
     let (ra, ea) = (free_addr(), free_addr());
     let (rc, ec) = cfgs(ea, ra, ra, ea, Duration::from_millis(5), 3);
     let stop = Arc::new(AtomicBool::new(false));
@@ -112,6 +78,7 @@ fn clean_loopback_run_sees_every_probe() {
 /// after a stall, late), every step it drops never arrives.
 #[test]
 fn loopback_with_proxy_recovers_the_trace() {
+    let _g = crate::harness::serial();
     let bundled = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../traces/bad.trace");
     let known = TraceFile::read(&bundled).unwrap();
     let (ra, ea) = (free_addr(), free_addr());

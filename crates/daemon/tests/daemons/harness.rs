@@ -1,65 +1,51 @@
-//! Runs the real daemons (`safeloop-plant`, `safeloop-actuator`, `safeloop-controller`) and the
-//! loss proxy (`safeloop netem`) as processes on loopback, for the loopback tests.
+//! Runs the real daemons (`safeloop-plant`, `safeloop-actuator`, `safeloop-controller`) as
+//! processes on loopback, with the loss proxy ([`daemon::proxy`]) in this process, for the
+//! loopback tests.
 //!
-//! The binaries are built on first use with `cargo build --profile test --workspace --bins
-//! --tests` into the test's own target directory (a workspace test run does not build other
-//! packages' binaries by itself). Each loop gets its own directory, ports, key and iceoryx2
-//! service, so loops never see each other; every wait is bounded and every child is killed when
-//! the [`Daemons`] value is dropped.
+//! The binaries are the ones Cargo builds for this package's integration tests
+//! (`CARGO_BIN_EXE_*`); the configuration is written by [`daemon::setup`]. Each loop gets its
+//! own directory, ports, key and iceoryx2 service, so loops never see each other; every wait is
+//! bounded, and every child is killed and the proxy stopped when the [`Daemons`] value is
+//! dropped.
+
+#![allow(dead_code)]
 
 use std::io::Read as _;
-use std::net::UdpSocket;
+use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+use daemon::proxy::{self, ProxyConfig, ProxyCounters, ProxyHandle};
+use daemon::setup::SetupOptions;
+use netem::channel::ChannelSpec;
 
 /// The repository root.
 pub fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("tests/ has a parent")
+        .ancestors()
+        .nth(2)
+        .expect("crates/daemon has a grandparent")
         .to_path_buf()
 }
 
-fn bin_dir() -> PathBuf {
-    // target/<profile>/deps/<test exe> -> target/<profile>
-    let exe = std::env::current_exe().expect("current exe");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target dir")
-        .to_path_buf()
+/// The path of one of this package's binaries.
+pub fn bin(name: &str) -> &'static str {
+    match name {
+        "safeloop-plant" => env!("CARGO_BIN_EXE_safeloop-plant"),
+        "safeloop-actuator" => env!("CARGO_BIN_EXE_safeloop-actuator"),
+        "safeloop-controller" => env!("CARGO_BIN_EXE_safeloop-controller"),
+        other => panic!("no binary {other}"),
+    }
 }
 
-/// Builds the daemons once per test process and returns the directory holding them.
-pub fn binaries() -> &'static Path {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let dir = bin_dir();
-        let target = dir.parent().expect("target root").to_path_buf();
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let status = Command::new(cargo)
-            // The test profile and the whole workspace's test targets: the same feature
-            // resolution as `cargo test --workspace` (dev-dependencies change features of shared
-            // crates, e.g. zerocopy's), so inside a workspace test run only the binaries are
-            // left to link; `-p ... --bins` alone rebuilt 16 crates (3 min in CI).
-            .args([
-                "build",
-                "--profile",
-                "test",
-                "--workspace",
-                "--bins",
-                "--tests",
-            ])
-            .arg("--target-dir")
-            .arg(&target)
-            .current_dir(repo())
-            .status()
-            .expect("run cargo build");
-        assert!(status.success(), "cargo build --bins failed");
-        target.join("debug")
-    })
+/// A fresh file path under the system temp dir, unique per process and name.
+pub fn temp_path(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("daemon-tests-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("create temp dir");
+    dir.join(name)
 }
 
 /// One daemon loop at a time: they share two cores, and timing is judged per run.
@@ -93,8 +79,8 @@ pub struct LoopSpec {
     pub uplink: Option<String>,
     /// Downlink channel spec of the proxy.
     pub downlink: Option<String>,
-    /// Extra `safeloop setup` arguments.
-    pub setup_args: Vec<String>,
+    /// MPC relative constraint margin (`safeloop setup --margin`).
+    pub margin: f64,
 }
 
 impl LoopSpec {
@@ -109,7 +95,7 @@ impl LoopSpec {
             steps,
             uplink: Some(trace.clone()),
             downlink: Some(trace),
-            setup_args: Vec::new(),
+            margin: 0.0,
         }
     }
 }
@@ -130,7 +116,7 @@ pub struct Ports {
 /// Starts `safeloop-plant` with the loop directory's `plant.toml`.
 pub fn spawn_plant(dir: &Path) -> Watched {
     spawn(
-        Command::new(binaries().join("safeloop-plant"))
+        Command::new(bin("safeloop-plant"))
             .arg("--config")
             .arg(dir.join("plant.toml")),
     )
@@ -150,8 +136,8 @@ pub struct Daemons {
     pub actuator: Option<Watched>,
     /// Controller process.
     pub controller: Option<Watched>,
-    /// Proxy process.
-    pub proxy: Option<Watched>,
+    /// The proxy, in this process.
+    pub proxy: Option<ProxyHandle>,
 }
 
 static SEQ: AtomicU32 = AtomicU32::new(0);
@@ -290,15 +276,6 @@ pub fn terminate(child: Watched, timeout: Duration) -> Finished {
     wait_for(child, timeout)
 }
 
-/// Sends SIGINT (what `safeloop netem` stops on, printing its counters) and waits.
-pub fn interrupt(child: Watched, timeout: Duration) -> Finished {
-    let _ = Command::new("kill")
-        .arg("-INT")
-        .arg(child.id().to_string())
-        .status();
-    wait_for(child, timeout)
-}
-
 /// SIGKILL, no chance to clean up.
 pub fn kill9(mut child: Watched) -> Finished {
     let _ = child.child.kill();
@@ -306,10 +283,9 @@ pub fn kill9(mut child: Watched) -> Finished {
 }
 
 impl Daemons {
-    /// Writes the loop's configuration with `safeloop setup` and starts the plant and the
+    /// Writes the loop's configuration with [`daemon::setup`] and starts the plant and the
     /// proxy (not yet the actuator or the controller).
     pub fn prepare(spec: LoopSpec) -> Daemons {
-        let bins = binaries();
         let n = SEQ.fetch_add(1, Ordering::Relaxed);
         let dir = std::env::temp_dir().join(format!("safeloop-loop-{}-{n}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
@@ -321,27 +297,20 @@ impl Daemons {
             proxy_forward: free_port(),
         };
         let service = format!("safeloop-test/{}-{n}", std::process::id());
-        let out = Command::new(bins.join("safeloop"))
-            .arg("setup")
-            .arg(&dir)
-            .args(["--plant", &spec.plant, "--controller", &spec.controller])
-            .args([
-                "--period-ms",
-                &spec.period_ms.to_string(),
-                "--reference",
-                &spec.reference,
-            ])
-            .args(["--actuator-port", &ports.actuator.to_string()])
-            .args(["--controller-port", &ports.controller.to_string()])
-            .args(["--service", &service])
-            .args(&spec.setup_args)
-            .output()
-            .expect("safeloop setup");
-        assert!(
-            out.status.success(),
-            "safeloop setup: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let options = SetupOptions {
+            plant: spec.plant.clone(),
+            controller: spec.controller.clone(),
+            period_ms: spec.period_ms,
+            reference: spec.reference.clone(),
+            actuator_port: ports.actuator,
+            controller_port: ports.controller,
+            service: Some(service),
+            margin: spec.margin,
+            ..SetupOptions::default()
+        };
+        if let Err(e) = daemon::setup::write(&options, &dir, false) {
+            panic!("setup: {}", daemon::shell::render(&e));
+        }
         let mut d = Daemons {
             dir,
             ports,
@@ -352,26 +321,26 @@ impl Daemons {
             proxy: None,
         };
         d.plant = Some(spawn(
-            Command::new(bins.join("safeloop-plant"))
+            Command::new(bin("safeloop-plant"))
                 .arg("--config")
                 .arg(d.dir.join("plant.toml")),
         ));
         if d.spec.uplink.is_some() || d.spec.downlink.is_some() {
             let p = &d.ports;
-            let mut cmd = Command::new(bins.join("safeloop"));
-            cmd.arg("netem")
-                .args(["--listen", &format!("127.0.0.1:{}", p.proxy_listen)])
-                .args(["--forward", &format!("127.0.0.1:{}", p.actuator)])
-                .args(["--forward-bind", &format!("127.0.0.1:{}", p.proxy_forward)])
-                .args(["--controller", &format!("127.0.0.1:{}", p.controller)])
-                .args(["--uplink", d.spec.uplink.as_deref().unwrap_or("perfect")])
-                .args([
-                    "--downlink",
-                    d.spec.downlink.as_deref().unwrap_or("perfect"),
-                ])
-                .args(["--period", &(d.spec.period_ms / 1000.0).to_string()])
-                .arg("--json");
-            d.proxy = Some(spawn(&mut cmd));
+            let local = |port: u16| SocketAddr::from(([127, 0, 0, 1], port));
+            let channel = |s: &Option<String>| -> ChannelSpec {
+                s.as_deref()
+                    .unwrap_or("perfect")
+                    .parse()
+                    .expect("channel spec")
+            };
+            let mut cfg = ProxyConfig::new(local(p.proxy_listen), local(p.actuator));
+            cfg.forward_bind = local(p.proxy_forward);
+            cfg.controller = Some(local(p.controller));
+            cfg.uplink = channel(&d.spec.uplink);
+            cfg.downlink = channel(&d.spec.downlink);
+            cfg.period = d.spec.period_ms / 1000.0;
+            d.proxy = Some(proxy::spawn(cfg).expect("start the proxy"));
         }
         d
     }
@@ -398,9 +367,8 @@ impl Daemons {
 
     /// Starts the actuator (it refuses to start without the plant, which is already up).
     pub fn start_actuator(&mut self) {
-        let bins = binaries();
         self.actuator = Some(spawn(
-            Command::new(bins.join("safeloop-actuator"))
+            Command::new(bin("safeloop-actuator"))
                 .arg("--config")
                 .arg(self.dir.join("actuator.toml"))
                 .args(["--controller", &self.actuator_target()])
@@ -411,9 +379,8 @@ impl Daemons {
     /// Starts (or restarts) the controller, sending to `target`; `log` names its MCAP file in
     /// the loop directory. Returns once it has built its design and listens (bounded).
     pub fn start_controller_to(&mut self, target: &str, log: &str) {
-        let bins = binaries();
         let mut c = spawn(
-            Command::new(bins.join("safeloop-controller"))
+            Command::new(bin("safeloop-controller"))
                 .arg("--config")
                 .arg(self.dir.join("controller.toml"))
                 .args(["--actuator", target])
@@ -435,7 +402,7 @@ impl Daemons {
     }
 
     /// Waits for the actuator to finish its steps (bounded), then stops the others and returns
-    /// (actuator, controller, plant, proxy) outputs.
+    /// (actuator, controller, plant) outputs and the proxy's counters.
     pub fn finish(&mut self) -> LoopOutput {
         let budget = Duration::from_secs_f64(
             self.spec.steps as f64 * self.spec.period_ms / 1000.0 * 2.0 + 20.0,
@@ -449,10 +416,7 @@ impl Daemons {
             .plant
             .take()
             .map(|c| terminate(c, Duration::from_secs(10)));
-        let proxy = self
-            .proxy
-            .take()
-            .map(|c| interrupt(c, Duration::from_secs(10)));
+        let proxy = self.proxy.take().map(|h| h.stop().expect("the proxy ran"));
         LoopOutput {
             actuator,
             controller,
@@ -464,14 +428,10 @@ impl Daemons {
 
 impl Drop for Daemons {
     fn drop(&mut self) {
-        for c in [
-            &mut self.actuator,
-            &mut self.controller,
-            &mut self.plant,
-            &mut self.proxy,
-        ]
-        .into_iter()
-        .flatten()
+        // The proxy, if still here, stops when its handle drops.
+        for c in [&mut self.actuator, &mut self.controller, &mut self.plant]
+            .into_iter()
+            .flatten()
         {
             let _ = c.child.kill();
             let _ = c.child.wait();
@@ -488,6 +448,6 @@ pub struct LoopOutput {
     pub controller: Option<Finished>,
     /// The plant.
     pub plant: Option<Finished>,
-    /// The proxy.
-    pub proxy: Option<Finished>,
+    /// The proxy's counters.
+    pub proxy: Option<ProxyCounters>,
 }

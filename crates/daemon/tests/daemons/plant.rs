@@ -1,7 +1,6 @@
 //! `safeloop-plant` as a process: driven over iceoryx2 by an `ActuatorLink`, stopped by
 //! SIGTERM or `--steps`, its JSON summary and MCAP log checked; bad configs exit 2 naming
 //! the key.
-#![cfg(feature = "daemon")]
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
@@ -145,6 +144,7 @@ fn reference_process() -> PlantProcess {
 
 #[test]
 fn serves_500_lock_step_inputs_then_stops_on_sigterm_with_summary_and_log() {
+    let _g = crate::harness::serial();
     let dir = tempfile::tempdir().expect("tempdir");
     let service = unique_service("sigterm");
     let config = dir.path().join("plant.toml");
@@ -206,6 +206,7 @@ fn serves_500_lock_step_inputs_then_stops_on_sigterm_with_summary_and_log() {
 
 #[test]
 fn steps_flag_stops_after_n_inputs() {
+    let _g = crate::harness::serial();
     let dir = tempfile::tempdir().expect("tempdir");
     let service = unique_service("steps");
     let config = dir.path().join("plant.toml");
@@ -232,6 +233,7 @@ fn steps_flag_stops_after_n_inputs() {
 
 #[test]
 fn sigint_before_any_actuator_exits_0_with_an_empty_summary() {
+    let _g = crate::harness::serial();
     let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("plant.toml");
     std::fs::write(
@@ -271,6 +273,7 @@ fn bad_config(text: &str, key: &str) {
 
 #[test]
 fn bad_configs_exit_2_naming_the_key() {
+    let _g = crate::harness::serial();
     let ok = "[plant]\nmodel = \"segway\"\nloop = \"pre-stabilized\"\n";
     bad_config(&ok.replace("model", "modle"), "modle");
     bad_config(&format!("{ok}speed = 3\n"), "speed");
@@ -299,6 +302,7 @@ fn bad_configs_exit_2_naming_the_key() {
 
 #[test]
 fn a_missing_config_file_exits_2() {
+    let _g = crate::harness::serial();
     let daemon = Daemon::start(Path::new("/nonexistent/plant.toml"), &[]);
     let (status, _, err) = daemon.wait();
     assert_eq!(status.code(), Some(2), "{err}");
@@ -307,6 +311,7 @@ fn a_missing_config_file_exits_2() {
 
 #[test]
 fn a_user_model_file_is_read_relative_to_the_config() {
+    let _g = crate::harness::serial();
     let dir = tempfile::tempdir().expect("tempdir");
     std::fs::write(
         dir.path().join("cart.toml"),

@@ -1,7 +1,7 @@
 //! `safeloop-plant`: the plant process next to the actuator, a thin shell around
-//! [`crate::process::PlantProcess`].
+//! [`plant::process::PlantProcess`].
 //!
-//! It answers the actuator over the iceoryx2 link (`daemon::plant_link`, lock-step: one
+//! It answers the actuator over the iceoryx2 link ([`crate::plant_link`], lock-step: one
 //! period per input), logs one `/plant/state` record per step with the **true** state, and
 //! prints its statistics as one line of JSON on stdout when it stops (SIGINT, SIGTERM, or
 //! `--steps N` inputs).
@@ -28,17 +28,17 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use ::daemon::background::Background;
-use ::daemon::config::{ConfigError, resolve_relative};
-use ::daemon::log::{Level, LogError, PlantState, RunLog, RunMeta, now_ns};
-use ::daemon::plant_link::{InputEvent, LinkError, MAX_INPUTS, MAX_STATES, PlantLink};
+use plant::builtin;
+use plant::disturbance::{Disturbance, DisturbanceMode, StreamSeeds};
+use plant::file::is_model_file;
+use plant::process::{PlantProcess, ProcessError, Stats, StepRecord};
+use plant::{Loop, PlantError};
 use serde::Deserialize;
 
-use crate::builtin;
-use crate::disturbance::{Disturbance, DisturbanceMode, StreamSeeds};
-use crate::file::is_model_file;
-use crate::process::{PlantProcess, ProcessError, Stats, StepRecord};
-use crate::{Loop, PlantError};
+use crate::config::resolve_relative;
+use crate::log::{Level, PlantState, RunMeta};
+use crate::plant_link::{InputEvent, LinkError, MAX_INPUTS, MAX_STATES, PlantLink};
+use crate::shell::{self, LogSection, ShellError, ShellLog};
 
 /// The topic of the per-step records.
 pub const STATE_TOPIC: &str = "/plant/state";
@@ -61,7 +61,7 @@ pub struct PlantConfig {
     pub link: LinkSection,
     /// The run log.
     #[serde(default)]
-    pub log: LogSection,
+    pub log: Option<LogSection>,
 }
 
 /// `[plant]`.
@@ -101,50 +101,6 @@ impl Default for LinkSection {
         LinkSection {
             service: default_service(),
         }
-    }
-}
-
-/// `[log]`.
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LogSection {
-    /// The MCAP file (none: no log).
-    pub path: Option<PathBuf>,
-}
-
-/// Everything that stops the plant daemon; each names the field or resource at fault.
-#[derive(Debug, thiserror::Error)]
-pub enum DaemonError {
-    /// The configuration file could not be read or parsed.
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    /// A field parsed but its value is unusable.
-    #[error("{path}: key `{field}`: {reason}")]
-    Field {
-        /// The configuration file.
-        path: String,
-        /// The dotted key (or the command-line flag).
-        field: &'static str,
-        /// Why.
-        reason: String,
-    },
-    /// The iceoryx2 link.
-    #[error(transparent)]
-    Link(#[from] LinkError),
-    /// The run log.
-    #[error(transparent)]
-    Log(#[from] LogError),
-}
-
-impl DaemonError {
-    /// Whether the error is the user's input (exit code 2) rather than the environment.
-    pub fn is_user_error(&self) -> bool {
-        matches!(
-            self,
-            DaemonError::Config(_)
-                | DaemonError::Field { .. }
-                | DaemonError::Link(LinkError::ServiceName { .. })
-        )
     }
 }
 
@@ -189,13 +145,8 @@ pub fn setup(
     text: &str,
     cfg: &PlantConfig,
     overrides: &Overrides,
-) -> Result<Setup, DaemonError> {
-    let origin = path.display().to_string();
-    let field = |field: &'static str, reason: String| DaemonError::Field {
-        path: origin.clone(),
-        field,
-        reason,
-    };
+) -> Result<Setup, ShellError> {
+    let field = |key: &'static str, reason: String| shell::field(path, key, reason);
     let p = &cfg.plant;
     let lp = match p.loop_kind.trim() {
         "pre-stabilized" => Loop::PreStabilized,
@@ -272,7 +223,7 @@ pub fn setup(
     }
     let log = match &overrides.log {
         Some(l) => Some(l.clone()),
-        None => cfg.log.path.as_ref().map(|l| resolve_relative(path, l)),
+        None => shell::log_path(path, cfg.log.as_ref()),
     };
     let meta = RunMeta::new("plant")
         .with("config", text)
@@ -324,29 +275,64 @@ impl Limiter {
     }
 }
 
+/// Answers one message of the actuator; a link failure ends the run.
+fn on_event(
+    ev: InputEvent,
+    p: &mut PlantProcess,
+    link: &mut PlantLink,
+    log: &ShellLog,
+    warn: &mut Limiter,
+) -> Result<(), LinkError> {
+    match ev {
+        InputEvent::Hello { session } => {
+            let fresh = p.session() != Some(session);
+            let s = p.on_hello(session);
+            link.publish_state(s.session, s.step, &s.x, s.fallen)?;
+            if fresh {
+                log.event(
+                    Level::Info,
+                    format!("HELLO of session {session:#x}: x0 = {:?}", s.x),
+                );
+            }
+        }
+        InputEvent::Input { session, step, u } => match p.on_input(session, step, &u) {
+            Ok(st) => {
+                let s = &st.state;
+                link.publish_state(s.session, s.step, &s.x, s.fallen)?;
+                if let Some(e) = &st.refused
+                    && let Some(note) = warn.admit()
+                {
+                    log.event(
+                        Level::Warning,
+                        format!("refused: {e}; held {:?}{note}", st.record.u),
+                    );
+                }
+                log.write(STATE_TOPIC, log_record(st.record));
+            }
+            Err(e) => {
+                if let Some(note) = warn.admit() {
+                    log.event(Level::Warning, format!("ignored: {e}{note}"));
+                }
+            }
+        },
+        InputEvent::Bye { session } => {
+            if p.on_bye(session) {
+                log.event(Level::Info, format!("BYE of session {session:#x}"));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Serves the actuator until `stop` is set, the link fails, or `steps` inputs were applied.
 /// Prints the ready line on stderr once the link is open; returns the statistics.
-pub fn serve(
-    mut setup: Setup,
-    steps: Option<u64>,
-    stop: &AtomicBool,
-) -> Result<Stats, DaemonError> {
-    let log = match &setup.log {
-        Some(path) => Some(Background::spawn(RunLog::create(path, &setup.meta)?)?),
-        None => None,
-    };
-    let event = |level: Level, msg: String| {
-        if let Some(l) = &log {
-            l.event(now_ns(), level, msg);
-        }
-    };
+pub fn serve(mut setup: Setup, steps: Option<u64>, stop: &AtomicBool) -> Result<Stats, ShellError> {
+    let log = ShellLog::open(setup.log.as_deref(), &setup.meta)?;
     let mut link = match PlantLink::open(&setup.service) {
         Ok(l) => l,
         Err(e) => {
-            event(Level::Fatal, e.to_string());
-            if let Some(l) = log {
-                let _ = l.finish();
-            }
+            log.event(Level::Fatal, e.to_string());
+            let _ = log.finish();
             return Err(e.into());
         }
     };
@@ -359,7 +345,7 @@ pub fn serve(
         model.m(),
         setup.period * 1000.0
     );
-    event(
+    log.event(
         Level::Info,
         format!(
             "ready on service {}, x0 = {:?}",
@@ -379,60 +365,19 @@ pub fn serve(
             Ok(None) => continue,
             Err(e @ LinkError::BadMessage { .. }) => {
                 if let Some(note) = warn.admit() {
-                    event(Level::Warning, format!("{e}{note}"));
+                    log.event(Level::Warning, format!("{e}{note}"));
                 }
                 continue;
             }
             Err(e) => break Err(e),
         };
-        match ev {
-            InputEvent::Hello { session } => {
-                let fresh = p.session() != Some(session);
-                let s = p.on_hello(session);
-                if let Err(e) = link.publish_state(s.session, s.step, &s.x, s.fallen) {
-                    break Err(e);
-                }
-                if fresh {
-                    event(
-                        Level::Info,
-                        format!("HELLO of session {session:#x}: x0 = {:?}", s.x),
-                    );
-                }
-            }
-            InputEvent::Input { session, step, u } => match p.on_input(session, step, &u) {
-                Ok(st) => {
-                    let s = &st.state;
-                    if let Err(e) = link.publish_state(s.session, s.step, &s.x, s.fallen) {
-                        break Err(e);
-                    }
-                    if let Some(e) = &st.refused
-                        && let Some(note) = warn.admit()
-                    {
-                        event(
-                            Level::Warning,
-                            format!("refused: {e}; held {:?}{note}", st.record.u),
-                        );
-                    }
-                    if let Some(l) = &log {
-                        l.write(STATE_TOPIC, now_ns(), log_record(st.record));
-                    }
-                }
-                Err(e) => {
-                    if let Some(note) = warn.admit() {
-                        event(Level::Warning, format!("ignored: {e}{note}"));
-                    }
-                }
-            },
-            InputEvent::Bye { session } => {
-                if p.on_bye(session) {
-                    event(Level::Info, format!("BYE of session {session:#x}"));
-                }
-            }
+        if let Err(e) = on_event(ev, p, &mut link, &log, &mut warn) {
+            break Err(e);
         }
     };
     let stats = p.stats().clone();
     match &result {
-        Ok(()) => event(
+        Ok(()) => log.event(
             Level::Info,
             format!(
                 "stopped after {} steps: {}",
@@ -440,11 +385,19 @@ pub fn serve(
                 serde_json::to_string(&stats).unwrap_or_default()
             ),
         ),
-        Err(e) => event(Level::Fatal, e.to_string()),
+        Err(e) => log.event(Level::Fatal, e.to_string()),
     }
-    if let Some(l) = log {
-        l.finish()?;
-    }
+    log.finish()?;
     result?;
     Ok(stats)
+}
+
+/// The whole daemon: loads `config` with `overrides`, serves until SIGINT, SIGTERM or
+/// `--steps`, and prints the statistics as JSON on stdout.
+pub fn main(config: &Path, overrides: Overrides) -> Result<(), ShellError> {
+    let (cfg, text) = crate::config::load::<PlantConfig>(config)?;
+    let setup = setup(config, &text, &cfg, &overrides)?;
+    let stop = shell::stop_on_signals()?;
+    let stats = serve(setup, overrides.steps, &stop)?;
+    shell::print_summary(&stats)
 }

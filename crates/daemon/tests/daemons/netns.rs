@@ -22,10 +22,10 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
+use daemon::proxy::{self, ProxyConfig, ProxyCounters};
+use daemon::recorder::{self, Fate, RecordSummary, RecorderConfig};
 use netem::TraceFile;
 use netem::channel::ChannelSpec;
-use netem::proxy::{self, ProxyConfig, ProxyCounters};
-use netem::recorder::{self, Fate, RecordSummary, RecorderConfig};
 
 const PERIOD: Duration = Duration::from_millis(5);
 
@@ -162,7 +162,8 @@ fn spawn_role(ns: &str, role: &str, vars: &[(&str, String)]) -> Child {
         .args([
             "--ignored",
             "--exact",
-            "netns_role_helper",
+            // The test's path in this binary (a module of `main.rs`).
+            "netns::netns_role_helper",
             "--test-threads=1",
         ])
         .env("SAFELOOP_NETNS_ROLE", role)
@@ -270,6 +271,7 @@ fn recording(
 
 #[test]
 fn recorder_across_namespaces_recovers_the_proxied_trace() {
+    let _g = crate::harness::serial();
     if let Some(why) = skip_reason() {
         eprintln!("SKIPPED recorder_across_namespaces_recovers_the_proxied_trace: {why}");
         return;
@@ -277,7 +279,7 @@ fn recorder_across_namespaces_recovers_the_proxied_trace() {
     let n = Netns::create().expect("create namespaces and veth");
     let dir = std::env::temp_dir().join(format!("safeloop-netns-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let bundled = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../traces/bad.trace");
+    let bundled = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../traces/bad.trace");
     let known = TraceFile::read(&bundled).unwrap();
 
     // Control run: no proxy, so every loss here is the machines' own.

@@ -1,0 +1,252 @@
+//! `safeloop-actuator`: the plant-side daemon and clock master, a thin shell around
+//! [`actuator::node::ActuatorNode`].
+//!
+//! Threads: the tick thread sleeps to absolute deadlines ([`crate::ticker`]), and at each step
+//! t takes x_t from the plant (iceoryx2, lock-step), applies the uplink packet that arrived for
+//! t, hands u_t to the plant and sends the downlink (t, x_t, u_t, s_t). A socket thread
+//! authenticates datagrams, so junk never costs the tick thread anything; a log thread writes
+//! the MCAP file, so compression never delays a tick.
+//!
+//! ```toml
+//! [network]
+//! listen = "0.0.0.0:47001"             # uplink packets arrive here
+//! controller = "192.168.1.10:47002"    # downlink packets go there
+//! key_file = "safeloop.key"            # relative to this file
+//! # session = 1                        # default: the start time in ns (grows across restarts)
+//!
+//! [loop]
+//! period_ms = 5.0
+//! u0 = [0.0]                           # input applied at step 0, one entry per plant input
+//! # steps = 2000                       # stop after this many steps (default: until SIGTERM)
+//! # miss_threshold = 0.5               # a tick later than this many periods is a missed deadline
+//!
+//! [actuator]
+//! kind = "zero-order-hold"             # zero-order-hold | integrator | mpc (with gain) | sequence-buffer
+//!
+//! [plant]
+//! service = "safeloop/segway"          # the iceoryx2 service of safeloop-plant
+//! # hello_timeout_ms = 5000            # refuse to start when no plant answers within this
+//! # state_timeout = 0.5                # periods to wait for x_t before holding
+//!
+//! [log]
+//! path = "actuator.mcap"
+//! ```
+
+mod run;
+
+pub use run::{RunSummary, run};
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use actuator::ActuatorSpec;
+use serde::{Deserialize, Serialize};
+use wire::Key;
+
+use crate::shell::{self, LogSection, ShellError, field};
+
+/// The log metadata key holding the `[actuator]` section as JSON: replay rebuilds the smart
+/// actuator from it.
+pub const META_SPEC: &str = "actuator_spec";
+
+/// `[network]`.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Network {
+    /// Where uplink packets arrive.
+    pub listen: SocketAddr,
+    /// Where downlink packets go (the controller, or a netem proxy in front of it).
+    pub controller: SocketAddr,
+    /// The pre-shared key file.
+    pub key_file: PathBuf,
+    /// Session id; default: the start time in nanoseconds.
+    #[serde(default)]
+    pub session: Option<u64>,
+}
+
+/// `[loop]`.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoopSection {
+    /// Period T in milliseconds.
+    pub period_ms: f64,
+    /// The input applied at step 0.
+    pub u0: Vec<f64>,
+    /// Stop after this many steps.
+    #[serde(default)]
+    pub steps: Option<u64>,
+    /// Lateness, in periods, beyond which a tick counts as a missed deadline.
+    #[serde(default)]
+    pub miss_threshold: Option<f64>,
+}
+
+/// `[plant]`.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSection {
+    /// The iceoryx2 service prefix of the plant process.
+    pub service: String,
+    /// How long to wait for the plant at start, ms.
+    #[serde(default)]
+    pub hello_timeout_ms: Option<u64>,
+    /// Periods to wait for x_t at each step.
+    #[serde(default)]
+    pub state_timeout: Option<f64>,
+}
+
+/// The whole actuator configuration file.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuatorConfig {
+    /// Sockets, key, session.
+    pub network: Network,
+    /// Timing and initial input.
+    #[serde(rename = "loop")]
+    pub timing: LoopSection,
+    /// The smart actuator.
+    pub actuator: ActuatorSpec,
+    /// The plant link.
+    pub plant: PlantSection,
+    /// Where to log.
+    #[serde(default)]
+    pub log: Option<LogSection>,
+}
+
+/// A configuration checked and resolved.
+pub struct Resolved {
+    /// As written.
+    pub config: ActuatorConfig,
+    /// The file's text, for the log metadata.
+    pub text: String,
+    /// The key.
+    pub key: Key,
+    /// Period.
+    pub period: Duration,
+    /// Log path resolved against the configuration file's directory.
+    pub log: Option<PathBuf>,
+    /// The configuration file.
+    pub origin: PathBuf,
+}
+
+/// Checks a parsed configuration (`origin`: the file, for messages and relative paths).
+pub fn resolve(
+    config: ActuatorConfig,
+    text: String,
+    origin: &Path,
+) -> Result<Resolved, ShellError> {
+    let p = origin;
+    let t = &config.timing;
+    if !(t.period_ms.is_finite() && t.period_ms > 0.0 && t.period_ms <= 10_000.0) {
+        return Err(field(
+            p,
+            "loop.period_ms",
+            format!("{} is not in (0, 10000]", t.period_ms),
+        ));
+    }
+    if t.u0.is_empty() || t.u0.iter().any(|v| !v.is_finite()) {
+        return Err(field(
+            p,
+            "loop.u0",
+            format!("{:?}: expected one finite number per plant input", t.u0),
+        ));
+    }
+    if t.u0.len() > crate::plant_link::MAX_INPUTS {
+        return Err(field(
+            p,
+            "loop.u0",
+            format!(
+                "{} inputs, the plant link carries at most {}",
+                t.u0.len(),
+                crate::plant_link::MAX_INPUTS
+            ),
+        ));
+    }
+    if let Some(m) = t.miss_threshold
+        && !(m.is_finite() && m > 0.0)
+    {
+        return Err(field(
+            p,
+            "loop.miss_threshold",
+            format!("{m} is not a positive number of periods"),
+        ));
+    }
+    if let Some(s) = config.plant.state_timeout
+        && !(s.is_finite() && s > 0.0 && s < 1.0)
+    {
+        return Err(field(
+            p,
+            "plant.state_timeout",
+            format!("{s} is not a fraction of the period in (0, 1)"),
+        ));
+    }
+    if config.plant.service.trim().is_empty() {
+        return Err(field(p, "plant.service", "empty"));
+    }
+    if let ActuatorSpec::Mpc { gain } = &config.actuator
+        && gain.len() != t.u0.len()
+    {
+        return Err(field(
+            p,
+            "actuator.gain",
+            format!("{} rows, loop.u0 has {} inputs", gain.len(), t.u0.len()),
+        ));
+    }
+    let key = shell::load_key(origin, &config.network.key_file)?;
+    let log = shell::log_path(origin, config.log.as_ref());
+    let period = Duration::from_secs_f64(t.period_ms / 1000.0);
+    Ok(Resolved {
+        config,
+        text,
+        key,
+        period,
+        log,
+        origin: origin.to_path_buf(),
+    })
+}
+
+/// Reads and checks a configuration file.
+pub fn load(path: &Path) -> Result<Resolved, ShellError> {
+    let (config, text) = crate::config::load::<ActuatorConfig>(path)?;
+    resolve(config, text, path)
+}
+
+/// What the command line can override.
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    /// `--listen`: replaces `network.listen`.
+    pub listen: Option<SocketAddr>,
+    /// `--controller`: replaces `network.controller`.
+    pub controller: Option<SocketAddr>,
+    /// `--service`: replaces `plant.service`.
+    pub service: Option<String>,
+    /// `--steps`: replaces `loop.steps`.
+    pub steps: Option<u64>,
+    /// `--log`: replaces `log.path` (relative to the working directory).
+    pub log: Option<PathBuf>,
+}
+
+/// The whole daemon: loads `config` with `overrides`, runs until SIGINT, SIGTERM or
+/// `loop.steps`, and prints the summary as JSON on stdout.
+pub fn main(config: &Path, overrides: Overrides) -> Result<(), ShellError> {
+    let (mut cfg, text) = crate::config::load::<ActuatorConfig>(config)?;
+    if let Some(a) = overrides.listen {
+        cfg.network.listen = a;
+    }
+    if let Some(a) = overrides.controller {
+        cfg.network.controller = a;
+    }
+    if let Some(s) = overrides.service {
+        cfg.plant.service = s;
+    }
+    if let Some(s) = overrides.steps {
+        cfg.timing.steps = Some(s);
+    }
+    if let Some(l) = overrides.log {
+        cfg.log = Some(shell::log_override(l));
+    }
+    let resolved = resolve(cfg, text, config)?;
+    let stop = shell::stop_on_signals()?;
+    let summary = run(resolved, stop)?;
+    shell::print_summary(&summary)
+}

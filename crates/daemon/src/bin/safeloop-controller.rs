@@ -1,0 +1,41 @@
+//! `safeloop-controller`: the remote controller daemon (see `daemon::controller`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use daemon::controller::{self, Overrides};
+
+/// Runs a Reference Governor or an MPC against a safeloop-actuator over UDP.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Args {
+    /// The configuration file (TOML; see the README).
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+    /// Override `network.listen`.
+    #[arg(long, value_name = "ADDR")]
+    listen: Option<std::net::SocketAddr>,
+    /// Override `network.actuator`.
+    #[arg(long, value_name = "ADDR")]
+    actuator: Option<std::net::SocketAddr>,
+    /// Override `controller.name`.
+    #[arg(long)]
+    controller: Option<String>,
+    /// Override `log.path`.
+    #[arg(long, value_name = "MCAP")]
+    log: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let overrides = Overrides {
+        listen: args.listen,
+        actuator: args.actuator,
+        controller: args.controller,
+        log: args.log,
+    };
+    daemon::shell::main("safeloop-controller", || {
+        controller::main(&args.config, overrides)
+    })
+}

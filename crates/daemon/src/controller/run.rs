@@ -1,0 +1,392 @@
+//! The controller daemon's run: its sockets, the loop that waits for downlinks and computes
+//! steps, and the summary printed at exit.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, TrySendError, sync_channel};
+use std::time::{Duration, Instant};
+
+use governor::node::{Accepted, ControllerNode, NodeTiming, StepOutput};
+use governor::registry;
+use serde::Serialize;
+use wire::{Body, Command, Key, Packet, RejectCounters, Uplink, encode};
+
+use super::{META_PERIOD, META_SECTION, Resolved};
+use crate::log::{ControllerStep, Level, Rejections, RunMeta, SessionStart, Timing};
+use crate::shell::{ShellError, ShellLog, quantile};
+use crate::ticker::{LatenessStats, LatenessSummary};
+
+/// What a run did, printed as JSON at exit.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RunSummary {
+    /// Steps computed.
+    pub computed: u64,
+    /// Commands sent in time.
+    pub sent: u64,
+    /// Commands computed too late to be useful (not sent).
+    pub too_late: u64,
+    /// Steps skipped because the controller fell behind.
+    pub skipped: u64,
+    /// Sessions started (1 + actuator restarts followed).
+    pub sessions: u64,
+    /// Lateness of the wake-ups against the node's compute times.
+    pub lateness: Option<LatenessSummary>,
+    /// Solve time of the computed steps, microseconds: median, p99, max.
+    pub solve_us: [f64; 3],
+    /// Receive counters.
+    pub rejections: RejectCounters,
+    /// Datagrams dropped because the queue to the control thread was full.
+    pub overflow: u64,
+    /// Steps whose controller found no admissible input (an empty packet was sent).
+    pub infeasible: u64,
+}
+
+/// A datagram and the monotonic time it arrived at.
+type Arrived = (u64, Vec<u8>);
+
+/// The nanoseconds since the daemon started: the node's clock.
+type Mono = Arc<dyn Fn() -> u64 + Send + Sync>;
+
+/// The receive thread and what it shares with the control loop.
+struct Sockets {
+    rx: Receiver<Arrived>,
+    overflow: Arc<AtomicU64>,
+    thread: std::thread::JoinHandle<()>,
+    send: UdpSocket,
+    actuator: SocketAddr,
+}
+
+/// Binds `network.listen`.
+fn bind(r: &Resolved) -> Result<UdpSocket, ShellError> {
+    let listen = r.config.network.listen;
+    UdpSocket::bind(listen).map_err(|source| ShellError::Socket {
+        what: "network.listen",
+        addr: listen,
+        source,
+    })
+}
+
+/// Starts the receive thread on `sock`: blocking reads, each datagram stamped with its
+/// arrival time and queued.
+fn spawn_receiver(
+    r: &Resolved,
+    sock: UdpSocket,
+    mono: Mono,
+    stop: Arc<AtomicBool>,
+) -> Result<Sockets, ShellError> {
+    let send = sock.try_clone().map_err(|source| ShellError::Socket {
+        what: "network.listen",
+        addr: r.config.network.listen,
+        source,
+    })?;
+    let (tx, rx) = sync_channel::<Arrived>(1024);
+    let overflow = Arc::new(AtomicU64::new(0));
+    let o = overflow.clone();
+    // Only for noticing `stop`: the kernel's coarse timeout does not matter here.
+    let _ = sock.set_read_timeout(Some(Duration::from_millis(100)));
+    let thread = std::thread::Builder::new()
+        .name("controller-rx".into())
+        .spawn(move || {
+            let mut buf = vec![0u8; 65_536];
+            while !stop.load(Ordering::Relaxed) {
+                // Errors (timeouts, ICMP feedback of an earlier send) are transient.
+                let Ok((n, _src)) = sock.recv_from(&mut buf) else {
+                    continue;
+                };
+                match tx.try_send((mono(), buf[..n].to_vec())) {
+                    Ok(()) => {}
+                    Err(TrySendError::Full(_)) => {
+                        o.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(TrySendError::Disconnected(_)) => break,
+                }
+            }
+        })
+        .map_err(|source| ShellError::Thread {
+            what: "receive",
+            source,
+        })?;
+    Ok(Sockets {
+        rx,
+        overflow,
+        thread,
+        send,
+        actuator: r.config.network.actuator,
+    })
+}
+
+/// The node: its timing, the per-session controller factory and the mapped reference.
+fn build_node(r: &Resolved) -> ControllerNode {
+    let cfg = &r.config;
+    let period_ns = (cfg.timing.period_ms * 1e6).round() as u64;
+    let mut timing = NodeTiming::new(period_ns);
+    if let Some(w) = cfg.timing.wait {
+        timing.wait = w;
+    }
+    if let Some(g) = cfg.timing.guard {
+        timing.guard = g;
+    }
+    let name = cfg.controller.name.clone();
+    let (model, opts) = (r.design.model.clone(), r.design.options.clone());
+    let factory = Box::new(move |d: &wire::Downlink| {
+        registry::controller(&name, &model, d, &opts).map_err(|e| e.to_string())
+    });
+    let (reference, map, period_s) = (
+        r.design.reference.clone(),
+        r.design.map.clone(),
+        cfg.timing.period_ms / 1000.0,
+    );
+    let mut cache: Option<(Vec<f64>, Vec<f64>)> = None;
+    let reference_fn = Box::new(move |t: u64| {
+        let out = reference.at_step(t, period_s);
+        if let Some((raw, mapped)) = &cache
+            && *raw == out
+        {
+            return mapped.clone();
+        }
+        let mapped = map.apply(&out);
+        cache = Some((out, mapped.clone()));
+        mapped
+    });
+    // Build the design now (MOAS family, MPC terminal set: up to seconds), not when the first
+    // packet arrives and the steps are already running; a rest state stands in for it.
+    let rest = wire::Downlink {
+        step: 0,
+        x: vec![0.0; r.design.model.n()],
+        u: vec![0.0; r.design.model.m()],
+        s: Vec::new(),
+    };
+    if let Err(e) = registry::controller(
+        &cfg.controller.name,
+        &r.design.model,
+        &rest,
+        &r.design.options,
+    ) {
+        eprintln!(
+            "safeloop-controller: note: no controller from rest ({e}); it is built per session"
+        );
+    }
+    ControllerNode::new(r.key.clone(), timing, factory, reference_fn)
+}
+
+fn open_log(r: &Resolved) -> Result<ShellLog, ShellError> {
+    let cfg = &r.config;
+    let meta = RunMeta::new("controller")
+        .with("config", &r.text)
+        .with("controller", &cfg.controller.name)
+        .with("plant", &r.design.section.plant)
+        .with(
+            META_SECTION,
+            serde_json::to_string(&r.design.section).unwrap_or_default(),
+        )
+        .with("period_ms", cfg.timing.period_ms.to_string())
+        .with(META_PERIOD, format!("{:?}", r.design.period_s))
+        .with("version", env!("CARGO_PKG_VERSION"));
+    ShellLog::open(r.log.as_deref(), &meta)
+}
+
+/// The control loop's state between wake-ups.
+struct Loop<'a> {
+    node: ControllerNode,
+    log: &'a ShellLog,
+    mono: Mono,
+    key: Key,
+    summary: RunSummary,
+    lateness: LatenessStats,
+    solve_us: Vec<f64>,
+    last_arrival: u64,
+}
+
+impl Loop<'_> {
+    /// Hands a datagram to the node; a new session is logged, a controller that cannot start
+    /// from its packet (e.g. an infeasible initial state for the MPC) too.
+    fn on_datagram(&mut self, at: u64, datagram: &[u8]) {
+        self.last_arrival = at;
+        match self.node.on_datagram(at, datagram) {
+            Ok(Ok(Accepted::NewSession { session, initial })) => {
+                self.summary.sessions += 1;
+                self.log.event(
+                    Level::Info,
+                    format!("session {session:#x} started at step {}", initial.step),
+                );
+                self.log
+                    .write("/controller/session", SessionStart { session, initial });
+            }
+            Ok(Ok(Accepted::Downlink(_))) | Ok(Err(_)) => {}
+            Err(e) => {
+                // Waits for the next session.
+                eprintln!("safeloop-controller: {e}");
+                self.log.event(Level::Error, e.to_string());
+            }
+        }
+    }
+
+    /// Computes every step that is due and sends what is still in time.
+    fn compute_due(&mut self, sockets: &Sockets) {
+        // Lateness: from the moment the step became computable (its downlink arrived, or its
+        // wait deadline passed) to the start of its computation.
+        let mut became_due = match self.node.compute_at_ns() {
+            Some(0) => Some(self.last_arrival),
+            other => other,
+        };
+        loop {
+            let before = self.node.next_step();
+            let t0 = Instant::now();
+            let Some(out) = self.node.poll((self.mono)()) else {
+                break;
+            };
+            let solve = t0.elapsed();
+            if let Some(due) = became_due.take() {
+                self.lateness
+                    .record(Duration::from_nanos((self.mono)().saturating_sub(due)));
+            }
+            self.summary.computed += 1;
+            self.summary.skipped += out.step.saturating_sub(before);
+            let sent = (self.mono)() < out.send_by_ns;
+            if sent {
+                self.send(sockets, &out);
+                self.summary.sent += 1;
+            } else {
+                self.summary.too_late += 1;
+            }
+            let us = solve.as_secs_f64() * 1e6;
+            self.solve_us.push(us);
+            let feasible = !matches!(out.command, Command::Empty);
+            self.log.write(
+                "/controller/step",
+                ControllerStep {
+                    step: out.step,
+                    downlink: out.downlink,
+                    r: out.r,
+                    command: out.command,
+                    solve_us: us,
+                    sent,
+                    feasible,
+                },
+            );
+        }
+    }
+
+    fn send(&self, sockets: &Sockets, out: &StepOutput) {
+        let pkt = Packet::new(
+            out.session,
+            Body::Uplink(Uplink {
+                step: out.step,
+                command: out.command.clone(),
+            }),
+        );
+        let _ = sockets
+            .send
+            .send_to(&encode(&pkt, &self.key), sockets.actuator);
+    }
+}
+
+/// Waits for downlinks and computes steps until `stop` is set.
+fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) {
+    let mut last_periodic = (lp.mono)();
+    let mut last_rejections = RejectCounters::default();
+    while !stop.load(Ordering::Relaxed) {
+        let now = (lp.mono)();
+        let wait_ns = match lp.node.compute_at_ns() {
+            Some(at) if at <= now => 0,
+            Some(at) => (at - now).min(100_000_000),
+            None => 100_000_000,
+        };
+        if wait_ns > 0 {
+            // A channel, not SO_RCVTIMEO: the kernel rounds socket timeouts up to whole jiffies
+            // (4 ms at HZ = 250), which would miss most wait deadlines of a 5 ms loop.
+            match sockets.rx.recv_timeout(Duration::from_nanos(wait_ns)) {
+                Ok((at, datagram)) => lp.on_datagram(at, &datagram),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        lp.compute_due(sockets);
+        let now = (lp.mono)();
+        if now - last_periodic > 500_000_000 {
+            last_periodic = now;
+            let c = lp.node.counters();
+            if lp.log.is_open() && c != last_rejections {
+                lp.log.write(
+                    "/controller/rejections",
+                    Rejections::from_counters(&c, sockets.overflow.load(Ordering::Relaxed)),
+                );
+                last_rejections = c;
+            }
+        }
+    }
+}
+
+/// The summary of a finished loop, also logged with the final counters and timing.
+fn finish(mut lp: Loop<'_>, overflow: u64) -> RunSummary {
+    lp.solve_us.sort_by(f64::total_cmp);
+    let mut summary = lp.summary;
+    summary.solve_us = [
+        quantile(&lp.solve_us, 0.5),
+        quantile(&lp.solve_us, 0.99),
+        lp.solve_us.last().copied().unwrap_or(0.0),
+    ];
+    summary.rejections = lp.node.counters();
+    summary.overflow = overflow;
+    summary.infeasible = lp
+        .node
+        .controller()
+        .map_or(0, |c| c.diagnostics().infeasible);
+    summary.lateness = Some(lp.lateness.summary());
+    lp.log.write(
+        "/controller/rejections",
+        Rejections::from_counters(&summary.rejections, summary.overflow),
+    );
+    lp.log.write(
+        "/controller/timing",
+        Timing {
+            role: "controller".into(),
+            lateness: lp.lateness.summary(),
+        },
+    );
+    lp.log.event(
+        Level::Info,
+        format!(
+            "stopped: {}",
+            serde_json::to_string(&summary).unwrap_or_default()
+        ),
+    );
+    summary
+}
+
+/// Runs the daemon until `stop` is set.
+pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError> {
+    let cfg = &r.config;
+    let period_ns = (cfg.timing.period_ms * 1e6).round() as u64;
+    let sock = bind(&r)?;
+    let node = build_node(&r);
+    let log = open_log(&r)?;
+    let actuator = cfg.network.actuator;
+    log.event(
+        Level::Info,
+        format!("listening on {}, sending to {actuator}", cfg.network.listen),
+    );
+    eprintln!(
+        "safeloop-controller: {} on `{}`, listening on {}, uplink to {actuator}",
+        cfg.controller.name, cfg.controller.plant, cfg.network.listen
+    );
+    let start = Instant::now();
+    let mono: Mono = Arc::new(move || start.elapsed().as_nanos() as u64);
+    let sockets = spawn_receiver(&r, sock, mono.clone(), stop.clone())?;
+    let mut lp = Loop {
+        node,
+        log: &log,
+        mono,
+        key: r.key.clone(),
+        summary: RunSummary::default(),
+        lateness: LatenessStats::new(Duration::from_nanos(period_ns / 2)),
+        solve_us: Vec::new(),
+        last_arrival: 0,
+    };
+    tick_loop(&mut lp, &sockets, &stop);
+    let _ = sockets.thread.join();
+    let summary = finish(lp, sockets.overflow.load(Ordering::Relaxed));
+    log.finish()?;
+    Ok(summary)
+}

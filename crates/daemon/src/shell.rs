@@ -1,0 +1,272 @@
+//! What the three daemon shells share: their error type and exit codes, the `[log]` section,
+//! key loading, the run log on its own thread, the stop flag, and the `main` of each binary.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use serde::{Deserialize, Serialize};
+use wire::Key;
+
+use crate::background::Background;
+use crate::config::{ConfigError, resolve_relative};
+use crate::log::{Level, LogError, Record, RunLog, RunMeta, now_ns};
+use crate::plant_link::LinkError;
+
+/// Everything that stops a daemon; each variant names the field or resource at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum ShellError {
+    /// The configuration file could not be read or parsed.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A field parsed but its value is unusable.
+    #[error("{path}: key `{field}`: {reason}")]
+    Field {
+        /// The configuration file.
+        path: String,
+        /// The dotted key (`controller.reference`), or the command-line flag.
+        field: &'static str,
+        /// Why.
+        reason: String,
+    },
+    /// The key file could not be read or holds no key.
+    #[error("network.key_file `{path}`")]
+    Key {
+        /// The key file.
+        path: String,
+        /// Why.
+        #[source]
+        source: wire::KeyError,
+    },
+    /// A socket could not be opened or used.
+    #[error("{what} {addr}")]
+    Socket {
+        /// Which socket.
+        what: &'static str,
+        /// Its address.
+        addr: SocketAddr,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The iceoryx2 link between the actuator and the plant (including: no plant answers).
+    #[error("plant link")]
+    PlantLink(#[from] LinkError),
+    /// The run log could not be written.
+    #[error("log")]
+    Log(#[from] LogError),
+    /// A thread could not be started.
+    #[error("cannot start the {what} thread")]
+    Thread {
+        /// Which thread.
+        what: &'static str,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The SIGINT/SIGTERM handler could not be installed.
+    #[error("cannot install the SIGINT/SIGTERM handler")]
+    Signal(#[from] ctrlc::Error),
+    /// The summary could not be written to stdout.
+    #[error("cannot write the summary")]
+    Output(#[source] std::io::Error),
+}
+
+impl ShellError {
+    /// 2 when the user's input is at fault (configuration, field, key, service name), 1 for a
+    /// runtime failure (socket, log write, plant link, thread, signal handler, output).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ShellError::Config(_) | ShellError::Field { .. } | ShellError::Key { .. } => 2,
+            // An invalid service name is written in the configuration (or on the command line).
+            ShellError::PlantLink(LinkError::ServiceName { .. }) => 2,
+            ShellError::Socket { .. }
+            | ShellError::PlantLink(_)
+            | ShellError::Log(_)
+            | ShellError::Thread { .. }
+            | ShellError::Signal(_)
+            | ShellError::Output(_) => 1,
+        }
+    }
+}
+
+/// A [`ShellError::Field`] for the configuration file `origin`.
+pub fn field(origin: &Path, field: &'static str, reason: impl Into<String>) -> ShellError {
+    ShellError::Field {
+        path: origin.display().to_string(),
+        field,
+        reason: reason.into(),
+    }
+}
+
+/// `[log]`: where the run log goes.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct LogSection {
+    /// The MCAP file to write, relative to the configuration file.
+    pub path: PathBuf,
+}
+
+/// The log path of an optional `[log]` section, resolved against the configuration file.
+pub fn log_path(origin: &Path, log: Option<&LogSection>) -> Option<PathBuf> {
+    log.map(|l| resolve_relative(origin, &l.path))
+}
+
+/// `--log PATH` as given on a command line: relative to the working directory, like any
+/// command-line path (an absolute path survives [`log_path`] unchanged).
+pub fn log_override(path: PathBuf) -> LogSection {
+    let path = match std::path::absolute(&path) {
+        Ok(abs) => abs,
+        Err(_) => path,
+    };
+    LogSection { path }
+}
+
+/// Reads the key file `key_file` (relative to the configuration file `origin`).
+pub fn load_key(origin: &Path, key_file: &Path) -> Result<Key, ShellError> {
+    let path = resolve_relative(origin, key_file);
+    Key::from_file(&path).map_err(|source| ShellError::Key {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// A run log written on its own thread, or none: the daemons log only when configured to.
+pub struct ShellLog(Option<Background>);
+
+impl ShellLog {
+    /// Creates the log at `path` with `meta`, or no log for `None`.
+    pub fn open(path: Option<&Path>, meta: &RunMeta) -> Result<Self, ShellError> {
+        match path {
+            Some(p) => Ok(ShellLog(Some(Background::spawn(RunLog::create(p, meta)?)?))),
+            None => Ok(ShellLog(None)),
+        }
+    }
+
+    /// Queues `rec` on `topic`, stamped now.
+    pub fn write<T: Record + Send + 'static>(&self, topic: &'static str, rec: T) {
+        if let Some(l) = &self.0 {
+            l.write(topic, now_ns(), rec);
+        }
+    }
+
+    /// Queues an event, stamped now.
+    pub fn event(&self, level: Level, message: impl Into<String>) {
+        if let Some(l) = &self.0 {
+            l.event(now_ns(), level, message.into());
+        }
+    }
+
+    /// Whether anything is logged (a record not logged need not be built).
+    pub fn is_open(&self) -> bool {
+        self.0.is_some()
+    }
+
+    /// Writes everything queued and finishes the file.
+    pub fn finish(self) -> Result<(), ShellError> {
+        match self.0 {
+            Some(l) => Ok(l.finish()?),
+            None => Ok(()),
+        }
+    }
+}
+
+/// A flag that SIGINT and SIGTERM set: the daemons finish their logs and print a summary.
+pub fn stop_on_signals() -> Result<Arc<AtomicBool>, ShellError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))?;
+    Ok(stop)
+}
+
+/// Prints `summary` as one line of JSON on stdout (what the daemons report at exit).
+pub fn print_summary<T: Serialize>(summary: &T) -> Result<(), ShellError> {
+    use std::io::Write as _;
+    let line = serde_json::to_string(summary).map_err(|e| ShellError::Output(e.into()))?;
+    writeln!(std::io::stdout(), "{line}").map_err(ShellError::Output)
+}
+
+/// `error: MESSAGE: CAUSE: ...`, each cause once: a cause whose text its parent's message
+/// already shows (some errors print their source inline) is not repeated.
+pub fn render(err: &dyn std::error::Error) -> String {
+    let mut out = format!("error: {err}");
+    let mut source = err.source();
+    while let Some(cause) = source {
+        let text = cause.to_string();
+        if !out.ends_with(&text) {
+            out.push_str(": ");
+            out.push_str(&text);
+        }
+        source = cause.source();
+    }
+    out
+}
+
+/// The `main` of a daemon binary: runs `body`, prints `NAME: error: ...` with the cause chain
+/// on failure and returns the error's exit code.
+pub fn main(name: &str, body: impl FnOnce() -> Result<(), ShellError>) -> ExitCode {
+    match body() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: {}", render(&e));
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+/// The `q` quantile (nearest rank) of `sorted`, 0 for an empty slice.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("outer: {0}")]
+    struct Inline(#[source] std::io::Error);
+
+    #[test]
+    fn render_prints_each_cause_once() {
+        let e = ShellError::Thread {
+            what: "log",
+            source: std::io::Error::other("no memory"),
+        };
+        assert_eq!(render(&e), "error: cannot start the log thread: no memory");
+        let inline = Inline(std::io::Error::other("disk full"));
+        assert_eq!(render(&inline), "error: outer: disk full");
+    }
+
+    #[test]
+    fn exit_codes_split_input_from_runtime() {
+        assert_eq!(
+            field(Path::new("c.toml"), "loop.u0", "empty").exit_code(),
+            2
+        );
+        let key = ShellError::Key {
+            path: "k".into(),
+            source: wire::KeyError::Format {
+                path: "k".into(),
+                found: "3 bytes".into(),
+            },
+        };
+        assert_eq!(key.exit_code(), 2);
+        let sock = ShellError::Socket {
+            what: "network.listen",
+            addr: SocketAddr::from(([127, 0, 0, 1], 1)),
+            source: std::io::Error::other("in use"),
+        };
+        assert_eq!(sock.exit_code(), 1);
+        assert_eq!(
+            ShellError::Output(std::io::Error::other("x")).exit_code(),
+            1
+        );
+    }
+}
