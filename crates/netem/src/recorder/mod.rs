@@ -29,7 +29,6 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 use wire::ArrivalReport;
 
-
 mod side;
 
 pub use side::{EchoPlan, Side, trace_file};
