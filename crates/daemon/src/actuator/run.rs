@@ -358,8 +358,10 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     let period = r.period;
     let state_timeout = period.mul_f64(cfg.plant.state_timeout.unwrap_or(0.5));
     let miss = period.mul_f64(cfg.timing.miss_threshold.unwrap_or(0.5));
-    let mut lateness = LatenessStats::new(miss);
-    let mut ticker = Ticker::starting_at(period, Instant::now(), 0);
+    let mut ticks = Ticks {
+        ticker: Ticker::starting_at(period, Instant::now(), 0),
+        lateness: LatenessStats::new(miss),
+    };
     let mut plant = Plant {
         link,
         session,
@@ -371,7 +373,7 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     };
 
     // Step 0: the known initial condition (x_0, u_0); no packet is applied.
-    let t0 = ticker.next();
+    ticks.next();
     plant.send_input(&u0)?;
     let s0 = Downlink {
         step: 0,
@@ -387,20 +389,50 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
         },
     );
     sockets.send_downlink(s0);
-    lateness.record(t0.lateness);
 
+    let limit = cfg.timing.steps;
+    let counts = tick_loop(
+        &mut ticks, &mut node, &mut plant, &sockets, &log, limit, &stop,
+    )?;
+    let _ = plant.link.bye(session);
+    summarize(node, sockets, ticks.lateness, counts, log)
+}
+
+/// The ticker and the lateness of its ticks.
+struct Ticks {
+    ticker: Ticker,
+    lateness: LatenessStats,
+}
+
+impl Ticks {
+    fn next(&mut self) -> Tick {
+        let t = self.ticker.next();
+        self.lateness.record(t.lateness);
+        t
+    }
+}
+
+/// Ticks steps 1, 2, ... until `stop` is set or `limit` steps have been ticked; logs the
+/// reject counters when they change (at most every 500 ms).
+fn tick_loop(
+    ticks: &mut Ticks,
+    node: &mut ActuatorNode,
+    plant: &mut Plant,
+    sockets: &Sockets,
+    log: &ShellLog,
+    limit: Option<u64>,
+    stop: &AtomicBool,
+) -> Result<Counts, ShellError> {
     let mut counts = Counts::default();
     let mut last_counters = RejectCounters::default();
     let mut last_periodic = Instant::now();
-    let limit = cfg.timing.steps;
     while !stop.load(Ordering::Relaxed) && limit.is_none_or(|l| counts.steps < l) {
-        let next = ticker.next();
+        let next = ticks.next();
         counts.steps += 1;
-        lateness.record(next.lateness);
-        tick(&next, &mut node, &mut plant, &sockets, &log, &mut counts)?;
+        tick(&next, node, plant, sockets, log, &mut counts)?;
         if last_periodic.elapsed() >= Duration::from_millis(500) {
             last_periodic = Instant::now();
-            let c = sockets.counters(&node);
+            let c = sockets.counters(node);
             if c != last_counters {
                 log.write(
                     "/actuator/rejections",
@@ -410,8 +442,7 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
             }
         }
     }
-    let _ = plant.link.bye(session);
-    summarize(node, sockets, lateness, counts, log)
+    Ok(counts)
 }
 
 /// Stops the socket thread, logs the final counters and timing, and returns the summary.
