@@ -4,8 +4,6 @@
 //! clock) with the arrival flags and disturbances a test imposes step by step, and forks it at
 //! a branch point: the exhaustive and property tests run the same loop as `safeloop sim`.
 
-pub mod daemons;
-
 use std::marker::PhantomData;
 use std::sync::Arc;
 

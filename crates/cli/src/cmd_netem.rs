@@ -5,8 +5,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use daemon::proxy::{self, ProxyConfig, ProxyError};
 use netem::channel::ChannelSpec;
-use netem::proxy::{self, ProxyConfig, ProxyError};
 
 use crate::error::CmdError;
 

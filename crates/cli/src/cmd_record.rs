@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
-use netem::recorder::{self, RecorderConfig};
+use daemon::recorder::{self, RecorderConfig};
 use wire::Key;
 
 use crate::error::CmdError;

@@ -128,12 +128,8 @@ pub(crate) fn check_period(period: f64) -> Result<(), NetemError> {
 
 #[cfg(test)]
 mod tests {
-    use std::net::SocketAddr;
-
     use super::*;
     use crate::TraceFile;
-    use crate::proxy::ProxyError;
-    use crate::recorder::RecorderError;
 
     #[test]
     fn inputs_are_2_outputs_1() {
@@ -180,31 +176,5 @@ mod tests {
         // The OS error is the source, said once by whoever prints the chain.
         assert!(std::error::Error::source(&write).is_some());
         assert!(!write.to_string().contains("os error"), "{write}");
-    }
-
-    #[test]
-    fn proxy_and_recorder_errors() {
-        let addr: SocketAddr = "127.0.0.1:9".parse().unwrap();
-        let io = || std::io::Error::other("x");
-        let channel = ProxyError::Channel(NetemError::param("period", "r"));
-        assert_eq!(channel.exit_code(), 2);
-        let socket = ProxyError::Socket {
-            what: "listen",
-            addr,
-            error: io(),
-        };
-        assert_eq!(socket.exit_code(), 1);
-        assert_eq!(ProxyError::Runtime("r".into()).exit_code(), 1);
-        let param = RecorderError::Param {
-            field: "duration",
-            reason: "r".into(),
-        };
-        assert_eq!(param.exit_code(), 2);
-        let socket = RecorderError::Socket {
-            what: "bind".into(),
-            error: io(),
-        };
-        assert_eq!(socket.exit_code(), 1);
-        assert_eq!(RecorderError::NoPeer(addr).exit_code(), 1);
     }
 }
