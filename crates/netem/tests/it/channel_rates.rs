@@ -1,8 +1,6 @@
 //! Empirical arrival rates against theory over 1e6 steps.
 
-mod common;
-
-use common::{mean, take};
+use crate::common::{mean, take};
 use netem::{ChannelSpec, Link};
 
 const N: usize = 1_000_000;

@@ -1,8 +1,6 @@
 //! Malformed specs and trace files: refused with an error that says where and why.
 
-mod common;
-
-use common::temp_path;
+use crate::common::temp_path;
 use netem::trace::TraceFile;
 use netem::{ChannelSpec, Link, NetemError};
 

@@ -1,8 +1,7 @@
 //! The dense active-set solver of problem 4.15 with Õ∞ against Clarabel on the same problems:
 //! random instances, warm against cold starts along a closed loop, and infeasible states.
 
-mod common;
-use common::{active_rows, kkt, kkt_residuals};
+use crate::common::{active_rows, kkt, kkt_residuals};
 
 use std::sync::Arc;
 

@@ -1,8 +1,6 @@
 //! Seeding, link independence and trace replay.
 
-mod common;
-
-use common::{take, temp_path};
+use crate::common::{take, temp_path};
 use netem::trace::{TraceFile, TraceRow};
 use netem::{ChannelSpec, Link, NetemError};
 

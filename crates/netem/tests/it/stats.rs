@@ -1,8 +1,6 @@
 //! Blackout statistics on hand-made sequences, and CCDF properties.
 
-mod common;
-
-use common::{flags, take};
+use crate::common::{flags, take};
 use netem::stats::{BlackoutStats, blackout_lengths, iid_ccdf};
 use netem::{ChannelSpec, Link};
 use proptest::prelude::*;

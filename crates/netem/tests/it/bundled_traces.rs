@@ -151,7 +151,7 @@ fn tails_are_heavier_than_iid() {
 
 #[test]
 fn readme_documents_the_bundled_seeds() {
-    let readme = include_str!("../../../traces/README.md");
+    let readme = include_str!("../../../../traces/README.md");
     for preset in Preset::ALL {
         let line = readme
             .lines()

@@ -1,8 +1,7 @@
 //! MPC for Tracking design and QP: the Riccati terminal cost, the terminal set for tracking, an
 //! independent check of every Clarabel solution, and the errors for bad input.
 
-mod common;
-use common::{active_rows, kkt, kkt_residuals};
+use crate::common::{active_rows, kkt, kkt_residuals};
 
 use governor::GovernorError;
 use governor::mpc::{MpcDesign, MpcOptions, MpcTracking, Terminal, Variant};

@@ -1,8 +1,6 @@
 //! Trace files round-trip through text and disk; the README example is valid.
 
-mod common;
-
-use common::temp_path;
+use crate::common::temp_path;
 use netem::trace::{TraceFile, TraceRow};
 use proptest::prelude::*;
 
@@ -62,7 +60,7 @@ fn write_refuses_what_would_not_read_back() {
 
 #[test]
 fn readme_example_is_a_valid_trace() {
-    let readme = include_str!("../../../traces/README.md");
+    let readme = include_str!("../../../../traces/README.md");
     let start = readme
         .find("```text\n# safeloop-trace v1")
         .expect("example in README")

@@ -1,0 +1,6 @@
+//! The integration tests of this crate, one binary: a module per subject.
+
+mod cli;
+mod golden;
+mod plot_log;
+mod replay;

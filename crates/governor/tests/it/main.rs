@@ -1,0 +1,9 @@
+//! The integration tests of this crate, one binary: a module per subject.
+
+mod common;
+mod exit_codes;
+mod moas;
+mod mpc;
+mod mpc_dense;
+mod node;
+mod rg_equivalence;

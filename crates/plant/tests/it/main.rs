@@ -1,0 +1,4 @@
+//! The integration tests of this crate, one binary: a module per subject.
+
+mod exit_codes;
+mod process;

@@ -1,0 +1,11 @@
+//! The integration tests of this crate, one binary: a module per subject.
+
+mod engine;
+mod mpc_closed_loop;
+mod mpc_networked;
+mod mpc_nonlinear;
+mod mpc_sim;
+mod rg_comparisons;
+mod rg_exhaustive;
+mod rg_properties;
+mod rg_random;
