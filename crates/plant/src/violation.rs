@@ -50,8 +50,8 @@ impl ViolationRule {
 
     /// Whether row `row` with excess `excess` (as in [`Check::excess`]) counts as violated.
     pub fn row_violated(&self, row: usize, excess: f64) -> bool {
-        // `!(e <= tol)` so that a NaN excess, should one reach here, counts as violated.
-        !(excess <= self.tolerance[row])
+        // A NaN excess, should one reach here, counts as violated.
+        excess.is_nan() || excess > self.tolerance[row]
     }
 
     /// Checks output `y` against `model`'s rows.
