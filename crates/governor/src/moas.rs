@@ -36,10 +36,11 @@
 //! The smallest such K bounds the prediction steps; the set kept is exactly Õ∞(i), and its
 //! determination index t_i is at most the largest k that keeps an unscreened row (reported).
 //!
-//! The screening needs no LP per row, which matters: the Segway's Õ∞(0) has about 1,400
-//! genuinely non-redundant rows (its wheel-position mode is slow, ρ = 0.974), so an LP-based
-//! redundancy removal costs minutes while the screened set is built in well under a second.
-//! [`crate::polytope::Polytope::remove_redundant`] remains available to prune further.
+//! The screening needs no LP per row, which matters: the Segway's pre-stabilized loop has a slow
+//! wheel-position mode (spectral radius 0.974 at 10 ms, pinned in `plant::builtin`'s tests), so
+//! many prediction steps are screened. The rows kept are a sound description of the set, not a
+//! minimal one: some are implied by others.
+//! [`crate::polytope::Polytope::remove_redundant`] (an LP per row) prunes them.
 //!
 //! For blackouts longer than the last exactly computed set we use the tail set
 //! S = {z ∈ O_ε : C̄ Ā^k z ∈ Y ~ F∞ ∀ k}: S ⊆ Õ∞(i) for every i, so an input admissible for S is

@@ -432,8 +432,8 @@ fn tracking_moas(
             ..MoasOptions::default()
         },
     )?;
-    // The screened set keeps ~1,000 rows for the Segway, of which ~170 are not redundant; an LP
-    // per row (a few seconds, once per design) makes every solve of the horizon ~5x cheaper.
+    // The screened set keeps rows that others imply; an LP per row, once per design, removes
+    // them so that every solve of the horizon carries only the facets.
     let poly = moas.set(0).poly.remove_redundant()?;
     Ok(TerminalRows {
         g_x: poly.a.columns(0, n).into_owned(),

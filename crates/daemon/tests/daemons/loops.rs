@@ -374,8 +374,8 @@ fn the_daemons_keep_a_1ms_period_next_to_the_bare_sleep_baseline() {
     spec.period_ms = 1.0;
     spec.uplink = None;
     spec.downlink = None;
-    // The double integrator: at 1 ms the Segway's RG step (MOAS five times larger than at
-    // 5 ms) competes for the two cores with four processes; see the issue note for its numbers.
+    // The double integrator: at 1 ms the Segway's RG step (its sets have more rows at a shorter
+    // period) competes for the two cores with four processes and misses too many deadlines.
     spec.plant = "double-integrator".into();
     spec.reference = "step:1".into();
     let mut d = Daemons::prepare(spec);

@@ -1,13 +1,18 @@
-//! The daemon crate's IO on real sockets, processes and namespaces, in one test binary: the
-//! three daemons as processes (the binaries Cargo builds for this package), the loss proxy and
-//! the trace recorder on loopback, and across two network namespaces.
+//! The daemon crate's integration tests, one binary: the configuration loader, the ticker, the
+//! run logs, the iceoryx2 plant link, and the IO on real sockets, processes and namespaces (the
+//! three daemons as processes, the binaries Cargo builds for this package; the loss proxy and
+//! the trace recorder on loopback and across two network namespaces).
 //!
-//! Tests that measure time take [`harness::serial`]: they share two cores, and a loop is judged
-//! against a bare sleep loop measured during the same run.
+//! Tests that measure time or spawn processes take [`harness::serial`]: they share two cores,
+//! and a loop is judged against a bare sleep loop measured during the same run.
 
+mod config;
 mod harness;
+mod log;
 mod loops;
 mod netns;
 mod plant;
+mod plant_link;
 mod proxy;
 mod recorder;
+mod ticker;

@@ -3,14 +3,10 @@
 //! # Why the sparse form
 //!
 //! The states stay decision variables (z = x_0, u_0, x_1, ..., u_{N-1}, x_N, θ [, slacks]) and
-//! the dynamics are equality rows. On this machine a random QP of the Segway N = 50 size takes
-//! ~1.1 ms in this form and ~10 ms condensed (docs/platform-notes.md): condensing makes the
-//! Hessian and the constraint rows dense (the terminal set has 334 rows at T = 5 ms, each then
-//! touching all N inputs), while the sparse KKT system is banded and Clarabel's sparse LDL
-//! factors it in O(N). A period of 5 ms leaves no room for the condensed form. Problem 4.15
-//! itself (255 variables, 736 rows, ~18 interior-point iterations) takes ~2.2 ms median with
-//! the settings of `settings()` below (`cargo bench -p governor --bench mpc`); the terminal rows are
-//! about a third of that (x(N) = x̄ at the same settings: ~1.5 ms).
+//! the dynamics are equality rows: (N + 1) n + N m + n_θ variables. Condensing for an interior-point
+//! method makes the Hessian and the constraint rows dense (every terminal row then touches all
+//! N inputs), while the sparse KKT system is banded and Clarabel's sparse LDL factors it in
+//! O(N). The solve times of both forms are measured by `cargo bench -p governor --bench mpc`.
 //!
 //! # The dense solver in front of Clarabel
 //!

@@ -86,7 +86,7 @@ impl ReferenceReset {
     /// program, until the deciding row on each side is exact. A bound never exceeds the row's
     /// true slack, so every other row is at most as tight as its bound says: the interval is
     /// the same as with every row evaluated exactly, at a fraction of the cost for long
-    /// blackouts (the Segway's sets have ~1,400 rows).
+    /// blackouts on sets with many rows.
     fn decide_scalar_lazy(
         core: &mut Core,
         i: usize,

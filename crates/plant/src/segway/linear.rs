@@ -79,7 +79,7 @@ pub fn segway_inner_loop(t: f64) -> Result<InnerLoop, PlantError> {
 }
 
 /// The nonlinear robot's own linearization at upright, ZOH-sampled at `t`: the design model of
-/// `segway-nonlinear`. It matches A.2 within 0.12% on every entry above 0.01, but not on the
+/// `segway-nonlinear`. It matches A.2 within 0.13% on every entry above 0.01, but not on the
 /// small ones, among them B_ol(2) = -0.001 as printed vs -1.6e-4 here (most likely a misprint:
 /// physically it is about T²/2 times the tilt-acceleration entry). With the high tilt gain of
 /// the inner loop that entry decides the closed-loop tilt response, so a governor designed on

@@ -45,7 +45,8 @@ fn linearization_reproduces_a2() {
         }
     }
     println!("{table}");
-    assert!(worst < 0.10, "worst relative error {worst}\n{table}");
+    // The docs (README, `segway::linear`) say "within 0.13%": this pins it.
+    assert!(worst < 0.0013, "worst relative error {worst}\n{table}");
     // The wheel angle never feeds back (rolling on flat ground): column 0 is e_1.
     for i in 0..4 {
         let want = if i == 0 { 1.0 } else { 0.0 };

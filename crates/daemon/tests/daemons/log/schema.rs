@@ -4,7 +4,7 @@
 use daemon::log::{ControllerStep, Record};
 use serde_json::Value;
 
-use crate::samples::*;
+use super::samples::*;
 
 /// Checks `v` against the keywords our schemas use: type, properties, required, items, enum,
 /// oneOf of constants, minimum, maximum. Stricter than JSON Schema in one respect: a property

@@ -11,7 +11,7 @@ use daemon::log::{
     RunLog, RunMeta, read_log,
 };
 
-use crate::samples::*;
+use super::samples::*;
 
 /// A log of a few hundred mixed messages in many small chunks.
 fn write_mixed(path: &Path, options: LogOptions) -> usize {
@@ -50,6 +50,7 @@ fn write_mixed(path: &Path, options: LogOptions) -> usize {
 
 #[test]
 fn a_log_cut_at_any_byte_yields_a_prefix() {
+    let _serial = crate::harness::serial();
     let dir = tempfile::tempdir().unwrap();
     for (name, compress) in [("zstd", true), ("plain", false)] {
         let path = dir.path().join(format!("full-{name}.mcap"));
@@ -110,6 +111,7 @@ fn a_log_cut_at_any_byte_yields_a_prefix() {
 
 #[test]
 fn flushes_happen_every_half_second_of_log_time() {
+    let _serial = crate::harness::serial();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("flush.mcap");
     let mut log = RunLog::create(&path, &meta()).unwrap();
@@ -221,13 +223,14 @@ fn sigkilled_writer_child() {
 
 #[test]
 fn a_sigkilled_writer_keeps_what_it_flushed() {
+    let _serial = crate::harness::serial();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("killed.mcap");
     let mut child = Process::new(std::env::current_exe().unwrap())
         .args([
             "--exact",
             // The test's path in this binary (the harness matches it exactly).
-            "durability::sigkilled_writer_child",
+            "log::durability::sigkilled_writer_child",
             "--nocapture",
             "--test-threads",
             "1",

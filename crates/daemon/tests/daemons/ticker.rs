@@ -11,6 +11,7 @@ const MS: Duration = Duration::from_millis(1);
 
 #[test]
 fn steps_are_consecutive_and_deadlines_exact() {
+    let _serial = crate::harness::serial();
     let start = Instant::now();
     let mut ticker = Ticker::starting_at(MS, start, 1);
     for k in 1..=20u32 {
@@ -31,6 +32,7 @@ fn steps_are_consecutive_and_deadlines_exact() {
 
 #[test]
 fn a_stall_is_caught_up_in_order_and_counted_missed() {
+    let _serial = crate::harness::serial();
     let start = Instant::now();
     let mut ticker = Ticker::starting_at(MS, start, 1);
     let mut stats = LatenessStats::for_period(MS);
@@ -80,6 +82,7 @@ fn a_stall_is_caught_up_in_order_and_counted_missed() {
 
 #[test]
 fn overdue_steps_return_without_sleeping() {
+    let _serial = crate::harness::serial();
     // Every deadline is at least a second in the past: a ticker that slept a period per step
     // would need at least 1000 ms; one that catches up needs microseconds.
     let start = Instant::now()
@@ -126,6 +129,7 @@ fn random_latenesses(seed: u64, n: usize) -> Vec<Duration> {
 
 #[test]
 fn histogram_quantiles_match_exact_quantiles() {
+    let _serial = crate::harness::serial();
     for seed in 0..4 {
         let samples = random_latenesses(seed, 50_000);
         let threshold = Duration::from_micros(2500);
@@ -168,6 +172,7 @@ fn histogram_quantiles_match_exact_quantiles() {
 
 #[test]
 fn merge_equals_recording_everything_in_one() {
+    let _serial = crate::harness::serial();
     let samples = random_latenesses(7, 20_000);
     let (a, b) = samples.split_at(7_000);
     let mut all = LatenessStats::for_period(MS);
@@ -189,6 +194,7 @@ fn merge_equals_recording_everything_in_one() {
 
 #[test]
 fn empty_stats_summarize_to_numbers() {
+    let _serial = crate::harness::serial();
     let s = LatenessStats::for_period(MS).summary();
     assert_eq!(s.count, 0);
     for v in [
@@ -209,6 +215,7 @@ fn empty_stats_summarize_to_numbers() {
 
 #[test]
 fn bare_sleep_baseline_runs_the_requested_ticks() {
+    let _serial = crate::harness::serial();
     let s = bare_sleep_baseline(MS, 40 * MS);
     assert_eq!(s.count, 40);
     assert!(s.p50_us <= s.p90_us && s.p90_us <= s.p99_us && s.p99_us <= s.max_us);

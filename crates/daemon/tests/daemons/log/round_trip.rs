@@ -7,7 +7,7 @@ use daemon::log::{
 };
 use serde_json::Value;
 
-use crate::samples::*;
+use super::samples::*;
 
 fn write_all<T: Record>(log: &mut RunLog, topic: &str, t0: u64, samples: &[T]) {
     for (i, s) in samples.iter().enumerate() {

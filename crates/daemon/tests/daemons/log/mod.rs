@@ -1,7 +1,7 @@
 //! Run logs: every record type round-trips and matches its JSON Schema (in the subset Foxglove
 //! reads), and a log cut short, at any byte or by SIGKILL, still yields what was flushed.
 //!
-//! One test binary, one module per concern: `samples` (a value of every record type),
+//! One module per concern: `samples` (a value of every record type),
 //! `schema` (the samples against their schemas, Foxglove's rules), `round_trip` (write, read
 //! back, errors) and `durability` (cut files, flushes, SIGKILL).
 

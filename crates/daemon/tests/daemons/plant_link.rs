@@ -121,6 +121,7 @@ fn report(what: &str, mut rtt: Vec<Duration>) {
 
 #[test]
 fn lock_step_round_trips_between_two_threads() {
+    let _serial = crate::harness::serial();
     let service = unique_service("threads");
     let plant = {
         let service = service.clone();
@@ -176,7 +177,8 @@ fn spawn_child(service: &str, spin: bool) -> std::process::Child {
     let mut cmd = Command::new(std::env::current_exe().expect("test executable"));
     cmd.args([
         "--exact",
-        "child_plant_process",
+        // The test's path in this binary (the harness matches it exactly).
+        "plant_link::child_plant_process",
         "--nocapture",
         "--test-threads=1",
     ])
@@ -195,6 +197,7 @@ fn spawn_child(service: &str, spin: bool) -> std::process::Child {
 #[test]
 #[ignore = "a measurement, not a check"]
 fn round_trip_timing() {
+    let _serial = crate::harness::serial();
     let steps = 5000;
     for spin in [false, true] {
         let service = unique_service("timing");
@@ -237,6 +240,7 @@ fn round_trip_timing() {
 
 #[test]
 fn lock_step_round_trips_between_two_processes() {
+    let _serial = crate::harness::serial();
     let service = unique_service("processes");
     let mut child = spawn_child(&service, false);
     // The actuator opens first here: HELLO is repeated until the child is up.
@@ -262,6 +266,7 @@ fn lock_step_round_trips_between_two_processes() {
 
 #[test]
 fn hello_without_plant_gives_no_plant_in_bounded_time() {
+    let _serial = crate::harness::serial();
     let service = unique_service("no-plant");
     let mut link = ActuatorLink::open(&service).expect("open");
     let t0 = Instant::now();
@@ -295,6 +300,7 @@ fn hello_without_plant_gives_no_plant_in_bounded_time() {
 
 #[test]
 fn plant_that_stops_answering_makes_wait_state_return_none() {
+    let _serial = crate::harness::serial();
     let service = unique_service("silent");
     let plant = {
         let service = service.clone();
@@ -339,6 +345,7 @@ fn plant_that_stops_answering_makes_wait_state_return_none() {
 
 #[test]
 fn a_plant_that_went_away_gives_none_not_an_error() {
+    let _serial = crate::harness::serial();
     let service = unique_service("gone");
     let mut link = ActuatorLink::open(&service).expect("open");
     {
@@ -357,6 +364,7 @@ fn a_plant_that_went_away_gives_none_not_an_error() {
 
 #[test]
 fn stale_states_are_skipped_and_a_newer_one_is_kept() {
+    let _serial = crate::harness::serial();
     let service = unique_service("stale");
     let mut plant = PlantLink::open(&service).expect("open");
     let mut link = ActuatorLink::open(&service).expect("open");
@@ -393,6 +401,7 @@ fn stale_states_are_skipped_and_a_newer_one_is_kept() {
 
 #[test]
 fn oversize_vectors_are_errors() {
+    let _serial = crate::harness::serial();
     let service = unique_service("oversize");
     let mut plant = PlantLink::open(&service).expect("open");
     let mut link = ActuatorLink::open(&service).expect("open");
@@ -430,6 +439,7 @@ fn oversize_vectors_are_errors() {
 
 #[test]
 fn malformed_messages_are_reported_and_dropped() {
+    let _serial = crate::harness::serial();
     use iceoryx2::prelude::*;
     let service = unique_service("malformed");
     let mut plant = PlantLink::open(&service).expect("open");
@@ -477,6 +487,7 @@ fn malformed_messages_are_reported_and_dropped() {
 
 #[test]
 fn bad_service_names_are_errors() {
+    let _serial = crate::harness::serial();
     let err = ActuatorLink::open("").expect_err("empty");
     assert!(matches!(err, LinkError::ServiceName { .. }), "{err:?}");
     let long = "x".repeat(300);
@@ -486,6 +497,7 @@ fn bad_service_names_are_errors() {
 
 #[test]
 fn links_are_send() {
+    let _serial = crate::harness::serial();
     fn is_send<T: Send>() {}
     is_send::<ActuatorLink>();
     is_send::<PlantLink>();
