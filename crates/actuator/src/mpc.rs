@@ -1,5 +1,5 @@
 //! Plant-side halves of the MPC family: the consistency-checking smart actuator of thesis sec. 4.4
-//! and the plain sequence buffer of the Networked MPC baseline [59].
+//! and the plain sequence buffer of the Networked MPC baseline \[59\].
 //!
 //! Plain `Vec<f64>` arithmetic only: this runs on the plant-side board, without a solver or a
 //! linear-algebra crate. The only computation is the auxiliary law u = v + K x.
@@ -194,7 +194,7 @@ impl SmartActuator for MpcActuator {
     }
 }
 
-/// The plant side of the Networked MPC baseline [59]: keep the newest sequence, apply its entry
+/// The plant side of the Networked MPC baseline \[59\]: keep the newest sequence, apply its entry
 /// for the current step, and hold its last entry once it runs out (sec. 3.8). No consistency
 /// check, no state feedback.
 #[derive(Debug, Clone)]

@@ -40,23 +40,37 @@ pub enum GovernorError {
     /// A dimension disagrees.
     #[error("{what}: dimension {found}, expected {expected}")]
     Dimension {
+        /// The input whose dimension is wrong.
         what: String,
+        /// Dimension the design calls for.
         expected: String,
+        /// Dimension actually given.
         found: String,
     },
     /// A RG needs a Schur-stable A (pre-stabilize the plant first).
     #[error(
         "A is not Schur stable (spectral radius {spectral_radius:.6} >= 1): the Reference Governor needs a pre-stabilized plant"
     )]
-    NotStable { spectral_radius: f64 },
+    NotStable {
+        /// Spectral radius of A, at least 1.
+        spectral_radius: f64,
+    },
     /// Y ~ F∞ does not contain the origin: no input is admissible forever.
     #[error(
         "Y ~ F_inf does not contain the origin (constraint row {row}: h - sigma(F_inf) = {margin:.6e} <= 0): the disturbance set W is too large for the constraints, the MOAS is empty"
     )]
-    EmptySet { row: usize, margin: f64 },
+    EmptySet {
+        /// Index of the first constraint row with no margin left.
+        row: usize,
+        /// h - sigma(F_inf) for that row, not positive.
+        margin: f64,
+    },
     /// The iteration did not terminate.
     #[error("the MOAS is not finitely determined within {steps} prediction steps")]
-    NotFinitelyDetermined { steps: usize },
+    NotFinitelyDetermined {
+        /// Prediction steps tried before giving up.
+        steps: usize,
+    },
     /// An invalid option or value.
     #[error("{0}")]
     Invalid(String),
@@ -68,10 +82,18 @@ pub enum GovernorError {
     Internal(String),
     /// (A, B) has no stabilizing Riccati solution, so no terminal law exists (MPC, Assumption 4.1).
     #[error("model `{model}`: (A, B) is not stabilizable: {reason}")]
-    NotStabilizable { model: String, reason: String },
+    NotStabilizable {
+        /// Name of the plant model.
+        model: String,
+        /// Why the Riccati solution failed.
+        reason: String,
+    },
     /// The MPC problem has no feasible point from the initial condition (Proposition 4.1).
     #[error("infeasible initial state: {reason}")]
-    InfeasibleInitialState { reason: String },
+    InfeasibleInitialState {
+        /// Why no feasible point exists.
+        reason: String,
+    },
 }
 
 impl GovernorError {

@@ -1,4 +1,4 @@
-//! MPC for Tracking over lossy links (thesis ch. 4) and the Networked MPC baseline [59] (sec. 3.8).
+//! MPC for Tracking over lossy links (thesis ch. 4) and the Networked MPC baseline \[59\] (sec. 3.8).
 //!
 //! * [`MpcDesign`]: the offline part shared by every run of a plant: Q, R, the Riccati P and the
 //!   terminal gain K of Assumption 4.1 (thesis sign: u = K x, A + B K Schur), the steady-state
@@ -8,7 +8,7 @@
 //! * [`MpcTracking`]: the remote controller of sec. 4.3 (estimator 4.16-4.18, law 4.19).
 //! * [`NetworkedMpc`]: the baseline with fictitious delay τ, merged sequences and soft constraints.
 //!
-//! The plant-side halves (mismatch detection 4.20-4.22 and the sequence buffer of [59]) live in
+//! The plant-side halves (mismatch detection 4.20-4.22 and the sequence buffer of \[59\]) live in
 //! `actuator::mpc`, which must not depend on a solver.
 
 mod dense;

@@ -22,43 +22,72 @@ pub enum PlantError {
     /// A matrix has the wrong shape.
     #[error("model `{model}`: field {field} has dimension {found}, expected {expected}")]
     Dimension {
+        /// Name of the model being validated.
         model: String,
+        /// The offending matrix or vector (`A`, `Bw`, `h`, ...).
         field: String,
+        /// Shape the model's dimensions call for, e.g. `4x1`.
         expected: String,
+        /// Shape actually given.
         found: String,
     },
     /// A matrix entry is NaN or infinite.
     #[error("model `{model}`: field {field} entry ({row}, {col}) is {value}, not a finite number")]
     NonFinite {
+        /// Name of the model being validated.
         model: String,
+        /// The matrix or vector holding the entry.
         field: String,
+        /// Zero-based row of the entry.
         row: usize,
+        /// Zero-based column of the entry.
         col: usize,
+        /// The non-finite value found there.
         value: f64,
     },
     /// A model file whose text cannot be parsed.
     #[error("plant file {path}: {reason}")]
-    File { path: String, reason: String },
+    File {
+        /// Path of the model file.
+        path: String,
+        /// What the parser rejected.
+        reason: String,
+    },
     /// A model file that cannot be read (missing, permissions, ...).
     #[error("plant file {path}: cannot be read")]
     Read {
+        /// Path of the model file.
         path: String,
+        /// The I/O error that stopped the read.
         #[source]
         source: std::io::Error,
     },
     /// A field has an invalid value.
     #[error("model `{model}`: field {field}: {reason}")]
     Invalid {
+        /// Name of the model being validated.
         model: String,
+        /// The field whose value is rejected.
         field: String,
+        /// Why the value is rejected.
         reason: String,
     },
     /// A numerical routine (expm, logm, Riccati, pole placement, ...) could not produce a result.
     #[error("{operation}: {reason}")]
-    Numerical { operation: String, reason: String },
+    Numerical {
+        /// The routine that failed.
+        operation: String,
+        /// Why it failed.
+        reason: String,
+    },
     /// A builtin plant name that does not exist.
     #[error("unknown plant `{name}`; known plants: {}, or a model file `*.toml`", .known.join(", "))]
-    UnknownPlant { name: String, known: Vec<String> },
+    UnknownPlant {
+        /// The name asked for.
+        name: String,
+        /// The builtin names that exist, listed in the message.
+        known: Vec<String>,
+    },
 }
 
 impl PlantError {

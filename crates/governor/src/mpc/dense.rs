@@ -40,7 +40,7 @@ const KKT_TOL: f64 = 1e-8;
 pub enum DenseFailure {
     /// The dual problem is unbounded: no feasible point (Clarabel confirms).
     Infeasible,
-    /// [`MAX_ITER`] reached.
+    /// `MAX_ITER` iterations reached.
     IterationCap,
     /// A row to add was numerically dependent on the active set although its step was not.
     Dependent,

@@ -1,4 +1,4 @@
-//! The Networked MPC baseline adapted from [59] (thesis sec. 3.8 and 4.7).
+//! The Networked MPC baseline adapted from \[59\] (thesis sec. 3.8 and 4.7).
 //!
 //! The controller keeps, for every future step k, the input v_k^{k-τ} it committed τ steps
 //! earlier; each packet U_t repeats the committed inputs of steps t..t+τ and then the new plan,
@@ -6,8 +6,8 @@
 //! x̂_{t+τ} obtained from the last measurement and the committed inputs, has no terminal
 //! constraint (the set-point changes) and is relaxed to soft constraints when infeasible.
 //! Nothing checks that the prediction is consistent with what the actuator really applied:
-//! past τ losses the guarantees of [59] are gone, which is the point of the comparison (4.7).
-//! The plant is assumed disturbance free (the constraint tightening of [59] is not applied).
+//! past τ losses the guarantees of \[59\] are gone, which is the point of the comparison (4.7).
+//! The plant is assumed disturbance free (the constraint tightening of \[59\] is not applied).
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -34,7 +34,7 @@ impl Default for NetworkedOptions {
     }
 }
 
-/// Networked MPC [59] with fictitious delay τ and merged sequences.
+/// Networked MPC \[59\] with fictitious delay τ and merged sequences.
 pub struct NetworkedMpc {
     design: Arc<MpcDesign>,
     hard: TrackingQp,

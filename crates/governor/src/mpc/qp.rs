@@ -1,4 +1,4 @@
-//! Problem 4.15 (and the Networked MPC problem of [59]) as one Clarabel QP.
+//! Problem 4.15 (and the Networked MPC problem of \[59\]) as one Clarabel QP.
 //!
 //! # Why the sparse form
 //!
