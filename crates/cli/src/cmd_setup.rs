@@ -37,7 +37,7 @@ pub struct SetupArgs {
     /// UDP port the controller listens on.
     #[arg(long, default_value_t = 47002)]
     pub controller_port: u16,
-    /// iceoryx2 service between the actuator and the plant [default: safeloop/<plant>].
+    /// iceoryx2 service between the actuator and the plant (default: `safeloop/<plant>`).
     #[arg(long)]
     pub service: Option<String>,
     /// MPC relative constraint margin in [0, 1) (e.g. 0.3 for segway-nonlinear).

@@ -33,7 +33,7 @@ pub enum TraceCmd {
         /// Channel preset.
         #[arg(long, value_enum)]
         preset: PresetArg,
-        /// Random seed [default: the seed of the bundled traces/<preset>.trace].
+        /// Random seed (default: the seed of the bundled `traces/<preset>.trace`).
         #[arg(long)]
         seed: Option<u64>,
         /// Output trace file.
