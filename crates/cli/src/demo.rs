@@ -13,7 +13,7 @@ use crate::sim::{
 
 /// The controllers the demo compares, in table order: every kind of the catalogue, so a new
 /// kind joins the demo by being added to [`ControllerKind::ALL`].
-pub const DEMO_CONTROLLERS: [ControllerKind; 6] = ControllerKind::ALL;
+pub const DEMO_CONTROLLERS: &[ControllerKind] = ControllerKind::ALL;
 
 /// The bundled bad channel (both links), compiled into the binary so the demo needs no files:
 /// a synthetic heavy-tailed trace at T = 5 ms, loss 0.7 for 15 s with blackouts over 100
@@ -80,8 +80,8 @@ pub struct DemoRow {
 pub fn run_demo(seed: u64) -> Result<Vec<DemoRow>, SimError> {
     let cache = DesignCache::new();
     DEMO_CONTROLLERS
-        .into_iter()
-        .map(|c| {
+        .iter()
+        .map(|&c| {
             let cfg = demo_config(c, seed)?;
             let (info, stats, records) = run_one_demo(&cfg, seed, &cache)?;
             let summary = Summary::new(&info, seed, std::slice::from_ref(&stats));

@@ -95,8 +95,8 @@ pub enum SetupError {
         /// The plant's tracked outputs.
         tracks: usize,
     },
-    /// The period is not a positive number.
-    #[error("--period-ms: {0} is not a positive number")]
+    /// The period is not in [0.001, 10000] ms.
+    #[error("--period-ms: {0} is not a period in [0.001, 10000] ms")]
     Period(f64),
     /// The plant could not be built.
     #[error("--plant `{name}`")]
@@ -186,7 +186,8 @@ pub fn files(args: &SetupOptions) -> Result<Vec<(&'static str, String)>, SetupEr
             text: args.reference.clone(),
             source,
         })?;
-    if !(args.period_ms.is_finite() && args.period_ms > 0.0) {
+    // The daemons count time in nanoseconds: a period must be at least a microsecond.
+    if !(args.period_ms.is_finite() && (1e-3..=10_000.0).contains(&args.period_ms)) {
         return Err(SetupError::Period(args.period_ms));
     }
     let lp = kind.plant_loop();
@@ -220,6 +221,15 @@ pub fn files(args: &SetupOptions) -> Result<Vec<(&'static str, String)>, SetupEr
         &args.controller_host,
         args.controller_port,
     )?;
+    if actuator_addr.is_ipv4() != controller_addr.is_ipv4() {
+        return Err(SetupError::Host {
+            flag: "--controller-host",
+            host: args.controller_host.clone(),
+            source: std::io::Error::other(format!(
+                "{controller_addr} and the actuator's {actuator_addr} are of different address families: the daemons could not reach each other"
+            )),
+        });
+    }
     // On one machine each daemon listens where the other sends; across two, on every interface.
     let (a_listen, c_listen) = if loopback(&actuator_addr) && loopback(&controller_addr) {
         (actuator_addr, controller_addr)

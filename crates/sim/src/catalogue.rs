@@ -26,50 +26,53 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use wire::Downlink;
 
-/// A kind of remote controller.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ControllerKind {
+/// Defines [`ControllerKind`] from one list, so that the variants, their names and
+/// [`ControllerKind::ALL`] cannot disagree: a kind added to the list is in all three.
+macro_rules! controller_kinds {
+    ($( $(#[doc = $doc:literal])* $variant:ident => $name:literal, )*) => {
+        /// A kind of remote controller.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+        pub enum ControllerKind {
+            $( $(#[doc = $doc])* #[serde(rename = $name)] $variant, )*
+        }
+
+        impl ControllerKind {
+            /// Every kind, in the order the demo and the help list them.
+            pub const ALL: &'static [ControllerKind] = &[$(ControllerKind::$variant),*];
+
+            /// The name on the command line and in configuration files.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(ControllerKind::$variant => $name,)*
+                }
+            }
+        }
+    };
+}
+
+controller_kinds! {
     /// The reference sent as the input, unchecked (the naive design).
-    None,
+    None => "none",
     /// Event-based Reference Governor (the baseline of thesis 3.6).
-    RgEvent,
+    RgEvent => "rg-event",
     /// Reference Governor with Reference Reset (thesis 3.5, zero-order-hold actuator).
-    RgRr,
+    RgRr => "rg-rr",
     /// Reference Governor with Additive Update (thesis 3.5, integrator actuator).
-    RgAu,
+    RgAu => "rg-au",
     /// MPC for Tracking over wireless (thesis ch. 4).
-    MpcTracking,
+    MpcTracking => "mpc-tracking",
     /// The Networked MPC baseline (thesis 4.5).
-    NetworkedMpc,
+    NetworkedMpc => "networked-mpc",
 }
 
 impl ControllerKind {
-    /// Every kind, in the order the demo and the help list them.
-    pub const ALL: [ControllerKind; 6] = [
-        ControllerKind::None,
-        ControllerKind::RgEvent,
-        ControllerKind::RgRr,
-        ControllerKind::RgAu,
-        ControllerKind::MpcTracking,
-        ControllerKind::NetworkedMpc,
-    ];
-
-    /// The name on the command line and in configuration files.
-    pub fn name(self) -> &'static str {
-        match self {
-            ControllerKind::None => "none",
-            ControllerKind::RgEvent => "rg-event",
-            ControllerKind::RgRr => "rg-rr",
-            ControllerKind::RgAu => "rg-au",
-            ControllerKind::MpcTracking => "mpc-tracking",
-            ControllerKind::NetworkedMpc => "networked-mpc",
-        }
-    }
-
     /// Every name, comma separated (for help texts and errors).
     pub fn names() -> String {
-        Self::ALL.map(Self::name).join(", ")
+        Self::ALL
+            .iter()
+            .map(|k| k.name())
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 
     /// The family, which decides the plant loop and how the reference is handed over.
@@ -121,7 +124,8 @@ impl FromStr for ControllerKind {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let s = s.trim();
         Self::ALL
-            .into_iter()
+            .iter()
+            .copied()
             .find(|k| k.name() == s)
             .ok_or_else(|| CatalogueError::Unknown {
                 name: s.to_string(),
@@ -147,7 +151,7 @@ fn suggest(s: &str) -> Option<&'static str> {
         row[b.len()]
     }
     ControllerKind::ALL
-        .into_iter()
+        .iter()
         .map(|k| (distance(s, k.name()), k.name()))
         .min()
         .filter(|(d, _)| *d <= 3)
@@ -294,6 +298,14 @@ impl ControllerOptions {
     /// one out of it.
     pub fn validate(&self, kind: ControllerKind) -> Result<(), CatalogueError> {
         let unit_open = |v: f64| v.is_finite() && v > 0.0 && v < 1.0;
+        // Checked for every kind, so that a configuration never carries a value no design could
+        // use, even one its kind ignores.
+        if !(self.margin.is_finite() && (0.0..1.0).contains(&self.margin)) {
+            return Err(setting(
+                "margin",
+                format!("{} is not a margin in [0, 1)", self.margin),
+            ));
+        }
         match kind.family() {
             Family::ReferenceGovernor if kind != ControllerKind::None => {
                 if !unit_open(self.epsilon) {
@@ -331,12 +343,6 @@ impl ControllerOptions {
                     return Err(setting(
                         "horizon",
                         format!("{} is not a horizon from 1 to 10000 steps", self.horizon),
-                    ));
-                }
-                if !(self.margin.is_finite() && (0.0..1.0).contains(&self.margin)) {
-                    return Err(setting(
-                        "margin",
-                        format!("{} is not a margin in [0, 1)", self.margin),
                     ));
                 }
                 if kind == ControllerKind::NetworkedMpc && self.tau > 100_000 {
@@ -498,6 +504,39 @@ impl DesignCache {
     }
 }
 
+/// Refuses a design whose commands cannot fit one packet: an MPC sequence carries up to
+/// N + tau + 1 inputs of m numbers each (8 bytes a number), and a packet's payload is at most
+/// [`wire::packet::MAX_PAYLOAD`] bytes. The simulator never encodes packets, so this is checked here,
+/// where both the simulator and the daemons build their controllers.
+fn check_packet_size(
+    kind: ControllerKind,
+    model: &LinearModel,
+    opts: &ControllerOptions,
+) -> Result<(), CatalogueError> {
+    let inputs = match kind {
+        ControllerKind::MpcTracking => opts.horizon + 1,
+        ControllerKind::NetworkedMpc => opts.horizon + opts.tau + 1,
+        _ => return Ok(()),
+    };
+    // Per input: its m numbers and a 2-byte length; 64 bytes cover the fixed fields.
+    let bytes = inputs.saturating_mul(model.m() * 8 + 2).saturating_add(64);
+    if bytes > wire::packet::MAX_PAYLOAD {
+        return Err(setting(
+            if kind == ControllerKind::NetworkedMpc {
+                "tau"
+            } else {
+                "horizon"
+            },
+            format!(
+                "a sequence of {inputs} inputs of {} numbers is {bytes} bytes, more than a packet carries ({})",
+                model.m(),
+                wire::packet::MAX_PAYLOAD
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// The smart actuator `kind` is designed for on `model` (for `mpc-tracking` this builds the MPC
 /// design: its terminal gain K goes to the actuator).
 pub fn actuator_spec(
@@ -507,6 +546,7 @@ pub fn actuator_spec(
     cache: &DesignCache,
 ) -> Result<ActuatorSpec, CatalogueError> {
     opts.validate(kind)?;
+    check_packet_size(kind, model, opts)?;
     if let Some(spec) = kind.fixed_actuator() {
         return Ok(spec);
     }
@@ -529,6 +569,7 @@ pub fn controller(
     cache: &DesignCache,
 ) -> Result<Box<dyn Controller>, CatalogueError> {
     opts.validate(kind)?;
+    check_packet_size(kind, model, opts)?;
     let design_err = |source: GovernorError| CatalogueError::Design { kind, source };
     let rg_opts = RgOptions {
         max_blackout: opts.max_blackout,
@@ -587,7 +628,7 @@ mod tests {
 
     #[test]
     fn names_round_trip_and_typos_get_a_suggestion() {
-        for k in ControllerKind::ALL {
+        for &k in ControllerKind::ALL {
             assert_eq!(k.name().parse::<ControllerKind>().unwrap(), k);
             let json = serde_json::to_string(&k).unwrap();
             assert_eq!(json, format!("\"{}\"", k.name()));
@@ -664,5 +705,31 @@ mod tests {
         // The cause is the source, not repeated in the message.
         assert!(!solver.to_string().contains("stalled"), "{solver}");
         assert!(std::error::Error::source(&solver).is_some());
+    }
+
+    #[test]
+    fn a_sequence_that_cannot_fit_a_packet_is_refused_before_any_design() {
+        let model = plant::builtin::model("segway", Loop::OpenLoop, None).unwrap();
+        let cache = DesignCache::new();
+        let long = ControllerOptions {
+            horizon: 5,
+            tau: 9000,
+            ..ControllerOptions::default()
+        };
+        let e = actuator_spec(ControllerKind::NetworkedMpc, &model, &long, &cache).unwrap_err();
+        assert!(
+            e.to_string().starts_with("tau: a sequence of 9006 inputs"),
+            "{e}"
+        );
+        assert_eq!(e.exit_code(), 2);
+        // Within a packet: (65,463 payload bytes - 64) / 10 = 6,539 one-input steps fit.
+        let ok = ControllerOptions {
+            horizon: 5,
+            tau: 6000,
+            ..ControllerOptions::default()
+        };
+        assert!(check_packet_size(ControllerKind::NetworkedMpc, &model, &ok).is_ok());
+        // The RG family sends one input per packet.
+        assert!(check_packet_size(ControllerKind::RgRr, &model, &long).is_ok());
     }
 }

@@ -165,10 +165,11 @@ impl ControllerSection {
     /// Checks the section for a loop of period `period_s` seconds; `origin` (the configuration
     /// file) anchors a relative model path. Every error names its key.
     pub fn resolve(&self, period_s: f64, origin: &Path) -> Result<Design, FieldError> {
-        if !(period_s.is_finite() && period_s > 0.0 && period_s <= 10.0) {
+        // The daemons count time in nanoseconds: a period must be at least a microsecond.
+        if !(period_s.is_finite() && (1e-6..=10.0).contains(&period_s)) {
             return Err(field(
                 "loop.period_ms",
-                format!("{} ms is not in (0, 10000]", period_s * 1e3),
+                format!("{} ms is not in [0.001, 10000]", period_s * 1e3),
             ));
         }
         let kind = self.name;

@@ -1,6 +1,7 @@
 //! Bad inputs of the `safeloop` binary, table-driven: each exits with the code its error
 //! calls for (2 the input, 1 the run) and names what is at fault, once.
 
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use super::cli::*;

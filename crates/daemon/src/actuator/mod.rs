@@ -135,11 +135,12 @@ pub fn resolve(
 ) -> Result<Resolved, ShellError> {
     let p = origin;
     let t = &config.timing;
-    if !(t.period_ms.is_finite() && t.period_ms > 0.0 && t.period_ms <= 10_000.0) {
+    // Time is counted in nanoseconds: a period must be at least a microsecond.
+    if !(t.period_ms.is_finite() && (1e-3..=10_000.0).contains(&t.period_ms)) {
         return Err(field(
             p,
             "loop.period_ms",
-            format!("{} is not in (0, 10000]", t.period_ms),
+            format!("{} ms is not in [0.001, 10000]", t.period_ms),
         ));
     }
     if t.u0.is_empty() || t.u0.iter().any(|v| !v.is_finite()) {

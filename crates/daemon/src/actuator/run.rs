@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use actuator::node::ActuatorNode;
 use serde::Serialize;
-use wire::{Body, Downlink, Key, Packet, Receiver, RejectCounters, Role, encode};
+use wire::{Body, Downlink, Key, Packet, Receiver, RejectCounters, Role, try_encode};
 
 use super::{META_SPEC, Resolved};
 use crate::log::{ActuatorTick, Arrival, Level, Rejections, RunMeta, SessionStart, Timing, now_ns};
@@ -55,11 +55,17 @@ struct Sockets {
 }
 
 impl Sockets {
-    /// Sends a downlink; a send error (no route, buffer full) is a lost downlink, the loop
-    /// goes on.
+    /// Sends a downlink; a send error (no route, buffer full) or a state that cannot be encoded
+    /// (not finite) is a lost downlink, the loop goes on.
     fn send_downlink(&self, d: Downlink) {
+        let step = d.step;
         let pkt = Packet::new(self.session, Body::Downlink(d));
-        let _ = self.send.send_to(&encode(&pkt, &self.key), self.controller);
+        match try_encode(&pkt, &self.key) {
+            Ok(datagram) => {
+                let _ = self.send.send_to(&datagram, self.controller);
+            }
+            Err(e) => eprintln!("safeloop-actuator: step {step}: downlink not sent: {e}"),
+        }
     }
 
     /// The packets that arrived since the last call.

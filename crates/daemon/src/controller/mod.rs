@@ -115,6 +115,22 @@ pub fn resolve(
             ));
         }
     }
+    // The wait deadline must come before the send deadline, or every step whose downlink was
+    // lost would be skipped (computed after the last moment its command could still be sent).
+    let defaults = governor::node::NodeTiming::new(1);
+    let (wait, guard) = (
+        config.timing.wait.unwrap_or(defaults.wait),
+        config.timing.guard.unwrap_or(defaults.guard),
+    );
+    if wait + guard >= 1.0 {
+        return Err(field(
+            origin,
+            "loop.wait",
+            format!(
+                "wait {wait} + guard {guard} >= 1 period: a step whose downlink is lost would never be sent"
+            ),
+        ));
+    }
     let design = design(&config.controller, config.timing.period_ms / 1000.0, origin)?;
     let key = shell::load_key(origin, &config.network.key_file)?;
     let log = shell::log_path(origin, config.log.as_ref());

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use governor::node::{Accepted, ControllerNode, NodeTiming, StepOutput};
 use serde::Serialize;
 use sim::DesignCache;
-use wire::{Body, Command, Key, Packet, RejectCounters, Uplink, encode};
+use wire::{Body, Command, Key, Packet, RejectCounters, Uplink, try_encode};
 
 use super::{META_PERIOD, META_SECTION, Resolved};
 use crate::log::{ControllerStep, Level, Rejections, RunMeta, SessionStart, Timing};
@@ -281,9 +281,17 @@ impl Loop<'_> {
                 command: out.command.clone(),
             }),
         );
-        let _ = sockets
-            .send
-            .send_to(&encode(&pkt, &self.key), sockets.actuator);
+        // A command that cannot be encoded is not sent: to the plant that is a loss, which the
+        // guarantees cover (the catalogue refuses designs whose sequences cannot fit a packet).
+        match try_encode(&pkt, &self.key) {
+            Ok(datagram) => {
+                let _ = sockets.send.send_to(&datagram, sockets.actuator);
+            }
+            Err(e) => eprintln!(
+                "safeloop-controller: step {}: command not sent: {e}",
+                out.step
+            ),
+        }
     }
 }
 
