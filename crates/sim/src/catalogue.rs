@@ -13,14 +13,13 @@
 
 use std::fmt;
 use std::str::FromStr;
-use std::time::Duration;
 
 use actuator::{ActuatorSpec, SmartActuator};
 use governor::mpc::{MpcTracking, NetworkedMpc, NetworkedOptions, Terminal};
 use governor::rg::{AdditiveUpdate, EventRg, ReferenceReset, RgOptions, WorstCase};
 use governor::{Controller, Family, GovernorError, Naive};
 
-pub use crate::designs::{DesignCache, Fingerprint};
+pub use crate::designs::{ControllerOptions, DesignCache, Fingerprint, MpcWeights};
 use plant::{LinearModel, Loop};
 use serde::{Deserialize, Serialize};
 use wire::Downlink;
@@ -206,81 +205,6 @@ impl CatalogueError {
             CatalogueError::Unknown { .. } | CatalogueError::Setting { .. } => 2,
             CatalogueError::Design { source, .. } => source.exit_code(),
             CatalogueError::Actuator { source, .. } => source.exit_code(),
-        }
-    }
-}
-
-/// MPC stage weights, diagonal: Q (one entry per state) and R (one per input).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MpcWeights {
-    /// diag(Q).
-    pub q: Vec<f64>,
-    /// diag(R).
-    pub r: Vec<f64>,
-}
-
-impl MpcWeights {
-    /// The weights of thesis sec. 4.6-4.7 for the Segway: Q = diag(10, 1000, 1, 1), R = 1.
-    pub fn segway() -> Self {
-        MpcWeights {
-            q: vec![10.0, 1000.0, 1.0, 1.0],
-            r: vec![1.0],
-        }
-    }
-
-    /// The weights a builtin plant comes with (`None`: identity). A model file is not a
-    /// builtin, whatever the name inside it.
-    pub fn for_builtin(plant: &str) -> Option<Self> {
-        if plant::file::is_model_file(plant) {
-            return None;
-        }
-        match plant {
-            "segway" | "segway-nonlinear" => Some(Self::segway()),
-            _ => None,
-        }
-    }
-}
-
-/// The settings of every kind's design; each kind reads the fields that concern it, and
-/// [`ControllerOptions::validate`] checks those for the kind at every entry point.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ControllerOptions {
-    /// Longest downlink blackout L the governor handles; past it, empty packets.
-    pub max_blackout: usize,
-    /// Steady-state margin epsilon in (0, 1): of O_eps (eq. 3.13) for the RG family, of the
-    /// admissible steady states (eq. 4.13) for the MPC family.
-    pub epsilon: f64,
-    /// Õ∞(i) is computed exactly up to this blackout length; longer ones use the tail set.
-    pub exact_blackouts: usize,
-    /// Evaluate the worst case over arrival patterns by enumeration (oracle; short L only).
-    pub brute_force: bool,
-    /// MPC prediction horizon N.
-    pub horizon: usize,
-    /// MPC for Tracking terminal condition.
-    pub terminal: Terminal,
-    /// Networked MPC fictitious delay τ.
-    pub tau: usize,
-    /// MPC solve deadline: a later solution is sent as no packet.
-    pub deadline: Option<Duration>,
-    /// MPC relative constraint margin (robustness to a nonlinear plant), in [0, 1).
-    pub margin: f64,
-    /// MPC stage weights; `None` = identity.
-    pub weights: Option<MpcWeights>,
-}
-
-impl Default for ControllerOptions {
-    fn default() -> Self {
-        Self {
-            max_blackout: 1000,
-            epsilon: 0.01,
-            exact_blackouts: 20,
-            brute_force: false,
-            horizon: 50,
-            terminal: Terminal::Moas,
-            tau: 30,
-            deadline: None,
-            margin: 0.0,
-            weights: None,
         }
     }
 }
