@@ -14,6 +14,8 @@
 //! C_out = [[1.0, 0.0]]       # tracked output (optional: the first state)
 //! output_names = ["velocity"]  # optional
 //! state_names = ["x", "v"]     # optional
+//! Q = [1.0, 1.0]             # MPC stage weight diag(Q), one per state (optional: identity)
+//! R = [1.0]                  # MPC stage weight diag(R), one per input (optional: identity)
 //! ```
 //!
 //! The model is used as written: for the Reference Governor family it must already include
@@ -49,6 +51,57 @@ struct Raw {
     c_out: Option<Vec<Vec<f64>>>,
     output_names: Option<Vec<String>>,
     state_names: Option<Vec<String>>,
+    #[serde(rename = "Q")]
+    q: Option<Vec<f64>>,
+    #[serde(rename = "R")]
+    r: Option<Vec<f64>>,
+}
+
+/// The MPC stage weights a model file carries: diag(Q) and diag(R).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FileWeights {
+    /// diag(Q), one entry per state, each finite and >= 0.
+    pub q: Vec<f64>,
+    /// diag(R), one entry per input, each finite and > 0.
+    pub r: Vec<f64>,
+}
+
+fn check_weights(
+    model: &LinearModel,
+    q: Option<Vec<f64>>,
+    r: Option<Vec<f64>>,
+) -> Result<Option<FileWeights>, PlantError> {
+    let bad = |field: &str, reason: String| PlantError::Invalid {
+        model: model.name.clone(),
+        field: field.into(),
+        reason,
+    };
+    let check = |field: &str, v: &Option<Vec<f64>>, len: usize, strict: bool| {
+        let Some(v) = v else {
+            return Ok(vec![1.0; len]);
+        };
+        if v.len() != len {
+            return Err(bad(field, format!("{} entries, expected {len}", v.len())));
+        }
+        match v.iter().position(|x| !(x.is_finite() && (*x > 0.0 || (!strict && *x == 0.0)))) {
+            Some(i) => Err(bad(
+                field,
+                format!(
+                    "entry {i} = {} must be finite and {}",
+                    v[i],
+                    if strict { "> 0" } else { ">= 0" }
+                ),
+            )),
+            None => Ok(v.clone()),
+        }
+    };
+    if q.is_none() && r.is_none() {
+        return Ok(None);
+    }
+    Ok(Some(FileWeights {
+        q: check("Q", &q, model.n(), false)?,
+        r: check("R", &r, model.m(), true)?,
+    }))
 }
 
 fn matrix(model: &str, field: &str, rows: &[Vec<f64>]) -> Result<DMatrix<f64>, PlantError> {
@@ -70,10 +123,20 @@ pub fn is_model_file(name: &str) -> bool {
 
 /// Parses a model from TOML text; `origin` names the file in errors.
 pub fn parse(text: &str, origin: &str) -> Result<LinearModel, PlantError> {
-    let raw: Raw = toml::from_str(text).map_err(|e| PlantError::File {
+    parse_with_weights(text, origin).map(|(m, _)| m)
+}
+
+/// Parses a model and the MPC weights it carries (`None` when it has neither `Q` nor `R`;
+/// one of them alone is the other's identity).
+pub fn parse_with_weights(
+    text: &str,
+    origin: &str,
+) -> Result<(LinearModel, Option<FileWeights>), PlantError> {
+    let mut raw: Raw = toml::from_str(text).map_err(|e| PlantError::File {
         path: origin.into(),
         reason: e.to_string(),
     })?;
+    let (weights_q, weights_r) = (raw.q.take(), raw.r.take());
     let stem = Path::new(origin)
         .file_stem()
         .and_then(|s| s.to_str())
@@ -108,7 +171,8 @@ pub fn parse(text: &str, origin: &str) -> Result<LinearModel, PlantError> {
         name,
     };
     model.validate()?;
-    Ok(model)
+    let weights = check_weights(&model, weights_q, weights_r)?;
+    Ok((model, weights))
 }
 
 /// Reads a model file.
@@ -118,6 +182,15 @@ pub fn read(path: &Path) -> Result<LinearModel, PlantError> {
         source,
     })?;
     parse(&text, &path.display().to_string())
+}
+
+/// Reads the MPC weights a model file carries.
+pub fn read_weights(path: &Path) -> Result<Option<FileWeights>, PlantError> {
+    let text = std::fs::read_to_string(path).map_err(|source| PlantError::Read {
+        path: path.display().to_string(),
+        source,
+    })?;
+    parse_with_weights(&text, &path.display().to_string()).map(|(_, w)| w)
 }
 
 #[cfg(test)]
@@ -140,6 +213,30 @@ h = [1.0, 1.0]
         assert_eq!(m.name, "cart");
         assert_eq!(m.n(), 2);
         assert_eq!(m.bw.ncols(), 1);
+    }
+
+    #[test]
+    fn a_file_may_carry_mpc_weights() {
+        assert_eq!(parse_with_weights(GOOD, "a.toml").unwrap().1, None);
+        let with = format!("{GOOD}Q = [10.0, 0.0]\nR = [2.0]\n");
+        let (_, w) = parse_with_weights(&with, "a.toml").unwrap();
+        assert_eq!(
+            w,
+            Some(FileWeights {
+                q: vec![10.0, 0.0],
+                r: vec![2.0]
+            })
+        );
+        let q_only = format!("{GOOD}Q = [3.0, 4.0]\n");
+        assert_eq!(parse_with_weights(&q_only, "a.toml").unwrap().1.unwrap().r, vec![1.0]);
+        for (bad, says) in [
+            ("Q = [1.0]\n", "field Q: 1 entries, expected 2"),
+            ("R = [0.0]\n", "field R: entry 0 = 0 must be finite and > 0"),
+            ("Q = [1.0, -1.0]\n", "field Q: entry 1"),
+        ] {
+            let e = parse(&format!("{GOOD}{bad}"), "a.toml").unwrap_err().to_string();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
     }
 
     #[test]

@@ -124,6 +124,19 @@ pub fn resolve_plant(plant: &str, origin: &Path) -> String {
     }
 }
 
+/// The MPC weights a plant comes with: a builtin's own (the Segway's of thesis 4.6-4.7, by
+/// the builtin name), a model file's `Q` and `R` keys; `None` (identity) otherwise. A file that
+/// cannot be read gives `None` here: reading its model reports why.
+pub fn plant_weights(plant: &str) -> Option<MpcWeights> {
+    if plant::file::is_model_file(plant) {
+        return plant::file::read_weights(Path::new(plant))
+            .ok()
+            .flatten()
+            .map(|w| MpcWeights { q: w.q, r: w.r });
+    }
+    MpcWeights::for_builtin(plant)
+}
+
 impl ControllerSection {
     /// The section of a loop built from `options` (every key written out).
     pub fn from_options(
@@ -157,7 +170,7 @@ impl ControllerSection {
             terminal: self.terminal.unwrap_or(d.terminal),
             tau: self.tau.unwrap_or(d.tau),
             margin: self.margin.unwrap_or(d.margin),
-            weights: MpcWeights::for_builtin(&self.plant),
+            weights: plant_weights(&self.plant),
             ..d
         }
     }

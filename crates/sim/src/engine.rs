@@ -174,6 +174,17 @@ fn finite(v: &[f64]) -> bool {
     v.iter().all(|x| x.is_finite())
 }
 
+/// Θ_t of the record (see [`StepRecord::consistent`]).
+fn applied(t: u64, tick: &actuator::node::TickOutput) -> bool {
+    match tick.downlink.s.first() {
+        Some(s) => *s == t as f64,
+        None => tick
+            .uplink
+            .as_ref()
+            .is_some_and(|u| !matches!(u.command, Command::Empty)),
+    }
+}
+
 fn internal(what: impl std::fmt::Display) -> SimError {
     SimError::Internal(what.to_string())
 }
@@ -289,6 +300,8 @@ impl Engine {
             gamma: true,
             blackout_up: 0,
             blackout_down: 0,
+            consistent: true,
+            s: initial_downlink.s.clone(),
             violation: rec.violation,
             fallen: rec.fallen,
         };
@@ -331,6 +344,12 @@ impl Engine {
             initial_downlink,
             sink: None,
         })
+    }
+
+    /// Measures settling against `target` instead of the reference's final value (call
+    /// before the first step): the admissible target when the reference is not admissible.
+    pub fn settle_toward(&mut self, target: Vec<f64>) {
+        self.stats.retarget(target);
     }
 
     /// Sends every step from now on to `sink` as well (call before the first step).
@@ -548,6 +567,8 @@ impl Engine {
             gamma,
             blackout_up: bo_up,
             blackout_down: bo_down,
+            consistent: applied(t, &tick),
+            s: tick.downlink.s.clone(),
             violation: check.violated,
             fallen: rec.fallen,
         };

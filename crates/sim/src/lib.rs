@@ -13,6 +13,7 @@ pub mod designs;
 pub mod engine;
 pub mod record;
 pub mod run;
+pub mod scenario;
 pub mod summary;
 
 pub use catalogue::{CatalogueError, ControllerKind, ControllerOptions, DesignCache, MpcWeights};
@@ -23,7 +24,7 @@ pub use engine::{
 pub use governor::reference::{self, ParseError, Reference, ReferenceMap, parse_seconds};
 pub use plant::disturbance::{Disturbance, DisturbanceMode};
 pub use run::{Batch, RunSeeds, SimConfig, output_limits, run_batch, run_batch_with};
-pub use summary::{LoopInfo, PerLink, RunStats, Summary};
+pub use summary::{LoopInfo, PerLink, Quantiles, RunStats, SettlingAgainst, Summary};
 
 use netem::NetemError;
 use netem::channel::Link;

@@ -66,6 +66,12 @@ pub struct StepRecord {
     /// Downlink blackout the controller was in when computing step t (thesis A.3:
     /// bo_t = 0 iff gamma_{t-1}, else bo_{t-1} + 1).
     pub blackout_down: u64,
+    /// Θ_t: the packet of step t changed what the actuator applies. For the MPC family the
+    /// mismatch variable of thesis eq. 4.20 (the sequence of step t was adopted, s_t = t); for
+    /// the others, a non-empty packet arrived. Step 0 (the known initial condition) is true.
+    pub consistent: bool,
+    /// The actuator status s_t sent on the downlink (empty for the RG actuators).
+    pub s: Vec<f64>,
     /// Some row of H y_t <= h is violated ([`plant::violation`]).
     pub violation: bool,
     /// The plant has fallen and no longer moves.

@@ -12,7 +12,7 @@ use crate::SimError;
 use crate::catalogue::{self, ControllerKind, ControllerOptions, DesignCache};
 use crate::config::ControllerSection;
 use crate::engine::{Engine, Parts, StepRecord, StepSink};
-use crate::summary::{LoopInfo, RunStats, Summary};
+use crate::summary::{self, LoopInfo, RunStats, SettlingAgainst, Summary};
 use governor::reference::{Reference, ReferenceMap};
 
 /// A closed-loop experiment described by names and specs, as on the command line.
@@ -140,7 +140,7 @@ impl SimConfig {
     pub fn effective_options(&self) -> ControllerOptions {
         let mut o = self.options.clone();
         if o.weights.is_none() {
-            o.weights = catalogue::MpcWeights::for_builtin(&self.plant);
+            o.weights = crate::config::plant_weights(&self.plant);
         }
         o
     }
@@ -265,6 +265,8 @@ impl SimConfig {
             output_limits: output_limits(&model),
             constraints: (0..model.q()).map(|i| row_description(&model, i)).collect(),
             tracked_dim: model.c_out.nrows(),
+            settling_target: self.reference.at_step(steps, period),
+            settling_against: SettlingAgainst::Reference,
         };
         let parts = Parts {
             disturbance: Disturbance::new(self.disturbance, model.bw.clone(), seeds.disturbance),
@@ -302,8 +304,44 @@ impl SimConfig {
         cache: &DesignCache,
         sink: Option<Box<dyn StepSink>>,
     ) -> Result<(LoopInfo, RunStats, Vec<StepRecord>), SimError> {
-        let (parts, info) = self.parts(seed, cache)?;
+        self.run_one_settling(seed, keep, cache, sink, None)
+    }
+
+    /// What settling is measured against: the reference's final value, or, for a controller
+    /// that enforces the constraints, the closest admissible steady state when that value is
+    /// not one ([`summary::settling_target`]).
+    pub fn settling(&self, info: &LoopInfo) -> Result<(Vec<f64>, SettlingAgainst), SimError> {
+        let r_final = info.settling_target.clone();
+        if self.controller == ControllerKind::None {
+            return Ok((r_final, SettlingAgainst::Reference));
+        }
+        let model = self.model()?;
+        Ok(summary::settling_target(
+            &model,
+            &r_final,
+            self.options.epsilon,
+        ))
+    }
+
+    fn run_one_settling(
+        &self,
+        seed: u64,
+        keep: bool,
+        cache: &DesignCache,
+        sink: Option<Box<dyn StepSink>>,
+        settling: Option<&(Vec<f64>, SettlingAgainst)>,
+    ) -> Result<(LoopInfo, RunStats, Vec<StepRecord>), SimError> {
+        let (parts, mut info) = self.parts(seed, cache)?;
+        let (target, against) = match settling {
+            Some(s) => s.clone(),
+            None => self.settling(&info)?,
+        };
         let mut engine = Engine::new(parts)?;
+        if against == SettlingAgainst::AdmissibleTarget {
+            engine.settle_toward(target.clone());
+        }
+        info.settling_target = target;
+        info.settling_against = against;
         if let Some(sink) = sink {
             engine.attach_sink(sink);
         }
@@ -353,10 +391,17 @@ pub fn run_batch_with(
     // The first run alone, with its sink: it also builds the design the others share.
     let (info, first_stats, first) = cfg.run_one_with(cfg.seed, true, &cache, first_sink)?;
     on_run_done();
+    let settling = (info.settling_target.clone(), info.settling_against);
     let rest: Vec<RunStats> = (1..runs as u64)
         .into_par_iter()
         .map(|k| {
-            let out = cfg.run_one_with(cfg.seed.wrapping_add(k), false, &cache, None);
+            let out = cfg.run_one_settling(
+                cfg.seed.wrapping_add(k),
+                false,
+                &cache,
+                None,
+                Some(&settling),
+            );
             on_run_done();
             out.map(|(_, s, _)| s)
         })

@@ -4,6 +4,9 @@
 use std::collections::BTreeMap;
 use std::fmt;
 
+use governor::lp::{self, LpOutcome};
+use nalgebra::{DMatrix, DVector};
+use plant::LinearModel;
 use serde::Serialize;
 
 use plant::violation::ViolationRule;
@@ -37,6 +40,125 @@ pub struct LoopInfo {
     pub constraints: Vec<String>,
     /// Number of tracked outputs C_out x.
     pub tracked_dim: usize,
+    /// The tracked-output value settling is measured against.
+    pub settling_target: Vec<f64>,
+    /// What that value is: [`SettlingAgainst`].
+    pub settling_against: SettlingAgainst,
+}
+
+/// What settling is measured against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SettlingAgainst {
+    /// The reference's final value (it is admissible, or the controller does not enforce
+    /// the constraints).
+    Reference,
+    /// The reference's final value is not an admissible steady state: the closest admissible
+    /// steady-state output, per tracked output (exact for one tracked output), with the
+    /// steady-state margin epsilon of the design.
+    AdmissibleTarget,
+}
+
+impl fmt::Display for SettlingAgainst {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            SettlingAgainst::Reference => "the reference",
+            SettlingAgainst::AdmissibleTarget => "the admissible target",
+        })
+    }
+}
+
+/// The interval [lo, hi] of tracked output `i` over the admissible steady states of `model`:
+/// (x, u) with x = A x + B u and H (C x + D u) <= (1 - epsilon) h. `None` when no LP answer.
+fn steady_interval(model: &LinearModel, i: usize, epsilon: f64) -> Option<(f64, f64)> {
+    let (n, m) = (model.n(), model.m());
+    let q = model.q();
+    let mut a = DMatrix::<f64>::zeros(2 * n + q, n + m);
+    let mut b = DVector::<f64>::zeros(2 * n + q);
+    let eq_x = DMatrix::<f64>::identity(n, n) - &model.a;
+    for r in 0..n {
+        for c in 0..n {
+            a[(r, c)] = eq_x[(r, c)];
+            a[(n + r, c)] = -eq_x[(r, c)];
+        }
+        for c in 0..m {
+            a[(r, n + c)] = -model.b[(r, c)];
+            a[(n + r, n + c)] = model.b[(r, c)];
+        }
+    }
+    let hc = &model.h * &model.c;
+    let hd = &model.h * &model.d;
+    for r in 0..q {
+        for c in 0..n {
+            a[(2 * n + r, c)] = hc[(r, c)];
+        }
+        for c in 0..m {
+            a[(2 * n + r, n + c)] = hd[(r, c)];
+        }
+        b[2 * n + r] = (1.0 - epsilon) * model.h_rhs[r];
+    }
+    let mut c = DVector::<f64>::zeros(n + m);
+    for j in 0..n {
+        c[j] = model.c_out[(i, j)];
+    }
+    let bound = |c: &DVector<f64>| match lp::maximize(c, &a, &b) {
+        LpOutcome::Optimal(v, _) => Some(v),
+        LpOutcome::Unbounded => Some(f64::INFINITY),
+        _ => None,
+    };
+    let hi = bound(&c)?;
+    let lo = -bound(&(-c))?;
+    Some((lo, hi))
+}
+
+/// What settling to `r_final` is measured against on `model` for a controller that enforces
+/// the constraints: `r_final` itself when each tracked output lies in its admissible
+/// steady-state interval (to 1e-9), else `r_final` clamped into those intervals.
+pub fn settling_target(
+    model: &LinearModel,
+    r_final: &[f64],
+    epsilon: f64,
+) -> (Vec<f64>, SettlingAgainst) {
+    let mut target = r_final.to_vec();
+    let mut against = SettlingAgainst::Reference;
+    for (i, r) in target.iter_mut().enumerate() {
+        if let Some((lo, hi)) = steady_interval(model, i, epsilon)
+            && lo <= hi
+            && !(lo - 1e-9..=hi + 1e-9).contains(r)
+        {
+            *r = r.clamp(lo, hi);
+            against = SettlingAgainst::AdmissibleTarget;
+        }
+    }
+    (target, against)
+}
+
+/// Labeled order statistics of a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Quantiles {
+    /// Median (nearest rank).
+    pub p50: f64,
+    /// 99th percentile (nearest rank).
+    pub p99: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Quantiles {
+    /// The nearest-rank quantiles of `values` (`None` when empty or any value is NaN).
+    pub fn of(values: &[f64]) -> Option<Self> {
+        if values.is_empty() || values.iter().any(|v| v.is_nan()) {
+            return None;
+        }
+        let mut v = values.to_vec();
+        v.sort_by(f64::total_cmp);
+        let rank = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        Some(Quantiles {
+            p50: rank(0.5),
+            p99: rank(0.99),
+            max: v[v.len() - 1],
+        })
+    }
 }
 
 /// Statistics of one run, all from the plant's true state.
@@ -83,6 +205,20 @@ pub(crate) struct StatsAccumulator {
     last_out_of_band: Option<u64>,
     last_step: u64,
     period: f64,
+    first_tracked: Option<Vec<f64>>,
+}
+
+/// The 2% band around `r_final` of the step the tracked output has to make from `tracked`.
+fn band_for(r_final: &[f64], tracked: &[f64]) -> Vec<f64> {
+    r_final
+        .iter()
+        .zip(tracked)
+        .map(|(r, y)| {
+            let size = (r - y).abs();
+            let size = if size > 0.0 { size } else { r.abs().max(1.0) };
+            0.02 * size
+        })
+        .collect()
 }
 
 impl StatsAccumulator {
@@ -118,6 +254,23 @@ impl StatsAccumulator {
             last_out_of_band: None,
             last_step: 0,
             period,
+            first_tracked: None,
+        }
+    }
+
+    /// Measures settling against `target` instead of the reference's final value (call before
+    /// step 1: the band is taken again from step 0).
+    pub(crate) fn retarget(&mut self, target: Vec<f64>) {
+        self.r_final = target;
+        if let Some(first) = &self.first_tracked {
+            let band = band_for(&self.r_final, first);
+            let inside = first
+                .iter()
+                .zip(&self.r_final)
+                .zip(&band)
+                .all(|((y, r), b)| (y - r).abs() <= *b);
+            self.last_out_of_band = (!inside || self.settle_from > 0).then_some(0);
+            self.band = Some(band);
         }
     }
 
@@ -148,17 +301,12 @@ impl StatsAccumulator {
         s.fallen |= rec.fallen;
 
         // The band is 2% of the step the tracked output has to make, taken from the first step.
-        let band = self.band.get_or_insert_with(|| {
-            self.r_final
-                .iter()
-                .zip(&rec.tracked)
-                .map(|(r, y)| {
-                    let size = (r - y).abs();
-                    let size = if size > 0.0 { size } else { r.abs().max(1.0) };
-                    0.02 * size
-                })
-                .collect()
-        });
+        if self.first_tracked.is_none() {
+            self.first_tracked = Some(rec.tracked.clone());
+        }
+        let band = self
+            .band
+            .get_or_insert_with(|| band_for(&self.r_final, &rec.tracked));
         let inside = rec
             .tracked
             .iter()
@@ -260,6 +408,10 @@ pub struct Summary {
     pub constraints: Vec<ConstraintSummary>,
     /// Mean settling time over the runs that settled; null when none did.
     pub settling_time_s: Option<f64>,
+    /// What settling is measured against.
+    pub settling_against: SettlingAgainst,
+    /// The tracked-output value settling is measured against.
+    pub settling_target: Vec<f64>,
     /// Runs whose tracked output settled into the 2% band.
     pub settled_runs: usize,
     /// Longest blackout per link over all runs, in steps.
@@ -336,6 +488,8 @@ impl Summary {
                 .collect(),
             settling_time_s: (!settled.is_empty())
                 .then(|| settled.iter().sum::<f64>() / settled.len() as f64),
+            settling_against: info.settling_against,
+            settling_target: info.settling_target.clone(),
             settled_runs: settled.len(),
             longest_blackout: PerLink {
                 uplink: bo_up,
@@ -375,11 +529,8 @@ impl fmt::Display for Summary {
             (
                 "violations".into(),
                 format!(
-                    "{} steps, in {} of {} runs of {} steps",
-                    self.violations,
-                    self.runs_violated,
-                    self.runs,
-                    self.steps + 1
+                    "{} steps, in {} of {} runs of {} steps (and the initial state)",
+                    self.violations, self.runs_violated, self.runs, self.steps
                 ),
             ),
             ("max violation".into(), format!("{:.6}", self.max_violation)),
@@ -404,10 +555,13 @@ impl fmt::Display for Summary {
             "settling time".into(),
             match self.settling_time_s {
                 Some(t) => format!(
-                    "{t:.3} s (mean over {} of {} runs)",
-                    self.settled_runs, self.runs
+                    "{t:.3} s (mean over {} of {} runs), against {} {:?}",
+                    self.settled_runs, self.runs, self.settling_against, self.settling_target
                 ),
-                None => "never (no run settled)".into(),
+                None => format!(
+                    "never (no run settled), against {} {:?}",
+                    self.settling_against, self.settling_target
+                ),
             },
         ));
         rows.push((
@@ -459,6 +613,8 @@ mod tests {
             gamma: true,
             blackout_up: t % 2,
             blackout_down: 0,
+            consistent: true,
+            s: vec![],
             violation: false,
             fallen: false,
         }
@@ -483,6 +639,48 @@ mod tests {
         assert!((s.settling_time_s.unwrap() - 0.0).abs() < 1e-12);
         let s = run(&[0.0, 1.0, 0.0, 1.0, 1.0], 2);
         assert!((s.settling_time_s.unwrap() - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn settling_against_a_target_retakes_the_band() {
+        // Toward 0.5 instead of 1: inside 0.5's band from step 2 on.
+        let mut acc = StatsAccumulator::new(0, &[1.0], 1, vec![1.0], 0, 0.1);
+        acc.observe(&rec(0, 0.0, 0.0), &[0.0]);
+        acc.retarget(vec![0.5]);
+        for (t, y) in [(1, 0.3), (2, 0.5), (3, 0.505)] {
+            acc.observe(&rec(t, y, 0.0), &[0.0]);
+        }
+        assert!((acc.finish(0).settling_time_s.unwrap() - 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_admissible_target_is_the_edge_of_the_steady_states() {
+        // x+ = x + u, y = (x, u), |x| <= 8, |u| <= 1: every x in [-8, 8] is a steady state.
+        let mut m = plant::builtin::model("double-integrator", plant::Loop::OpenLoop, None)
+            .unwrap();
+        m.a = DMatrix::from_row_slice(1, 1, &[1.0]);
+        m.b = DMatrix::from_row_slice(1, 1, &[1.0]);
+        m.c = DMatrix::from_row_slice(2, 1, &[1.0, 0.0]);
+        m.d = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
+        m.h = DMatrix::from_row_slice(4, 2, &[1.0, 0.0, -1.0, 0.0, 0.0, 1.0, 0.0, -1.0]);
+        m.h_rhs = DVector::from_vec(vec![8.0, 8.0, 1.0, 1.0]);
+        m.bw = DMatrix::zeros(1, 1);
+        m.c_out = DMatrix::from_row_slice(1, 1, &[1.0]);
+        let (t, a) = settling_target(&m, &[5.0], 0.01);
+        assert_eq!((t, a), (vec![5.0], SettlingAgainst::Reference));
+        let (t, a) = settling_target(&m, &[-9.0], 0.01);
+        assert_eq!(a, SettlingAgainst::AdmissibleTarget);
+        assert!((t[0] + 8.0 * 0.99).abs() < 1e-6, "{t:?}");
+    }
+
+    #[test]
+    fn quantiles_are_nearest_rank() {
+        let v: Vec<f64> = (1..=200).map(f64::from).collect();
+        let q = Quantiles::of(&v).unwrap();
+        assert_eq!((q.p50, q.p99, q.max), (100.0, 198.0, 200.0));
+        assert_eq!(Quantiles::of(&[]), None);
+        let json = serde_json::to_string(&Quantiles::of(&[2.0]).unwrap()).unwrap();
+        assert_eq!(json, r#"{"p50":2.0,"p99":2.0,"max":2.0}"#);
     }
 
     #[test]
