@@ -18,18 +18,18 @@ fn parse_channel(s: &str) -> Result<ChannelSpec, String> {
 #[derive(Args, Debug, Clone)]
 pub struct NetemArgs {
     /// Where the controller sends its uplink packets (e.g. 0.0.0.0:9000).
-    #[arg(long, value_name = "ADDR")]
+    #[arg(long, value_name = "ADDR", value_parser = crate::args::address)]
     pub listen: SocketAddr,
     /// The actuator's address; uplink packets go there.
-    #[arg(long, value_name = "ADDR")]
+    #[arg(long, value_name = "ADDR", value_parser = crate::args::address)]
     pub forward: SocketAddr,
     /// Local address of the socket that talks to the actuator: configure the actuator
     /// to send its downlink there [default: any free port, printed at start].
-    #[arg(long, value_name = "ADDR")]
+    #[arg(long, value_name = "ADDR", value_parser = crate::args::address)]
     pub forward_bind: Option<SocketAddr>,
     /// The controller's address, for downlink packets that arrive before it has sent anything
     /// (a controller daemon waits for its first downlink) [default: learnt from its uplink].
-    #[arg(long, value_name = "ADDR")]
+    #[arg(long, value_name = "ADDR", value_parser = crate::args::address)]
     pub controller: Option<SocketAddr>,
     /// Uplink (controller -> actuator) channel: perfect, bernoulli:P, piecewise:P@T0,...,
     /// gilbert-elliott:p,r,h,k, trace:PATH (P = arrival probability).
@@ -41,14 +41,17 @@ pub struct NetemArgs {
     /// Seed of the random channel models.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Loop period in seconds [default: the trace's period, else 0.005].
-    #[arg(long, value_name = "SECONDS")]
+    /// Loop period: 5ms, 0.005s, 0.005 [default: the trace's period, else 5ms].
+    #[arg(long, value_name = "TIME", value_parser = crate::args::seconds, allow_hyphen_values = true)]
     pub period: Option<f64>,
-    /// Extra one-way delay per forwarded packet, in ms.
-    #[arg(long, value_name = "MS", default_value_t = 0.0)]
+    /// Extra one-way delay per forwarded packet: 2ms, 0.002s, 0 [default: 0].
+    #[arg(long, value_name = "TIME", value_parser = crate::args::seconds_or_zero, allow_hyphen_values = true)]
+    pub delay: Option<f64>,
+    /// Extra one-way delay per forwarded packet, in ms (the older spelling of --delay).
+    #[arg(long, value_name = "MS", default_value_t = 0.0, value_parser = crate::args::finite, allow_hyphen_values = true, conflicts_with = "delay")]
     pub delay_ms: f64,
-    /// Stop after this many seconds [default: run until SIGINT].
-    #[arg(long, value_name = "SECONDS")]
+    /// Stop after this long: 30, 30s, 500ms [default: run until SIGINT].
+    #[arg(long, value_name = "TIME", value_parser = crate::args::seconds, allow_hyphen_values = true)]
     pub duration: Option<f64>,
     /// Print the final counters as JSON.
     #[arg(long)]
@@ -81,7 +84,10 @@ pub fn run(args: NetemArgs) -> Result<()> {
     cfg.downlink = args.downlink;
     cfg.seed = args.seed;
     cfg.period = period;
-    cfg.delay = secs("delay-ms", args.delay_ms / 1000.0)?;
+    cfg.delay = match args.delay {
+        Some(d) => secs("delay", d)?,
+        None => secs("delay-ms", args.delay_ms / 1000.0)?,
+    };
     cfg.duration = args.duration.map(|d| secs("duration", d)).transpose()?;
     cfg.stop_on_sigint = true;
     let spec_text = format!("uplink {} / downlink {}", cfg.uplink, cfg.downlink);

@@ -12,22 +12,11 @@ use wire::Key;
 
 use crate::error::CmdError;
 
-/// Parses a period: `5ms`, `500us`, `0.005s` or plain seconds `0.005`.
+/// Parses a period with the shared duration syntax (`5ms`, `500us`, `0.005s`, `0.005`), at
+/// most 10 s.
 pub fn parse_period(s: &str) -> Result<Duration, String> {
-    let t = s.trim();
-    let (num, scale) = if let Some(v) = t.strip_suffix("ms") {
-        (v, 1e-3)
-    } else if let Some(v) = t.strip_suffix("us") {
-        (v, 1e-6)
-    } else if let Some(v) = t.strip_suffix('s') {
-        (v, 1.0)
-    } else {
-        (t, 1.0)
-    };
-    match num.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 && v * scale <= 10.0 => {
-            Ok(Duration::from_secs_f64(v * scale))
-        }
+    match crate::args::seconds(s) {
+        Ok(v) if v <= 10.0 => Ok(Duration::from_secs_f64(v)),
         _ => Err(format!(
             "`{s}` is not a period in (0, 10 s] (e.g. 5ms, 500us, 0.005)"
         )),
@@ -47,16 +36,16 @@ pub enum Side {
 #[derive(Args, Debug, Clone)]
 pub struct RecordArgs {
     /// Where the echo listens (or the `safeloop netem` proxy in front of it).
-    #[arg(long, value_name = "ADDR")]
+    #[arg(long, value_name = "ADDR", value_parser = crate::args::address)]
     pub peer: SocketAddr,
     /// Local address; the echo's `--peer` must point here.
-    #[arg(long, value_name = "ADDR")]
+    #[arg(long, value_name = "ADDR", value_parser = crate::args::address)]
     pub bind: SocketAddr,
     /// Probe period T (e.g. 5ms, 1ms); the echo adopts it from the probes.
     #[arg(long, value_parser = parse_period, default_value = "5ms")]
     pub period: Duration,
-    /// Recorded duration in seconds.
-    #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
+    /// Recorded duration: 30, 30s, 500ms.
+    #[arg(long, value_name = "TIME", default_value = "30", value_parser = crate::args::seconds, allow_hyphen_values = true)]
     pub duration: f64,
     /// Output trace file.
     #[arg(long, value_name = "FILE.trace")]
@@ -85,13 +74,14 @@ pub struct RecordArgs {
 #[derive(Args, Debug, Clone)]
 pub struct EchoArgs {
     /// Local address the recorder (or the proxy) sends to.
-    #[arg(long, value_name = "ADDR")]
+    #[arg(long, value_name = "ADDR", value_parser = crate::args::address)]
     pub bind: SocketAddr,
     /// Where to send: the recorder's `--bind` (or the proxy's forward-side address).
-    #[arg(long, value_name = "ADDR")]
+    #[arg(long, value_name = "ADDR", value_parser = crate::args::address)]
     pub peer: SocketAddr,
-    /// Give up after this many seconds (it ends by itself after the recorder's last probe).
-    #[arg(long, value_name = "SECONDS", default_value_t = 3600.0)]
+    /// Give up after this long (it ends by itself after the recorder's last probe): 3600, 1h
+    /// is not a unit, 3600s is.
+    #[arg(long, value_name = "TIME", default_value = "3600", value_parser = crate::args::seconds, allow_hyphen_values = true)]
     pub duration: f64,
     /// Pre-shared key file (as for `record`).
     #[arg(long, value_name = "FILE")]

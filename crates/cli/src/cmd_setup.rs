@@ -8,28 +8,44 @@ use anyhow::Result;
 use clap::Args;
 use daemon::setup::SetupOptions;
 
+use crate::args;
+
+fn controller_name(s: &str) -> Result<String, String> {
+    args::controller(s).map(|k| k.name().to_string())
+}
+
+fn reference_text(s: &str) -> Result<String, String> {
+    args::reference(s).map(|r| r.to_string())
+}
+
 /// `safeloop setup` arguments.
 #[derive(Args, Debug, Clone)]
 pub struct SetupArgs {
     /// Directory to write safeloop.key, plant.toml, actuator.toml, controller.toml into.
     pub dir: PathBuf,
-    /// Plant: segway, segway-nonlinear, double-integrator or a model file.
-    #[arg(long, default_value = "segway")]
+    /// Plant: segway, segway-nonlinear, double-integrator, or a model file *.toml.
+    #[arg(long, default_value = "segway", value_parser = args::plant)]
     pub plant: String,
-    /// Controller (rg-rr, rg-au, rg-event, mpc-tracking, networked-mpc, none).
-    #[arg(long, default_value = "rg-rr")]
+    /// Controller: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc.
+    #[arg(long, default_value = "rg-rr", value_parser = controller_name)]
     pub controller: String,
-    /// Period in milliseconds.
-    #[arg(long, default_value_t = 5.0)]
-    pub period_ms: f64,
-    /// Reference, tracked-output units (`step:5`, `step:5@1`, `const:0`).
-    #[arg(long, default_value = "step:5")]
+    /// Loop period: 5ms, 0.005s, 0.005 [default: 5ms].
+    #[arg(long, value_parser = args::seconds, allow_hyphen_values = true, conflicts_with = "period_ms")]
+    pub period: Option<f64>,
+    /// Loop period in milliseconds (the older spelling of --period).
+    #[arg(long, value_parser = args::millis, allow_hyphen_values = true)]
+    pub period_ms: Option<f64>,
+    /// Reference in tracked-output units: step:A, step:A@T, const:A, piecewise:A@T0;B@T1;...,
+    /// waypoints:A@T0;B@T1;..., ramp:A@T0..T1.
+    #[arg(long, default_value = "step:5", value_parser = reference_text, allow_hyphen_values = true)]
     pub reference: String,
-    /// The actuator machine's address as the controller reaches it.
-    #[arg(long, default_value = "127.0.0.1")]
+    /// The actuator machine's address (IP or host name, resolved here) as the controller
+    /// reaches it.
+    #[arg(long, default_value = "127.0.0.1", value_parser = args::host)]
     pub actuator_host: String,
-    /// The controller machine's address as the actuator reaches it.
-    #[arg(long, default_value = "127.0.0.1")]
+    /// The controller machine's address (IP or host name, resolved here) as the actuator
+    /// reaches it.
+    #[arg(long, default_value = "127.0.0.1", value_parser = args::host)]
     pub controller_host: String,
     /// UDP port the actuator listens on.
     #[arg(long, default_value_t = 47001)]
@@ -41,7 +57,7 @@ pub struct SetupArgs {
     #[arg(long)]
     pub service: Option<String>,
     /// MPC relative constraint margin in [0, 1) (e.g. 0.3 for segway-nonlinear).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = args::margin, allow_hyphen_values = true)]
     pub margin: f64,
     /// Overwrite existing files.
     #[arg(long)]
@@ -54,7 +70,11 @@ impl SetupArgs {
         SetupOptions {
             plant: self.plant.clone(),
             controller: self.controller.clone(),
-            period_ms: self.period_ms,
+            period_ms: self
+                .period
+                .map(|s| s * 1e3)
+                .or(self.period_ms)
+                .unwrap_or(5.0),
             reference: self.reference.clone(),
             actuator_host: self.actuator_host.clone(),
             controller_host: self.controller_host.clone(),

@@ -39,6 +39,9 @@ pub enum CmdError {
         #[source]
         source: std::io::Error,
     },
+    /// A configuration or scenario file that cannot be read or parsed (file:line:col, key).
+    #[error(transparent)]
+    Config(#[from] daemon::config::ConfigError),
     /// Replayed outputs that differ from the log: the check failed, the input was fine.
     #[error("{count} outputs differ from the log")]
     Mismatch {
@@ -53,7 +56,10 @@ impl CmdError {
     /// replay that disagrees with its log.
     pub fn exit_code(&self) -> u8 {
         match self {
-            CmdError::Option { .. } | CmdError::Input { .. } | CmdError::Exists { .. } => 2,
+            CmdError::Option { .. }
+            | CmdError::Input { .. }
+            | CmdError::Exists { .. }
+            | CmdError::Config(_) => 2,
             CmdError::Output { .. } | CmdError::Mismatch { .. } => 1,
         }
     }

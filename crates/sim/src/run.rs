@@ -332,11 +332,12 @@ impl SimConfig {
         settling: Option<&(Vec<f64>, SettlingAgainst)>,
     ) -> Result<(LoopInfo, RunStats, Vec<StepRecord>), SimError> {
         let (parts, mut info) = self.parts(seed, cache)?;
+        // The engine first: it checks the reference's dimension the settling target needs.
+        let mut engine = Engine::new(parts)?;
         let (target, against) = match settling {
             Some(s) => s.clone(),
             None => self.settling(&info)?,
         };
-        let mut engine = Engine::new(parts)?;
         if against == SettlingAgainst::AdmissibleTarget {
             engine.settle_toward(target.clone());
         }

@@ -316,6 +316,29 @@ impl Scenario {
         if !(1..=1_000_000).contains(&runs) {
             return Err(err("runs", format!("{runs} is not in 1..=1000000")));
         }
+        // The plant is read here so that a reference or x0 of the wrong size names its key.
+        let model = cfg.model().map_err(|e| {
+            let key = if self.plant.file.is_some() { "plant.file" } else { "plant.builtin" };
+            err(key, e.to_string())
+        })?;
+        let tracked = model.c_out.nrows();
+        if cfg.reference.dim() != tracked {
+            return Err(err(
+                "reference",
+                format!(
+                    "{} value(s), plant `{}` tracks {tracked} output(s)",
+                    cfg.reference.dim(),
+                    model.name
+                ),
+            ));
+        }
+        for (key, v, len) in [("x0", &cfg.x0, model.n()), ("u0", &cfg.u0, model.m())] {
+            if let Some(v) = v
+                && (v.len() != len || v.iter().any(|x| !x.is_finite()))
+            {
+                return Err(err(key, format!("expected {len} finite numbers, got {v:?}")));
+            }
+        }
         cfg.validate().map_err(|e| match e {
             crate::SimError::Param { field, reason } => err(&scenario_key(field), reason),
             other => err("controller", other.to_string()),
@@ -409,10 +432,10 @@ mod tests {
 
     #[test]
     fn paths_are_relative_to_the_scenario_and_rows_become_profiles() {
-        let text = "duration = \"2s\"\nx0 = [1.0, 2.0]\n[plant]\nfile = \"m.toml\"\n[controller]\nkind = \"mpc-tracking\"\nhorizon = 10\nsteady_state_margin = 0.05\n[reference]\npiecewise = [[0, 5], [1, -9]]\n[channel]\nuplink = \"trace:a.trace\"\n";
+        let text = "duration = \"2s\"\nx0 = [1.0, 2.0]\n[plant]\nbuiltin = \"double-integrator\"\n[controller]\nkind = \"mpc-tracking\"\nhorizon = 10\nsteady_state_margin = 0.05\n[reference]\npiecewise = [[0, 5], [1, -9]]\n[channel]\nuplink = \"trace:a.trace\"\n";
         let s = scenario(text);
         let r = s.resolve(Path::new("dir/s.toml")).unwrap();
-        assert_eq!(r.config.plant, "dir/m.toml");
+        assert_eq!(r.config.plant, "double-integrator");
         assert_eq!(r.config.uplink.to_string(), "trace:dir/a.trace");
         assert_eq!(r.config.downlink, ChannelSpec::Perfect);
         assert_eq!(r.config.x0, Some(vec![1.0, 2.0]));
@@ -441,6 +464,12 @@ mod tests {
                 "plant.file",
             ),
             (format!("{BASE}[channel]\nboth = \"bernoulli:2\"\n"), "channel.both"),
+            (
+                BASE.replace("builtin = \"double-integrator\"", "file = \"missing.toml\""),
+                "plant.file",
+            ),
+            (BASE.replace("step:1", "step:1,2"), "reference"),
+            (format!("x0 = [1.0]\n{BASE}"), "x0"),
         ] {
             let e = scenario(&edit).resolve(Path::new("s.toml")).unwrap_err();
             assert_eq!(e.key, key, "{edit}: {e}");

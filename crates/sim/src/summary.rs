@@ -121,7 +121,7 @@ pub fn settling_target(
 ) -> (Vec<f64>, SettlingAgainst) {
     let mut target = r_final.to_vec();
     let mut against = SettlingAgainst::Reference;
-    for (i, r) in target.iter_mut().enumerate() {
+    for (i, r) in target.iter_mut().enumerate().take(model.c_out.nrows()) {
         if let Some((lo, hi)) = steady_interval(model, i, epsilon)
             && lo <= hi
             && !(lo - 1e-9..=hi + 1e-9).contains(r)

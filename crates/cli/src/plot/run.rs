@@ -235,18 +235,26 @@ pub fn plot_runs(
         }
         if data_lo < lo || data_hi > hi {
             let (w, h) = areas[1 + j].dim_in_pixel();
-            let x = w as i32 - LEGEND_WIDTH as i32 + 12;
             let lines = [
                 "off scale:".to_string(),
-                format!("min {data_lo:.4}"),
-                format!("max {data_hi:.4}"),
+                format!("min {}", compact(data_lo)),
+                format!("max {}", compact(data_hi)),
             ];
+            let style = ("sans-serif", 14).into_font().color(&LIMIT);
+            // The widest line decides, so that a long number is not cut at the right edge.
+            let widest = lines
+                .iter()
+                .filter_map(|l| areas[1 + j].estimate_text_size(l, &style).ok())
+                .map(|(tw, _)| tw)
+                .max()
+                .unwrap_or(0);
+            let x = label_x(w, widest);
             for (k, line) in lines.into_iter().enumerate() {
                 areas[1 + j]
                     .draw(&Text::new(
                         line,
                         (x, h as i32 / 2 - 26 + 18 * k as i32),
-                        ("sans-serif", 14).into_font().color(&LIMIT),
+                        style.clone(),
                     ))
                     .map_err(|e| draw_err(&e))?;
             }
@@ -293,4 +301,34 @@ pub fn plot_runs(
     }
     root.present().map_err(|e| draw_err(&e))?;
     Ok(())
+}
+
+/// A peak as short text: 4 decimals, or 3 significant digits in exponent form past 1e4.
+fn compact(v: f64) -> String {
+    if v.abs() >= 1e4 {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
+/// The left edge of the off-scale label in a panel `w` pixels wide: inside the legend column,
+/// moved left as far as a `text_w`-pixel line needs to end 4 pixels before the edge.
+fn label_x(w: u32, text_w: u32) -> i32 {
+    let legend = w as i32 - LEGEND_WIDTH as i32 + 12;
+    legend.min(w as i32 - text_w as i32 - 4)
+}
+
+#[cfg(test)]
+mod label_tests {
+    use super::*;
+
+    #[test]
+    fn the_off_scale_label_ends_inside_the_panel() {
+        assert_eq!(compact(-0.12345), "-0.1235");
+        assert_eq!(compact(123456.0), "1.235e5");
+        assert_eq!(label_x(1200, 60), 1200 - LEGEND_WIDTH as i32 + 12);
+        let x = label_x(1200, 200);
+        assert!(x + 200 <= 1196, "{x}");
+    }
 }
