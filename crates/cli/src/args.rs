@@ -23,7 +23,11 @@ pub fn seconds(s: &str) -> Result<f64, String> {
 /// A time that may be zero (`0`, `0ms`): delays.
 pub fn seconds_or_zero(s: &str) -> Result<f64, String> {
     let t = s.trim();
-    if t.trim_end_matches(|c: char| c.is_ascii_alphabetic()).trim().parse::<f64>() == Ok(0.0) {
+    if t.trim_end_matches(|c: char| c.is_ascii_alphabetic())
+        .trim()
+        .parse::<f64>()
+        == Ok(0.0)
+    {
         return Ok(0.0);
     }
     seconds(s)
@@ -85,7 +89,9 @@ pub fn margin(s: &str) -> Result<f64, String> {
 pub fn millis(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("`{s}` is not a positive finite number of milliseconds")),
+        _ => Err(format!(
+            "`{s}` is not a positive finite number of milliseconds"
+        )),
     }
 }
 
@@ -142,7 +148,12 @@ mod tests {
 
     #[test]
     fn one_duration_syntax() {
-        for (text, want) in [("5ms", 0.005), ("0.005s", 0.005), ("0.005", 0.005), ("10us", 1e-5)] {
+        for (text, want) in [
+            ("5ms", 0.005),
+            ("0.005s", 0.005),
+            ("0.005", 0.005),
+            ("10us", 1e-5),
+        ] {
             assert!((seconds(text).unwrap() - want).abs() < 1e-15, "{text}");
         }
         assert!(seconds("-1").unwrap_err().contains("positive"));
@@ -152,8 +163,16 @@ mod tests {
 
     #[test]
     fn names_suggest_the_closest() {
-        assert!(controller("rg-r").unwrap_err().contains("did you mean `rg-rr`"));
-        assert!(plant("segwya").unwrap_err().contains("did you mean `segway`"));
+        assert!(
+            controller("rg-r")
+                .unwrap_err()
+                .contains("did you mean `rg-rr`")
+        );
+        assert!(
+            plant("segwya")
+                .unwrap_err()
+                .contains("did you mean `segway`")
+        );
         assert_eq!(plant("my.toml").unwrap(), "my.toml");
     }
 
@@ -162,7 +181,11 @@ mod tests {
         assert_eq!(host("127.0.0.1").unwrap(), "127.0.0.1");
         assert_eq!(host("localhost").unwrap(), "127.0.0.1");
         assert!(address("localhost:47001").unwrap().ip().is_loopback());
-        assert!(address("no-such-host.invalid:1").unwrap_err().contains("does not resolve"));
+        assert!(
+            address("no-such-host.invalid:1")
+                .unwrap_err()
+                .contains("does not resolve")
+        );
         assert!(address("x").is_err());
     }
 }

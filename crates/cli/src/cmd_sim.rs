@@ -197,7 +197,11 @@ pub fn run(a: SimArgs) -> Result<()> {
         if x0.len() != n {
             return Err(CmdError::option(
                 "--x0",
-                format!("{} value(s), plant `{}` has {n} states", x0.len(), cfg.plant),
+                format!(
+                    "{} value(s), plant `{}` has {n} states",
+                    x0.len(),
+                    cfg.plant
+                ),
             )
             .into());
         }

@@ -15,6 +15,7 @@ pub mod error;
 pub mod plot;
 pub mod sim_csv;
 pub mod sim_log;
+pub mod sweep_grid;
 pub mod sweep_merge;
 
 use std::io::Write as _;

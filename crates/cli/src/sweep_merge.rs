@@ -9,8 +9,28 @@ use anyhow::Result;
 use plotters::prelude::*;
 use serde::Serialize;
 
-use crate::cmd_sweep::{Line, MergeArgs, emit_table};
+use clap::Args;
+
+use crate::emit as emit_table;
 use crate::error::{CmdError, check_output_dir};
+use crate::sweep_grid::Line;
+
+/// `safeloop sweep merge` arguments.
+#[derive(Args, Debug, Clone)]
+pub struct MergeArgs {
+    /// The shards' JSONL files.
+    #[arg(required = true, value_name = "JSONL")]
+    pub inputs: Vec<PathBuf>,
+    /// Write the merged lines here.
+    #[arg(long, value_name = "JSONL")]
+    pub out: Option<PathBuf>,
+    /// Draw violations and settling time per grid point.
+    #[arg(long, value_name = "PNG")]
+    pub plot: Option<PathBuf>,
+    /// Print the summary table as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// One grid point over its seeds.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -83,11 +103,22 @@ fn point_name(line: &Line) -> String {
     let c = &line.cell;
     let mut s = format!(
         "{} {}",
-        if c.controller.is_empty() { "-" } else { &c.controller },
-        if c.channel.is_empty() { "-" } else { &c.channel }
+        if c.controller.is_empty() {
+            "-"
+        } else {
+            &c.controller
+        },
+        if c.channel.is_empty() {
+            "-"
+        } else {
+            &c.channel
+        }
     );
     for (k, v) in &c.fields {
-        s.push_str(&format!(" {k}={}", serde_json::to_string(v).unwrap_or_default()));
+        s.push_str(&format!(
+            " {k}={}",
+            serde_json::to_string(v).unwrap_or_default()
+        ));
     }
     s
 }

@@ -128,7 +128,9 @@ impl Reference {
                 Err(_) => return Err(at(format!("`{line}` is not `time,value[,value...]`"))),
             };
             if nums.len() < 2 {
-                return Err(at(format!("`{line}`: expected a time and at least one value")));
+                return Err(at(format!(
+                    "`{line}`: expected a time and at least one value"
+                )));
             }
             if let Some((_, v)) = points.first()
                 && v.len() != nums.len() - 1
@@ -242,7 +244,12 @@ fn parse_points(text: &str, args: &str) -> Result<Vec<(f64, Vec<f64>)>, ParseErr
 
 /// `ramp:A@T0..T1`: from 0 at T0 to A at T1.
 fn parse_ramp(text: &str, args: &str) -> Result<Reference, ParseError> {
-    let bad = || parse_error(text, "expected `ramp:A@T0..T1` (A from 0 at T0 s to A at T1 s)");
+    let bad = || {
+        parse_error(
+            text,
+            "expected `ramp:A@T0..T1` (A from 0 at T0 s to A at T1 s)",
+        )
+    };
     let (v, span) = args.rsplit_once('@').ok_or_else(bad)?;
     let (t0, t1) = span.split_once("..").ok_or_else(bad)?;
     let time = |t: &str| t.trim().parse::<f64>().map_err(|_| bad());
@@ -575,7 +582,10 @@ mod tests {
         let r = Reference::from_csv("0,0\n2,4\n", "p.csv", true).unwrap();
         assert_eq!(r.at_step(1, 1.0), vec![2.0]);
         let e = Reference::from_csv("t,v\n0,1\nx,2\n", "p.csv", false).unwrap_err();
-        assert!(e.to_string().contains("p.csv") && e.to_string().contains("line 3"), "{e}");
+        assert!(
+            e.to_string().contains("p.csv") && e.to_string().contains("line 3"),
+            "{e}"
+        );
         let e = Reference::from_csv("0,1\n1,2,3\n", "p.csv", false).unwrap_err();
         assert!(e.to_string().contains("line 2"), "{e}");
         assert!(Reference::from_csv("t,v\n", "p.csv", false).is_err());
@@ -583,7 +593,10 @@ mod tests {
 
     #[test]
     fn did_you_mean_picks_a_close_name_only() {
-        assert_eq!(did_you_mean("rg-r", &["rg-rr", "none"]), " (did you mean `rg-rr`?)");
+        assert_eq!(
+            did_you_mean("rg-r", &["rg-rr", "none"]),
+            " (did you mean `rg-rr`?)"
+        );
         assert_eq!(did_you_mean("zzzzzz", &["rg-rr", "none"]), "");
         assert_eq!(did_you_mean("none", &["none"]), "");
     }

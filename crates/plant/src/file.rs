@@ -83,7 +83,10 @@ fn check_weights(
         if v.len() != len {
             return Err(bad(field, format!("{} entries, expected {len}", v.len())));
         }
-        match v.iter().position(|x| !(x.is_finite() && (*x > 0.0 || (!strict && *x == 0.0)))) {
+        match v
+            .iter()
+            .position(|x| !(x.is_finite() && (*x > 0.0 || (!strict && *x == 0.0))))
+        {
             Some(i) => Err(bad(
                 field,
                 format!(
@@ -228,13 +231,18 @@ h = [1.0, 1.0]
             })
         );
         let q_only = format!("{GOOD}Q = [3.0, 4.0]\n");
-        assert_eq!(parse_with_weights(&q_only, "a.toml").unwrap().1.unwrap().r, vec![1.0]);
+        assert_eq!(
+            parse_with_weights(&q_only, "a.toml").unwrap().1.unwrap().r,
+            vec![1.0]
+        );
         for (bad, says) in [
             ("Q = [1.0]\n", "field Q: 1 entries, expected 2"),
             ("R = [0.0]\n", "field R: entry 0 = 0 must be finite and > 0"),
             ("Q = [1.0, -1.0]\n", "field Q: entry 1"),
         ] {
-            let e = parse(&format!("{GOOD}{bad}"), "a.toml").unwrap_err().to_string();
+            let e = parse(&format!("{GOOD}{bad}"), "a.toml")
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(says), "{bad}: {e}");
         }
     }

@@ -14,6 +14,7 @@ pub mod engine;
 pub mod record;
 pub mod run;
 pub mod scenario;
+pub mod settling;
 pub mod summary;
 
 pub use catalogue::{CatalogueError, ControllerKind, ControllerOptions, DesignCache, MpcWeights};

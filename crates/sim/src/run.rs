@@ -12,7 +12,7 @@ use crate::SimError;
 use crate::catalogue::{self, ControllerKind, ControllerOptions, DesignCache};
 use crate::config::ControllerSection;
 use crate::engine::{Engine, Parts, StepRecord, StepSink};
-use crate::summary::{self, LoopInfo, RunStats, SettlingAgainst, Summary};
+use crate::summary::{LoopInfo, RunStats, SettlingAgainst, Summary};
 use governor::reference::{Reference, ReferenceMap};
 
 /// A closed-loop experiment described by names and specs, as on the command line.
@@ -309,14 +309,14 @@ impl SimConfig {
 
     /// What settling is measured against: the reference's final value, or, for a controller
     /// that enforces the constraints, the closest admissible steady state when that value is
-    /// not one ([`summary::settling_target`]).
+    /// not one ([`crate::settling::settling_target`]).
     pub fn settling(&self, info: &LoopInfo) -> Result<(Vec<f64>, SettlingAgainst), SimError> {
         let r_final = info.settling_target.clone();
         if self.controller == ControllerKind::None {
             return Ok((r_final, SettlingAgainst::Reference));
         }
         let model = self.model()?;
-        Ok(summary::settling_target(
+        Ok(crate::settling::settling_target(
             &model,
             &r_final,
             self.options.epsilon,

@@ -198,7 +198,12 @@ pub struct Resolved {
 
 fn points(rows: &[Vec<f64>]) -> Vec<(f64, Vec<f64>)> {
     rows.iter()
-        .map(|r| (r.first().copied().unwrap_or(f64::NAN), r.iter().skip(1).copied().collect()))
+        .map(|r| {
+            (
+                r.first().copied().unwrap_or(f64::NAN),
+                r.iter().skip(1).copied().collect(),
+            )
+        })
         .collect()
 }
 
@@ -279,7 +284,7 @@ impl Scenario {
             .transpose()?;
         cfg.seed = self.seed.unwrap_or(1);
         if let Some(mode) = &self.disturbance {
-            cfg.disturbance = mode.parse().map_err(|e| err("disturbance", format!("{e}")))?;
+            cfg.disturbance = mode.parse().map_err(|e: String| err("disturbance", e))?;
         }
         cfg.x0 = self.x0.clone();
         cfg.u0 = self.u0.clone();
@@ -318,7 +323,11 @@ impl Scenario {
         }
         // The plant is read here so that a reference or x0 of the wrong size names its key.
         let model = cfg.model().map_err(|e| {
-            let key = if self.plant.file.is_some() { "plant.file" } else { "plant.builtin" };
+            let key = if self.plant.file.is_some() {
+                "plant.file"
+            } else {
+                "plant.builtin"
+            };
             err(key, e.to_string())
         })?;
         let tracked = model.c_out.nrows();
@@ -336,7 +345,10 @@ impl Scenario {
             if let Some(v) = v
                 && (v.len() != len || v.iter().any(|x| !x.is_finite()))
             {
-                return Err(err(key, format!("expected {len} finite numbers, got {v:?}")));
+                return Err(err(
+                    key,
+                    format!("expected {len} finite numbers, got {v:?}"),
+                ));
             }
         }
         cfg.validate().map_err(|e| match e {
@@ -439,31 +451,48 @@ mod tests {
         assert_eq!(r.config.uplink.to_string(), "trace:dir/a.trace");
         assert_eq!(r.config.downlink, ChannelSpec::Perfect);
         assert_eq!(r.config.x0, Some(vec![1.0, 2.0]));
-        assert_eq!((r.config.options.horizon, r.config.options.epsilon), (10, 0.05));
+        assert_eq!(
+            (r.config.options.horizon, r.config.options.epsilon),
+            (10, 0.05)
+        );
         assert_eq!(r.config.duration, 2.0);
         let p = points(s.reference.piecewise.as_ref().unwrap());
         assert_eq!(p, vec![(0.0, vec![5.0]), (1.0, vec![-9.0])]);
-        let reference = s.reference(Path::new("dir/s.toml"), &|p| p.to_string()).unwrap();
+        let reference = s
+            .reference(Path::new("dir/s.toml"), &|p| p.to_string())
+            .unwrap();
         assert_eq!(reference.to_string(), "piecewise:5@0;-9@1");
     }
 
     #[test]
     fn errors_name_the_key() {
         for (edit, key) in [
-            (BASE.replace("spec = \"step:1\"", "spec = \"stp:1\""), "reference.spec"),
+            (
+                BASE.replace("spec = \"step:1\"", "spec = \"stp:1\""),
+                "reference.spec",
+            ),
             (format!("{BASE}waypoints = [[0, 1]]\n"), "reference"),
             (format!("duration = \"-1s\"\n{BASE}"), "duration"),
             (format!("runs = 0\n{BASE}"), "runs"),
-            (format!("disturbance = \"sometimes\"\n{BASE}"), "disturbance"),
             (
-                BASE.replace("kind = \"rg-rr\"", "kind = \"rg-rr\"\nsteady_state_margin = 0"),
+                format!("disturbance = \"sometimes\"\n{BASE}"),
+                "disturbance",
+            ),
+            (
+                BASE.replace(
+                    "kind = \"rg-rr\"",
+                    "kind = \"rg-rr\"\nsteady_state_margin = 0",
+                ),
                 "controller.steady_state_margin",
             ),
             (
                 BASE.replace("builtin = \"double-integrator\"", "file = \"x.json\""),
                 "plant.file",
             ),
-            (format!("{BASE}[channel]\nboth = \"bernoulli:2\"\n"), "channel.both"),
+            (
+                format!("{BASE}[channel]\nboth = \"bernoulli:2\"\n"),
+                "channel.both",
+            ),
             (
                 BASE.replace("builtin = \"double-integrator\"", "file = \"missing.toml\""),
                 "plant.file",

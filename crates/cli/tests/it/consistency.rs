@@ -38,10 +38,16 @@ fn sim(extra: &[&str]) -> Vec<String> {
 }
 
 fn netem(extra: &[&str]) -> Vec<String> {
-    let mut v: Vec<String> = ["netem", "--listen", "127.0.0.1:0", "--forward", "127.0.0.1:9"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let mut v: Vec<String> = [
+        "netem",
+        "--listen",
+        "127.0.0.1:0",
+        "--forward",
+        "127.0.0.1:9",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     v.extend(extra.iter().map(|s| s.to_string()));
     v
 }
@@ -76,20 +82,74 @@ fn bad_inputs_exit_2_and_failed_runs_exit_1_with_one_cause() {
     let o = |args: Vec<String>, code, needle| Row { args, code, needle };
     let rows = [
         // One duration syntax, negative values reach the parser.
-        o(sim(&["--duration", "-1"]), 2, "must be a positive finite time"),
-        o(sim(&["--duration", "5min"]), 2, "expected a time such as `5ms`"),
+        o(
+            sim(&["--duration", "-1"]),
+            2,
+            "must be a positive finite time",
+        ),
+        o(
+            sim(&["--duration", "5min"]),
+            2,
+            "expected a time such as `5ms`",
+        ),
         o(sim(&["--period", "nan"]), 2, "--period"),
         o(sim(&["--period", "0s"]), 2, "positive"),
-        o(netem(&["--period", "5ms", "--uplink", "wifi:1"]), 2, "unknown channel `wifi`"),
-        o(netem(&["--period", "-1"]), 2, "must be a positive finite time"),
+        o(
+            netem(&["--period", "5ms", "--uplink", "wifi:1"]),
+            2,
+            "unknown channel `wifi`",
+        ),
+        o(
+            netem(&["--period", "-1"]),
+            2,
+            "must be a positive finite time",
+        ),
         o(netem(&["--duration", "5 parsecs"]), 2, "--duration"),
         o(netem(&["--delay", "-2ms"]), 2, "--delay"),
-        o(netem(&["--delay", "2ms", "--delay-ms", "2"]), 2, "cannot be used with"),
-        o(setup(&["--period-ms", "nan"]), 2, "not a positive finite number of milliseconds"),
+        o(
+            netem(&["--delay", "2ms", "--delay-ms", "2"]),
+            2,
+            "cannot be used with",
+        ),
+        o(
+            setup(&["--period-ms", "nan"]),
+            2,
+            "not a positive finite number of milliseconds",
+        ),
         o(setup(&["--period", "-5ms"]), 2, "positive"),
-        o(setup(&["--period", "5ms", "--period-ms", "5"]), 2, "cannot be used with"),
-        row(&["trace", "record", "--peer", "127.0.0.1:9", "--bind", "127.0.0.1:0", "--period", "5min"], 2, "not a period"),
-        row(&["trace", "record", "--peer", "127.0.0.1:9", "--bind", "127.0.0.1:0", "--duration", "-3"], 2, "positive"),
+        o(
+            setup(&["--period", "5ms", "--period-ms", "5"]),
+            2,
+            "cannot be used with",
+        ),
+        row(
+            &[
+                "trace",
+                "record",
+                "--peer",
+                "127.0.0.1:9",
+                "--bind",
+                "127.0.0.1:0",
+                "--period",
+                "5min",
+            ],
+            2,
+            "not a period",
+        ),
+        row(
+            &[
+                "trace",
+                "record",
+                "--peer",
+                "127.0.0.1:9",
+                "--bind",
+                "127.0.0.1:0",
+                "--duration",
+                "-3",
+            ],
+            2,
+            "positive",
+        ),
         // Values with "did you mean".
         o(sim(&["--controller", "rg-r"]), 2, "rg-rr"),
         o(sim(&["--plant", "segwya"]), 2, "did you mean `segway`"),
@@ -106,34 +166,94 @@ fn bad_inputs_exit_2_and_failed_runs_exit_1_with_one_cause() {
         o(setup(&["--margin", "1.5"]), 2, "margin in [0, 1)"),
         o(setup(&["--reference", "ramp:1"]), 2, "ramp:A@T0..T1"),
         // Host names: resolved, or named when they do not resolve.
-        o(netem(&["--controller", "no-such-host.invalid:1"]), 2, "does not resolve"),
-        o(setup(&["--actuator-host", "no-such-host.invalid"]), 2, "does not resolve"),
+        o(
+            netem(&["--controller", "no-such-host.invalid:1"]),
+            2,
+            "does not resolve",
+        ),
+        o(
+            setup(&["--actuator-host", "no-such-host.invalid"]),
+            2,
+            "does not resolve",
+        ),
         // Scenarios.
-        row(&["sim", "--controller", "rg-rr", "--reference", "step:1"], 2, "--plant: required without --scenario"),
-        row(&["sim", "--scenario", "/nonexistent/s.toml"], 2, "s.toml: cannot read"),
+        row(
+            &["sim", "--controller", "rg-rr", "--reference", "step:1"],
+            2,
+            "--plant: required without --scenario",
+        ),
+        row(
+            &["sim", "--scenario", "/nonexistent/s.toml"],
+            2,
+            "s.toml: cannot read",
+        ),
         row(&["sim", "--scenario", &syntax], 2, "syntax.toml:1:"),
-        row(&["sim", "--scenario", &horizon0], 2, "key `controller.horizon`"),
+        row(
+            &["sim", "--scenario", &horizon0],
+            2,
+            "key `controller.horizon`",
+        ),
         // Sweeps.
-        row(&["sweep", "/nonexistent/grid.toml"], 2, "grid.toml: cannot read"),
+        row(
+            &["sweep", "/nonexistent/grid.toml"],
+            2,
+            "grid.toml: cannot read",
+        ),
         row(&["sweep", &grid_bad, "--shard", "4/4"], 2, "K/N"),
         row(&["sweep", &grid_bad], 2, "cell 0"),
         row(&["sweep", &grid_unknown], 2, "unknown field `shards`"),
-        row(&["sweep", "merge", &not_jsonl], 2, "line 1: not a sweep line"),
+        row(
+            &["sweep", "merge", &not_jsonl],
+            2,
+            "line 1: not a sweep line",
+        ),
         // Outputs refused before the work: 1.
-        o(sim(&["--out", "/nonexistent-dir/x.csv"]), 1, "--out /nonexistent-dir/x.csv: cannot be written"),
-        o(sim(&["--log", "/nonexistent-dir/x.mcap"]), 1, "--log /nonexistent-dir/x.mcap"),
+        o(
+            sim(&["--out", "/nonexistent-dir/x.csv"]),
+            1,
+            "--out /nonexistent-dir/x.csv: cannot be written",
+        ),
+        o(
+            sim(&["--log", "/nonexistent-dir/x.mcap"]),
+            1,
+            "--log /nonexistent-dir/x.mcap",
+        ),
     ];
     assert!(rows.len() >= 30, "{}", rows.len());
     for r in &rows {
         let args: Vec<&str> = r.args.iter().map(String::as_str).collect();
         let out = safeloop(&args);
-        assert_eq!(out.code, r.code, "{args:?}: exit {}\n{}", out.code, out.stderr);
-        assert!(out.stderr.contains(r.needle), "{args:?}: lacks `{}`:\n{}", r.needle, out.stderr);
-        assert!(out.stderr.starts_with("error: "), "{args:?}:\n{}", out.stderr);
-        assert!(out.stderr.matches("os error").count() <= 1, "{args:?}: a cause twice:\n{}", out.stderr);
-        assert!(!out.stderr.contains(" { "), "{args:?}: a Debug dump:\n{}", out.stderr);
+        assert_eq!(
+            out.code, r.code,
+            "{args:?}: exit {}\n{}",
+            out.code, out.stderr
+        );
+        assert!(
+            out.stderr.contains(r.needle),
+            "{args:?}: lacks `{}`:\n{}",
+            r.needle,
+            out.stderr
+        );
+        assert!(
+            out.stderr.starts_with("error: "),
+            "{args:?}:\n{}",
+            out.stderr
+        );
+        assert!(
+            out.stderr.matches("os error").count() <= 1,
+            "{args:?}: a cause twice:\n{}",
+            out.stderr
+        );
+        assert!(
+            !out.stderr.contains(" { "),
+            "{args:?}: a Debug dump:\n{}",
+            out.stderr
+        );
     }
-    assert!(!tmp("consistency-setup-never").exists(), "a refused setup wrote files");
+    assert!(
+        !tmp("consistency-setup-never").exists(),
+        "a refused setup wrote files"
+    );
 }
 
 #[test]
@@ -141,23 +261,46 @@ fn an_unwritable_csv_is_refused_before_the_runs() {
     let start = Instant::now();
     let out = safeloop(&with(
         NAIVE,
-        &["--duration", "60", "--runs", "10000", "--out", "/nonexistent-dir/early.csv"],
+        &[
+            "--duration",
+            "60",
+            "--runs",
+            "10000",
+            "--out",
+            "/nonexistent-dir/early.csv",
+        ],
     ));
     assert_eq!(out.code, 1, "{}", out.stderr);
-    assert!(start.elapsed() < Duration::from_secs(20), "{:?}", start.elapsed());
+    assert!(
+        start.elapsed() < Duration::from_secs(20),
+        "{:?}",
+        start.elapsed()
+    );
 }
 
 #[test]
 fn the_help_lists_values_and_model_files() {
     let top = safeloop(&["--help"]);
-    let trace_line = top.stdout.lines().find(|l| l.trim_start().starts_with("trace")).unwrap();
+    let trace_line = top
+        .stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with("trace"))
+        .unwrap();
     assert!(!trace_line.contains("replay"), "{trace_line}");
     assert!(top.stdout.contains("sweep"), "{}", top.stdout);
     let help = safeloop(&["sim", "--help"]).stdout;
     for k in safeloop::sim::ControllerKind::ALL {
         assert!(help.contains(k.name()), "sim --help lacks {}", k.name());
     }
-    for needle in ["*.toml", "--scenario", "--out", "--x0", "steady-state-margin", "ramp:A@T0..T1", "[possible values: none, uniform, vertices]"] {
+    for needle in [
+        "*.toml",
+        "--scenario",
+        "--out",
+        "--x0",
+        "steady-state-margin",
+        "ramp:A@T0..T1",
+        "[possible values: none, uniform, vertices]",
+    ] {
         assert!(help.contains(needle), "sim --help lacks {needle}\n{help}");
     }
     let help = safeloop(&["setup", "--help"]).stdout;

@@ -115,7 +115,10 @@ fn the_double_integrator_example_runs_from_one_file_and_its_csv_reads_in_python(
     assert!(py["consistent"].as_f64().unwrap() <= theta);
     assert_eq!(py["commands"], serde_json::json!(["sequence"]));
     let r: Vec<f64> = serde_json::from_value(py["r"].clone()).unwrap();
-    assert_eq!((r[0], r[19], r[20], r[40], r[79]), (5.0, -9.0, -9.0, 9.0, 4.0));
+    assert_eq!(
+        (r[0], r[19], r[20], r[40], r[79]),
+        (5.0, -9.0, -9.0, 9.0, 4.0)
+    );
 }
 
 #[test]
@@ -155,7 +158,11 @@ fn flags_override_the_scenario_fields() {
 fn the_segway_demo_and_the_ramp_examples_have_no_violation() {
     let demo = example("segway-demo.toml");
     let s = sim_json(&["--scenario", &demo]);
-    assert_eq!((s["violations"].as_u64(), s["steps"].as_u64()), (Some(0), Some(5000)), "{s}");
+    assert_eq!(
+        (s["violations"].as_u64(), s["steps"].as_u64()),
+        (Some(0), Some(5000)),
+        "{s}"
+    );
     assert!(s["uplink"].as_str().unwrap().ends_with("bad.trace"), "{s}");
     let csv = tmp("ramp-example.csv");
     let ramp = example("ramp.toml");
@@ -210,7 +217,11 @@ fn a_user_plant_named_segway_carries_its_own_weights() {
         "step:3",
     ]);
     assert_eq!(out.code, 2, "{}", out.stderr);
-    assert!(out.stderr.contains("field Q: 3 entries, expected 2"), "{}", out.stderr);
+    assert!(
+        out.stderr.contains("field Q: 3 entries, expected 2"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
@@ -225,7 +236,10 @@ fn scenario_errors_name_file_position_and_key() {
     let base = "[plant]\nbuiltin = \"double-integrator\"\n[controller]\nkind = \"rg-rr\"\n[reference]\nspec = \"step:1\"\n";
     let cases = [
         (
-            write("type.toml", &base.replace("kind = \"rg-rr\"", "kind = \"rg-rr\"\nhorizon = \"ten\"")),
+            write(
+                "type.toml",
+                &base.replace("kind = \"rg-rr\"", "kind = \"rg-rr\"\nhorizon = \"ten\""),
+            ),
             "type.toml:5:11",
         ),
         (
@@ -241,15 +255,26 @@ fn scenario_errors_name_file_position_and_key() {
             "key `reference`: 2 value(s)",
         ),
         (
-            write("csv.toml", &base.replace("spec = \"step:1\"", "csv = \"missing.csv\"")),
+            write(
+                "csv.toml",
+                &base.replace("spec = \"step:1\"", "csv = \"missing.csv\""),
+            ),
             "key `reference.csv`",
         ),
     ];
     for (path, needle) in cases {
         let out = safeloop(&["sim", "--scenario", &path]);
         assert_eq!(out.code, 2, "{path}: {}", out.stderr);
-        assert!(out.stderr.contains(needle), "{path}: lacks `{needle}`\n{}", out.stderr);
-        assert!(out.stderr.matches("os error").count() <= 1, "{}", out.stderr);
+        assert!(
+            out.stderr.contains(needle),
+            "{path}: lacks `{needle}`\n{}",
+            out.stderr
+        );
+        assert!(
+            out.stderr.matches("os error").count() <= 1,
+            "{}",
+            out.stderr
+        );
     }
 }
 

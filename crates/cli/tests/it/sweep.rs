@@ -35,7 +35,12 @@ fn run_ok(args: &[&str]) -> Out {
 fn run_env(args: &[&str], env: &[(&str, &str)]) -> std::process::Output {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_safeloop"));
     cmd.args(args);
-    for k in ["SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT", "SLURM_ARRAY_TASK_MIN", "JOB_COMPLETION_INDEX"] {
+    for k in [
+        "SLURM_ARRAY_TASK_ID",
+        "SLURM_ARRAY_TASK_COUNT",
+        "SLURM_ARRAY_TASK_MIN",
+        "JOB_COMPLETION_INDEX",
+    ] {
         cmd.env_remove(k);
     }
     for (k, v) in env {
@@ -65,41 +70,88 @@ fn four_shards_merged_equal_the_unsharded_run_byte_for_byte() {
     );
     // Cells in product order: controller, fields, seed.
     assert_eq!(lines[0]["controller"], "mpc-tracking");
-    assert_eq!((lines[1]["seed"].clone(), lines[2]["fields"]["horizon"].clone()), (json!(2), json!(10)));
+    assert_eq!(
+        (
+            lines[1]["seed"].clone(),
+            lines[2]["fields"]["horizon"].clone()
+        ),
+        (json!(2), json!(10))
+    );
     assert_eq!(lines[4]["controller"], "networked-mpc");
     assert_eq!(lines[5]["summary"]["steps"], 20);
 
     let mut shards = Vec::new();
     for k in 0..4 {
         let p = dir.join(format!("shard-{k}.jsonl"));
-        run_ok(&["sweep", grid, "--shard", &format!("{k}/4"), "--out", p.to_str().unwrap()]);
+        run_ok(&[
+            "sweep",
+            grid,
+            "--shard",
+            &format!("{k}/4"),
+            "--out",
+            p.to_str().unwrap(),
+        ]);
         shards.push(p.display().to_string());
     }
     // Slurm's variables pick the same slice as --shard.
     let slurm = dir.join("slurm-2.jsonl");
     let out = run_env(
         &["sweep", grid, "--out", slurm.to_str().unwrap()],
-        &[("SLURM_ARRAY_TASK_ID", "2"), ("SLURM_ARRAY_TASK_COUNT", "4")],
+        &[
+            ("SLURM_ARRAY_TASK_ID", "2"),
+            ("SLURM_ARRAY_TASK_COUNT", "4"),
+        ],
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(std::fs::read(&slurm).unwrap(), std::fs::read(&shards[2]).unwrap());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read(&slurm).unwrap(),
+        std::fs::read(&shards[2]).unwrap()
+    );
     // So does a Kubernetes Indexed Job's index with --shards.
     let k8s = dir.join("k8s-3.jsonl");
     let out = run_env(
-        &["sweep", grid, "--shards", "4", "--out", k8s.to_str().unwrap()],
+        &[
+            "sweep",
+            grid,
+            "--shards",
+            "4",
+            "--out",
+            k8s.to_str().unwrap(),
+        ],
         &[("JOB_COMPLETION_INDEX", "3")],
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(std::fs::read(&k8s).unwrap(), std::fs::read(&shards[3]).unwrap());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read(&k8s).unwrap(),
+        std::fs::read(&shards[3]).unwrap()
+    );
 
     let merged = dir.join("merged.jsonl");
     let png = dir.join("sweep.png");
     let mut args = vec!["sweep", "merge"];
     // Shards in any order.
     args.extend(shards.iter().rev().map(String::as_str));
-    args.extend(["--out", merged.to_str().unwrap(), "--plot", png.to_str().unwrap(), "--json"]);
+    args.extend([
+        "--out",
+        merged.to_str().unwrap(),
+        "--plot",
+        png.to_str().unwrap(),
+        "--json",
+    ]);
     let out = run_ok(&args);
-    assert_eq!(std::fs::read(&merged).unwrap(), whole, "merged shards differ from the unsharded run");
+    assert_eq!(
+        std::fs::read(&merged).unwrap(),
+        whole,
+        "merged shards differ from the unsharded run"
+    );
     let table = json(&out);
     let rows = table.as_array().unwrap();
     assert_eq!(rows.len(), 4, "{table}");
@@ -110,7 +162,11 @@ fn four_shards_merged_equal_the_unsharded_run_byte_for_byte() {
     // A missing or doubled shard is refused.
     let out = safeloop(&["sweep", "merge", &shards[0], &shards[1], &shards[2]]);
     assert_eq!(out.code, 2, "{}", out.stderr);
-    assert!(out.stderr.contains("2 of 8 cells missing"), "{}", out.stderr);
+    assert!(
+        out.stderr.contains("2 of 8 cells missing"),
+        "{}",
+        out.stderr
+    );
     let out = safeloop(&["sweep", "merge", &shards[0], &shards[0]]);
     assert_eq!(out.code, 2, "{}", out.stderr);
     assert!(out.stderr.contains("appears twice"), "{}", out.stderr);
@@ -122,8 +178,15 @@ fn yaml(text: &str) -> Value {
     let lines: Vec<(usize, String)> = text
         .lines()
         .map(|l| {
-            let no_comment = if l.trim_start().starts_with('#') { "" } else { l };
-            (l.len() - l.trim_start().len(), no_comment.trim_end().to_string())
+            let no_comment = if l.trim_start().starts_with('#') {
+                ""
+            } else {
+                l
+            };
+            (
+                l.len() - l.trim_start().len(),
+                no_comment.trim_end().to_string(),
+            )
         })
         .filter(|(_, l)| !l.trim().is_empty())
         .collect();
@@ -149,11 +212,15 @@ fn block(lines: &[(usize, String)], i: &mut usize, indent: usize) -> Value {
     let is_seq = lines[*i].1.trim_start().starts_with("- ");
     if is_seq {
         let mut out = Vec::new();
-        while *i < lines.len() && lines[*i].0 == indent && lines[*i].1.trim_start().starts_with("- ") {
+        while *i < lines.len()
+            && lines[*i].0 == indent
+            && lines[*i].1.trim_start().starts_with("- ")
+        {
             let rest = lines[*i].1.trim_start()[2..].to_string();
             if rest.contains(": ") || rest.ends_with(':') {
                 // A map that starts on the dash line: re-read it as a map at indent + 2.
-                let mut sub: Vec<(usize, String)> = vec![(indent + 2, format!("{}{rest}", " ".repeat(indent + 2)))];
+                let mut sub: Vec<(usize, String)> =
+                    vec![(indent + 2, format!("{}{rest}", " ".repeat(indent + 2)))];
                 *i += 1;
                 while *i < lines.len() && lines[*i].0 > indent {
                     sub.push(lines[*i].clone());
@@ -176,7 +243,11 @@ fn block(lines: &[(usize, String)], i: &mut usize, indent: usize) -> Value {
         let value = value.trim();
         let v = if value.is_empty() {
             let child = lines.get(*i).map_or(indent, |l| l.0);
-            if child > indent || lines.get(*i).is_some_and(|l| l.1.trim_start().starts_with("- ")) {
+            if child > indent
+                || lines
+                    .get(*i)
+                    .is_some_and(|l| l.1.trim_start().starts_with("- "))
+            {
                 block(lines, i, child)
             } else {
                 Value::Null
@@ -196,7 +267,10 @@ fn the_cluster_examples_have_what_their_schedulers_need() {
     let job = yaml(&text);
     // Cross-checked against PyYAML where it is installed.
     let py = Command::new("python3")
-        .args(["-c", "import json,sys,yaml; print(json.dumps(yaml.safe_load(open(sys.argv[1]))))"])
+        .args([
+            "-c",
+            "import json,sys,yaml; print(json.dumps(yaml.safe_load(open(sys.argv[1]))))",
+        ])
         .arg(dir.join("k8s-indexed-job.yaml"))
         .output();
     if let Ok(py) = py
@@ -224,8 +298,14 @@ fn the_cluster_examples_have_what_their_schedulers_need() {
         "metadata.annotations['batch.kubernetes.io/job-completion-index']"
     );
     let command = container["args"][0].as_str().unwrap();
-    assert!(command.contains("safeloop sweep examples/sweep/grid.toml"), "{command}");
-    assert!(command.contains(&format!("--shards {completions}")), "{command}");
+    assert!(
+        command.contains("safeloop sweep examples/sweep/grid.toml"),
+        "{command}"
+    );
+    assert!(
+        command.contains(&format!("--shards {completions}")),
+        "{command}"
+    );
     assert!(command.contains("${JOB_COMPLETION_INDEX}"), "{command}");
 
     let slurm = std::fs::read_to_string(dir.join("slurm-array.sh")).unwrap();
@@ -235,10 +315,23 @@ fn the_cluster_examples_have_what_their_schedulers_need() {
         .expect("an #SBATCH --array line");
     let (lo, hi) = array.split_once('-').unwrap();
     let (lo, hi): (i64, i64) = (lo.parse().unwrap(), hi.parse().unwrap());
-    assert_eq!(lo, 0, "safeloop's shards are 0-based without SLURM_ARRAY_TASK_MIN");
-    assert_eq!(hi - lo + 1, completions, "the Slurm array and the Job split the grid alike");
-    assert!(slurm.contains("safeloop sweep examples/sweep/grid.toml"), "{slurm}");
-    assert!(!slurm.contains("--shard "), "the shard comes from Slurm's variables");
+    assert_eq!(
+        lo, 0,
+        "safeloop's shards are 0-based without SLURM_ARRAY_TASK_MIN"
+    );
+    assert_eq!(
+        hi - lo + 1,
+        completions,
+        "the Slurm array and the Job split the grid alike"
+    );
+    assert!(
+        slurm.contains("safeloop sweep examples/sweep/grid.toml"),
+        "{slurm}"
+    );
+    assert!(
+        !slurm.contains("--shard "),
+        "the shard comes from Slurm's variables"
+    );
 
     // The example grid itself is valid: every shard the array runs, merged, is the whole grid.
     let out_dir = tmp("sweep-example");
@@ -248,13 +341,22 @@ fn the_cluster_examples_have_what_their_schedulers_need() {
         let p = out_dir.join(format!("shard-{k}.jsonl"));
         let out = Command::new(env!("CARGO_BIN_EXE_safeloop"))
             .current_dir(repo())
-            .args(["sweep", "examples/sweep/grid.toml", "--out", p.to_str().unwrap()])
+            .args([
+                "sweep",
+                "examples/sweep/grid.toml",
+                "--out",
+                p.to_str().unwrap(),
+            ])
             .env("SLURM_ARRAY_TASK_ID", k.to_string())
             .env("SLURM_ARRAY_TASK_COUNT", completions.to_string())
             .env_remove("SLURM_ARRAY_TASK_MIN")
             .output()
             .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         shards.push(p.display().to_string());
     }
     let mut args = vec!["sweep", "merge"];
@@ -266,7 +368,9 @@ fn the_cluster_examples_have_what_their_schedulers_need() {
 
 #[test]
 fn the_yaml_subset_parser_reads_what_it_claims() {
-    let v = yaml("a: 1\nb:\n  - x\n  - name: n\n    value: \"v\"\nc: [\"p\", q]\n# comment\nd:\n  e: f\n");
+    let v = yaml(
+        "a: 1\nb:\n  - x\n  - name: n\n    value: \"v\"\nc: [\"p\", q]\n# comment\nd:\n  e: f\n",
+    );
     assert_eq!(
         v,
         json!({"a": 1, "b": ["x", {"name": "n", "value": "v"}], "c": ["p", "q"], "d": {"e": "f"}})
