@@ -18,7 +18,7 @@ use safeloop::sim::{
     self, CatalogueError, ControllerKind, ControllerOptions, DisturbanceMode, Reference, SimConfig,
     SimError,
 };
-use safeloop::{cmd_moas, cmd_netem, cmd_replay, cmd_setup, cmd_trace, demo, plot, sim_log};
+use safeloop::{cmd_info, cmd_moas, cmd_netem, cmd_replay, cmd_setup, cmd_trace, demo, plot, sim_log};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -48,6 +48,8 @@ enum Command {
     Replay(cmd_replay::ReplayArgs),
     /// Write a key and the three daemons' configuration files for one loop.
     Setup(cmd_setup::SetupArgs),
+    /// Summarise run logs: duration, topics, session, violations (like `mcap info`).
+    Info(cmd_info::InfoArgs),
 }
 
 fn parse_controller(s: &str) -> Result<ControllerKind, String> {
@@ -116,8 +118,12 @@ struct SimArgs {
     #[arg(long, value_name = "PNG")]
     plot: Option<PathBuf>,
     /// Write the first run as an MCAP log (Foxglove opens it; `safeloop replay` checks it).
+    /// An existing file is refused unless --force.
     #[arg(long, value_name = "MCAP")]
     log: Option<PathBuf>,
+    /// Overwrite an existing --log file.
+    #[arg(long, requires = "log")]
+    force: bool,
     /// Sampling period (5ms, 0.005, 0.01s); default: the plant's own.
     #[arg(long, value_parser = parse_seconds)]
     period: Option<f64>,
@@ -225,8 +231,9 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
                 model.period,
                 &spec,
                 &description,
-            )
-            .map_err(|e| SimError::Log(format!("{}: {e}", path.display())))?;
+                daemon::log::now_ns(),
+                args.force,
+            )?;
             Some(Box::new(log))
         }
         None => None,
@@ -297,6 +304,7 @@ fn code_of(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
         daemon::setup::SetupError,
         daemon::replay::ReplayError,
         daemon::shell::ShellError,
+        daemon::log::LogError,
         wire::KeyError,
         wire::DecodeError,
         wire::EncodeError,
@@ -339,6 +347,7 @@ fn main() -> ExitCode {
         Command::Netem(args) => cmd_netem::run(args),
         Command::Replay(args) => cmd_replay::run(args),
         Command::Setup(args) => cmd_setup::run(args),
+        Command::Info(args) => cmd_info::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

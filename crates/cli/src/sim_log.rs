@@ -6,7 +6,8 @@ use std::path::Path;
 use actuator::ActuatorSpec;
 use daemon::background::Background;
 use daemon::log::{
-    ActuatorTick, Arrival, ControllerStep, LogError, PlantState, RunLog, RunMeta, SessionStart,
+    ActuatorTick, Arrival, ControllerStep, Existing, LogError, LogOptions, PlantState, RunLog,
+    RunMeta, SessionStart,
 };
 use sim::config::{ControllerSection, META_PERIOD, META_SECTION, META_SPEC};
 use sim::{SIM_SESSION, StepDetail, StepSink};
@@ -16,18 +17,32 @@ use wire::{Command, Downlink};
 pub struct SimLog {
     bg: Background,
     period_ns: f64,
+    /// Wall-clock log time of step 0, ns since the UNIX epoch.
+    epoch_ns: u64,
     path: std::path::PathBuf,
 }
 
 impl SimLog {
     /// Creates the file; `section` and `spec` let a replay rebuild the controller and actuator.
+    /// Step 0 is logged at `epoch_ns` (wall clock); an existing file is refused unless
+    /// `overwrite`.
     pub fn create(
         path: &Path,
         section: &ControllerSection,
         period_s: f64,
         spec: &ActuatorSpec,
         description: &str,
+        epoch_ns: u64,
+        overwrite: bool,
     ) -> Result<Self, LogError> {
+        let options = LogOptions {
+            existing: if overwrite {
+                Existing::Overwrite
+            } else {
+                Existing::Refuse
+            },
+            ..LogOptions::default()
+        };
         let meta = RunMeta::new("sim")
             .with("description", description)
             .with("controller", section.name.name())
@@ -38,10 +53,12 @@ impl SimLog {
             )
             .with(META_PERIOD, format!("{period_s:?}"))
             .with(META_SPEC, serde_json::to_string(spec).unwrap_or_default())
-            .with("version", env!("CARGO_PKG_VERSION"));
+            .with("version", env!("CARGO_PKG_VERSION"))
+            .with("epoch_ns", epoch_ns.to_string());
         Ok(SimLog {
-            bg: Background::spawn(RunLog::create(path, &meta)?)?,
+            bg: Background::spawn(RunLog::create_with(path, &meta, options)?)?,
             period_ns: period_s * 1e9,
+            epoch_ns,
             path: path.to_path_buf(),
         })
     }
@@ -51,8 +68,10 @@ impl SimLog {
         &self.path
     }
 
+    /// The log time of step `t`: the run's wall-clock start plus t periods, so that Foxglove
+    /// shows the date the run was made, not 1970.
     fn time(&self, t: u64) -> u64 {
-        (t as f64 * self.period_ns) as u64
+        self.epoch_ns.saturating_add((t as f64 * self.period_ns) as u64)
     }
 
     /// The initial condition, known to both sides.
@@ -60,7 +79,7 @@ impl SimLog {
         for topic in ["/controller/session", "/actuator/session"] {
             self.bg.write(
                 topic,
-                0,
+                self.epoch_ns,
                 SessionStart {
                     session: SIM_SESSION,
                     initial: initial.clone(),
@@ -112,7 +131,7 @@ impl SimLog {
             at,
             PlantState {
                 step: rec.t,
-                time: at as f64 * 1e-9,
+                time: (at - self.epoch_ns) as f64 * 1e-9,
                 x: rec.x.clone(),
                 x_meas: rec.x_meas.clone(),
                 u: rec.u.clone(),

@@ -1,6 +1,7 @@
 //! A [`RunLog`] written on its own thread, so that serializing, compressing and flushing never
 //! delay a control step: the control thread only moves the record into a channel.
 
+use std::panic::Location;
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -78,10 +79,13 @@ impl Background {
         }));
     }
 
-    /// Queues an event on `/events`.
+    /// Queues an event on `/events`, naming the caller's file and line as its source (the
+    /// location is captured here, on the caller's thread, not in the log thread).
+    #[track_caller]
     pub fn event(&self, log_time_ns: u64, level: Level, message: String) {
+        let caller = Location::caller();
         self.send(Box::new(move |l: &mut RunLog| {
-            l.event(log_time_ns, level, &message)
+            l.event_at(log_time_ns, level, &message, caller)
         }));
     }
 

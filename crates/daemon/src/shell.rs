@@ -12,7 +12,7 @@ use wire::Key;
 
 use crate::background::Background;
 use crate::config::{ConfigError, resolve_relative};
-use crate::log::{Level, LogError, Record, RunLog, RunMeta, now_ns};
+use crate::log::{Existing, Level, LogError, LogOptions, Record, RunLog, RunMeta, now_ns};
 use crate::plant_link::LinkError;
 
 /// Everything that stops a daemon; each variant names the field or resource at fault.
@@ -137,12 +137,30 @@ pub fn load_key(origin: &Path, key_file: &Path) -> Result<Key, ShellError> {
 pub struct ShellLog(Option<Background>);
 
 impl ShellLog {
-    /// Creates the log at `path` with `meta`, or no log for `None`.
+    /// Creates the log at `path` with `meta`, or no log for `None`. An existing log is never
+    /// overwritten: a restarted daemon writes next to it under a UTC-stamped name and says so
+    /// on stderr and in the new log.
     pub fn open(path: Option<&Path>, meta: &RunMeta) -> Result<Self, ShellError> {
-        match path {
-            Some(p) => Ok(ShellLog(Some(Background::spawn(RunLog::create(p, meta)?)?))),
-            None => Ok(ShellLog(None)),
+        let Some(p) = path else {
+            return Ok(ShellLog(None));
+        };
+        let options = LogOptions {
+            existing: Existing::Rename,
+            ..LogOptions::default()
+        };
+        let log = RunLog::create_with(p, meta, options)?;
+        let renamed = (log.path() != p).then(|| log.path().to_owned());
+        let shell = ShellLog(Some(Background::spawn(log)?));
+        if let Some(actual) = renamed {
+            let msg = format!(
+                "log {} exists (an earlier run's): kept, this run logs to {}",
+                p.display(),
+                actual.display()
+            );
+            eprintln!("{}: {msg}", meta.role().unwrap_or("safeloop"));
+            shell.event(Level::Warning, msg);
         }
+        Ok(shell)
     }
 
     /// Queues `rec` on `topic`, stamped now.
@@ -152,7 +170,8 @@ impl ShellLog {
         }
     }
 
-    /// Queues an event, stamped now.
+    /// Queues an event, stamped now, naming the caller's file and line.
+    #[track_caller]
     pub fn event(&self, level: Level, message: impl Into<String>) {
         if let Some(l) = &self.0 {
             l.event(now_ns(), level, message.into());

@@ -61,7 +61,7 @@ pub struct StepDetail<'a> {
     pub uplink: Option<&'a Uplink>,
     /// s_t.
     pub s: &'a [f64],
-    /// max_i max(0, (H y - h)_i).
+    /// max_i (H y - h)_i, signed (negative inside Y), as the plant daemon logs it.
     pub max_excess: f64,
 }
 
@@ -561,7 +561,7 @@ impl Engine {
                 solve_us,
                 uplink: tick.uplink.as_ref(),
                 s: &tick.downlink.s,
-                max_excess: check.excess.max(),
+                max_excess: check.max_signed,
             });
         }
         self.t = t;

@@ -40,6 +40,7 @@
 //!   `foxglove.Log`, Foxglove's own schema, is copied by hand).
 //! - [`read_log`] (`reader`): the sequential reader that survives a cut.
 
+mod info;
 mod reader;
 mod records;
 mod repr;
@@ -58,7 +59,8 @@ pub use records::{
     ActuatorTick, Arrival, ControllerStep, Level, LogEvent, PlantState, Rejections, SessionStart,
     Timestamp, Timing,
 };
-pub use writer::{LogOptions, RunLog};
+pub use info::{LogInfo, SafetyInfo, TopicInfo, summarize};
+pub use writer::{Existing, LogOptions, RunLog, stamped_path};
 
 /// The name of the metadata record that holds the [`RunMeta`].
 pub const META_NAME: &str = "safeloop";
@@ -74,10 +76,58 @@ pub fn now_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// UTC calendar fields of `ns` nanoseconds since the UNIX epoch: (year, month, day, hour,
+/// minute, second, nanosecond).
+fn civil(ns: u64) -> (i64, u64, u64, u64, u64, u64, u64) {
+    let secs = ns / 1_000_000_000;
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // H. Hinnant's civil_from_days: exact for every day of the proleptic Gregorian calendar.
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = (doy - (153 * mp + 2) / 5 + 1) as u64;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 } as u64;
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    (year, month, day, rem / 3600, rem % 3600 / 60, rem % 60, ns % 1_000_000_000)
+}
+
+/// `YYYYMMDDTHHMMSSZ` (ISO 8601 basic, safe in file names) of `ns` since the UNIX epoch, UTC.
+pub fn utc_stamp(ns: u64) -> String {
+    let (y, mo, d, h, mi, s, _) = civil(ns);
+    format!("{y:04}{mo:02}{d:02}T{h:02}{mi:02}{s:02}Z")
+}
+
+/// `YYYY-MM-DDTHH:MM:SS.mmmZ` (ISO 8601) of `ns` since the UNIX epoch, UTC.
+pub fn utc_iso(ns: u64) -> String {
+    let (y, mo, d, h, mi, s, n) = civil(ns);
+    format!("{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}.{:03}Z", n / 1_000_000)
+}
+
 /// What went wrong with a run log; every variant names the file or the topic.
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
-    /// The file could not be created, opened, read or written.
+    /// A log to read could not be opened (missing, unreadable): the path given is at fault.
+    #[error("{}: cannot open the log: {source}", path.display())]
+    Open {
+        /// The log file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The log to write already exists and the policy is [`Existing::Refuse`]: nothing a user
+    /// recorded is overwritten.
+    #[error(
+        "{}: the log already exists; choose another path or pass --force to overwrite it",
+        path.display()
+    )]
+    Exists {
+        /// The existing file.
+        path: PathBuf,
+    },
+    /// The file could not be created, read or written.
     #[error("{}: {source}", path.display())]
     Io {
         /// The log file.
@@ -152,6 +202,25 @@ pub enum LogError {
         /// The decoder's error.
         source: serde_json::Error,
     },
+}
+
+impl LogError {
+    /// The process exit code this error calls for: 2 when the path or the file given is at
+    /// fault (missing, existing, not a log, not the expected records), 1 for a runtime failure.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            LogError::Open { .. }
+            | LogError::Exists { .. }
+            | LogError::NotMcap { .. }
+            | LogError::SchemaMismatch { .. }
+            | LogError::Decode { .. } => 2,
+            LogError::Io { .. }
+            | LogError::Mcap { .. }
+            | LogError::Encode { .. }
+            | LogError::TopicType { .. }
+            | LogError::Thread(_) => 1,
+        }
+    }
 }
 
 /// A type that is logged as JSON messages with a JSON Schema (draft 2020-12).

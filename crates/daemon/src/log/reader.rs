@@ -79,7 +79,10 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
         path: path.to_owned(),
         source,
     };
-    let mut file = File::open(path).map_err(io_err)?;
+    let mut file = File::open(path).map_err(|source| LogError::Open {
+        path: path.to_owned(),
+        source,
+    })?;
     let len = file.metadata().map_err(io_err)?.len();
 
     let mut magic = Vec::with_capacity(mcap::MAGIC.len());

@@ -23,6 +23,22 @@ pub struct LogOptions {
     pub flush_interval_ns: u64,
     /// Compress chunks with zstd.
     pub compress: bool,
+    /// What to do when the file already exists.
+    pub existing: Existing,
+}
+
+/// What [`RunLog::create_with`] does when the log file already exists. Nothing a user recorded
+/// is lost unless they ask for it: the default refuses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Existing {
+    /// Fail with [`LogError::Exists`] (the CLI: the user is there to choose).
+    #[default]
+    Refuse,
+    /// Write next to it under a UTC-stamped name ([`stamped_path`]): a restarted daemon keeps
+    /// the crashed run's log and its own.
+    Rename,
+    /// Truncate it (only on the user's explicit request, e.g. `--force`).
+    Overwrite,
 }
 
 impl Default for LogOptions {
@@ -31,8 +47,55 @@ impl Default for LogOptions {
             chunk_size: 64 * 1024,
             flush_interval_ns: 500_000_000,
             compress: true,
+            existing: Existing::Refuse,
         }
     }
+}
+
+/// Opens the file to write under `policy`; `create_new` makes "does it exist" and "create it"
+/// one step, so two processes starting at once cannot both take the same name.
+fn open_new(path: &Path, policy: Existing) -> Result<(File, PathBuf), LogError> {
+    let io = |path: &Path, source| LogError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    if policy == Existing::Overwrite {
+        return File::create(path)
+            .map(|f| (f, path.to_owned()))
+            .map_err(|e| io(path, e));
+    }
+    let mut candidate = path.to_owned();
+    for attempt in 0..1000u32 {
+        match File::options().write(true).create_new(true).open(&candidate) {
+            Ok(f) => return Ok((f, candidate)),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                if policy == Existing::Refuse {
+                    return Err(LogError::Exists { path: candidate });
+                }
+                candidate = stamped_path(path, &super::utc_stamp(super::now_ns()), attempt);
+            }
+            Err(e) => return Err(io(&candidate, e)),
+        }
+    }
+    Err(LogError::Exists { path: candidate })
+}
+
+/// `dir/stem-STAMP.ext` for `dir/stem.ext` (`-STAMP-N` for the `attempt` >= 1st clash), the
+/// name a log takes when its configured name is taken.
+pub fn stamped_path(path: &Path, stamp: &str, attempt: u32) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "log".to_owned());
+    let mut name = format!("{stem}-{stamp}");
+    if attempt > 0 {
+        name.push_str(&format!("-{attempt}"));
+    }
+    if let Some(ext) = path.extension() {
+        name.push('.');
+        name.push_str(&ext.to_string_lossy());
+    }
+    path.with_file_name(name)
 }
 
 /// A registered channel: its id, the schema it was registered with, its next sequence number.
@@ -71,21 +134,22 @@ impl std::fmt::Debug for RunLog {
 }
 
 impl RunLog {
-    /// Creates (truncates) `path` and writes `meta`, with the default [`LogOptions`].
+    /// Creates `path` and writes `meta`, with the default [`LogOptions`] (an existing file is
+    /// refused).
     pub fn create(path: &Path, meta: &RunMeta) -> Result<RunLog, LogError> {
         Self::create_with(path, meta, LogOptions::default())
     }
 
-    /// Creates (truncates) `path` and writes `meta`, durably before returning.
+    /// Creates the log and writes `meta`, durably before returning. The file is `path`, or a
+    /// stamped name next to it when `path` exists and `options.existing` says
+    /// [`Existing::Rename`]; [`RunLog::path`] tells which.
     pub fn create_with(
         path: &Path,
         meta: &RunMeta,
         options: LogOptions,
     ) -> Result<RunLog, LogError> {
-        let file = File::create(path).map_err(|source| LogError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+        let (file, path) = open_new(path, options.existing)?;
+        let path = path.as_path();
         let mcap_err = |source| LogError::Mcap {
             path: path.to_owned(),
             source,
