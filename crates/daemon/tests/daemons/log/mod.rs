@@ -6,6 +6,7 @@
 //! back, errors) and `durability` (cut files, flushes, SIGKILL).
 
 mod durability;
+mod never_overwrite;
 mod round_trip;
 mod samples;
 mod schema;

@@ -186,7 +186,9 @@ fn bad_files_are_errors_naming_the_path() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("missing.mcap");
     let e = read_log(&missing).unwrap_err();
-    assert!(matches!(e, LogError::Io { .. }));
+    // A log to read that is missing is the user's input at fault: exit code 2.
+    assert!(matches!(e, LogError::Open { .. }), "{e:?}");
+    assert_eq!(e.exit_code(), 2);
     assert!(e.to_string().contains("missing.mcap"), "{e}");
 
     let text = dir.path().join("notes.mcap");
@@ -198,6 +200,7 @@ fn bad_files_are_errors_naming_the_path() {
     let unwritable = dir.path().join("no-such-dir").join("run.mcap");
     let e = RunLog::create(&unwritable, &RunMeta::new("x")).unwrap_err();
     assert!(e.to_string().contains("no-such-dir"), "{e}");
+    assert_eq!(e.exit_code(), 1, "a log that cannot be written is a runtime failure");
 
     // MCAP magic followed by garbage: nothing readable, reported as cut short, no panic.
     let garbage = dir.path().join("garbage.mcap");
