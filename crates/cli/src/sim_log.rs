@@ -123,6 +123,7 @@ impl SimLog {
                 uplink: d.uplink.cloned(),
                 u: rec.u.clone(),
                 s: d.s.to_vec(),
+                big_theta: ActuatorTick::theta_of(rec.t, d.s),
                 plant_ok: true,
             },
         );

@@ -21,6 +21,7 @@ fn tick(k: u64) -> ActuatorTick {
         }),
         u: vec![f.cos() * 3.0],
         s: vec![],
+        big_theta: None,
         plant_ok: true,
     }
 }

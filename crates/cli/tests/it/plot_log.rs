@@ -75,6 +75,7 @@ fn tick(k: u64) -> ActuatorTick {
         }),
         u: vec![2.0 * s],
         s: Vec::new(),
+        big_theta: None,
         plant_ok: true,
     }
 }

@@ -322,6 +322,7 @@ fn tick(
                 uplink: out.uplink.clone(),
                 u: out.u.clone(),
                 s: out.downlink.s.clone(),
+                big_theta: ActuatorTick::theta_of(t, &out.downlink.s),
                 plant_ok: true,
             },
         );

@@ -143,11 +143,24 @@ pub struct ActuatorTick {
     pub u: Vec<f64>,
     /// Actuator status s_t sent on the downlink.
     pub s: Vec<f64>,
+    /// Θ_t of thesis (4.20) for the sequence actuators: the sequence that arrived at this step
+    /// was taken (s_t = t); absent for the Reference Governor's actuators, which have no s_t.
+    #[serde(default, rename = "Theta", skip_serializing_if = "Option::is_none")]
+    #[schemars(with = "bool")]
+    pub big_theta: Option<bool>,
     /// The plant process answered in time.
     pub plant_ok: bool,
 }
 
 derived_record!(ActuatorTick, "safeloop.ActuatorTick");
+
+impl ActuatorTick {
+    /// Θ_t from the status s_t the actuator reports after `step`: by (4.21), s_t = t exactly
+    /// when Θ_t = 1 (s_{t-1} < t). `None` when the actuator has no s_t.
+    pub fn theta_of(step: u64, s: &[f64]) -> Option<bool> {
+        s.first().map(|&st| st == step as f64)
+    }
+}
 
 /// The controller's step (topic `/controller/step`).
 #[derive(Serialize, Deserialize, JsonSchema, Debug, Clone, PartialEq)]

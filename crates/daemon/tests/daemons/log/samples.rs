@@ -58,6 +58,7 @@ pub(crate) fn actuator_ticks() -> Vec<ActuatorTick> {
         uplink: None,
         u: vec![0.0],
         s: vec![],
+        big_theta: None,
         plant_ok: true,
     }];
     for (i, c) in commands().into_iter().enumerate() {
@@ -71,6 +72,7 @@ pub(crate) fn actuator_ticks() -> Vec<ActuatorTick> {
             }),
             u: vec![1.0],
             s: vec![3.0, 1.0],
+            big_theta: Some(i % 3 == 0),
             plant_ok: i % 2 == 0,
         });
     }
