@@ -66,7 +66,31 @@ fn secs(what: &str, v: f64) -> Result<Duration> {
     Ok(Duration::from_secs_f64(v))
 }
 
-/// Runs the proxy until `--duration` passes or SIGINT, then prints the counters.
+/// The address the actuator must send its downlink to. A socket bound to 0.0.0.0 (or ::) is
+/// announced with the local address the OS routes to the actuator from, since "0.0.0.0" is not
+/// an address the actuator can send to.
+fn reply_addr(bound: SocketAddr, actuator: SocketAddr) -> String {
+    if !bound.ip().is_unspecified() {
+        return bound.to_string();
+    }
+    let any: SocketAddr = if actuator.is_ipv4() {
+        (std::net::Ipv4Addr::UNSPECIFIED, 0).into()
+    } else {
+        (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+    };
+    // connect() on UDP sends nothing: it only asks the routing table for the source address.
+    let routed = std::net::UdpSocket::bind(any)
+        .and_then(|s| s.connect(actuator).and_then(|()| s.local_addr()));
+    match routed {
+        Ok(local) => format!(
+            "{} (bound on every interface)",
+            SocketAddr::new(local.ip(), bound.port())
+        ),
+        Err(_) => format!("port {} on any of this host's addresses", bound.port()),
+    }
+}
+
+/// Runs the proxy until `--duration` passes, SIGINT or SIGTERM, then prints the counters.
 pub fn run(args: NetemArgs) -> Result<()> {
     let period = match args.period {
         Some(p) => p,
@@ -91,10 +115,10 @@ pub fn run(args: NetemArgs) -> Result<()> {
         other => anyhow::Error::new(other),
     })?;
     eprintln!(
-        "netem: controller -> {} -> actuator {} (replies from the actuator to {}); {spec_text}; Ctrl-C stops",
+        "netem: controller -> {} -> actuator {} (replies from the actuator to {}); {spec_text}; Ctrl-C or SIGTERM stops",
         handle.listen_addr(),
         args.forward,
-        handle.forward_local_addr()
+        reply_addr(handle.forward_local_addr(), args.forward)
     );
     let counters = handle.join().context("netem proxy")?;
     if args.json {

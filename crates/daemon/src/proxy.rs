@@ -44,9 +44,9 @@ pub struct ProxyConfig {
     pub period: f64,
     /// Extra one-way delay added to every forwarded packet.
     pub delay: Duration,
-    /// Stop after this long (None = until stopped or SIGINT).
+    /// Stop after this long (None = until stopped, SIGINT or SIGTERM).
     pub duration: Option<Duration>,
-    /// Stop on SIGINT (the command line does; tests do not).
+    /// Stop on SIGINT or SIGTERM (the command line does; tests do not).
     pub stop_on_sigint: bool,
 }
 
@@ -221,7 +221,7 @@ async fn serve(
         .unwrap_or_else(|| tokio::time::Instant::now() + Duration::from_secs(100 * 365 * 86_400));
     let sigint = async {
         if cfg.stop_on_sigint {
-            let _ = tokio::signal::ctrl_c().await;
+            interrupted().await;
         } else {
             std::future::pending::<()>().await;
         }
@@ -306,4 +306,28 @@ async fn serve(
         }
     }
     core.counters()
+}
+
+/// Resolves on SIGINT or SIGTERM: a proxy stopped by `kill` or a job runner still prints its
+/// counters. If a handler cannot be installed, that signal keeps its default action.
+pub async fn interrupted() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
 }

@@ -371,8 +371,8 @@ pub fn echo(cfg: &RecorderConfig, stop: Arc<AtomicBool>) -> Result<EchoSummary, 
     Ok(summary)
 }
 
-/// A flag that SIGINT (Ctrl-C) sets, for [`record`] and [`echo`] run from a command line:
-/// the recorder then stops early and still returns what it recorded.
+/// A flag that SIGINT (Ctrl-C) or SIGTERM sets, for [`record`] and [`echo`] run from a command
+/// line: the recorder then stops early and still returns what it recorded.
 pub fn stop_on_sigint() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
@@ -385,9 +385,8 @@ pub fn stop_on_sigint() -> Arc<AtomicBool> {
             else {
                 return;
             };
-            if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
-                s.store(true, Ordering::Relaxed);
-            }
+            rt.block_on(crate::proxy::interrupted());
+            s.store(true, Ordering::Relaxed);
         });
     // Without the handler Ctrl-C still ends the process, only less gracefully.
     drop(spawned);

@@ -6,3 +6,4 @@ mod golden;
 mod info;
 mod plot_log;
 mod replay;
+mod signals;
