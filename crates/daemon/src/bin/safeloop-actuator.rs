@@ -8,7 +8,7 @@ use daemon::actuator::{self, Overrides};
 
 /// Applies the smart-actuator law at every period and talks to safeloop-controller over UDP.
 #[derive(Parser, Debug)]
-#[command(version, about)]
+#[command(name = "safeloop-actuator", version)]
 struct Args {
     /// The configuration file (TOML; see the README).
     #[arg(long, value_name = "FILE")]

@@ -8,7 +8,7 @@ use daemon::controller::{self, Overrides};
 
 /// Runs a Reference Governor or an MPC against a safeloop-actuator over UDP.
 #[derive(Parser, Debug)]
-#[command(version, about)]
+#[command(name = "safeloop-controller", version)]
 struct Args {
     /// The configuration file (TOML; see the README).
     #[arg(long, value_name = "FILE")]

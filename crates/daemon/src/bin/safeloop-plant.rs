@@ -9,7 +9,7 @@ use daemon::plant::{self, Overrides};
 /// Simulates a plant for safeloop-actuator over iceoryx2, one period per input, and logs its
 /// true state.
 #[derive(Parser, Debug)]
-#[command(version, about)]
+#[command(name = "safeloop-plant", version)]
 struct Args {
     /// The configuration file (TOML; see `daemon::plant`).
     #[arg(long, value_name = "FILE")]

@@ -6,6 +6,7 @@
 //! Tests that measure time or spawn processes take [`harness::serial`]: they share two cores,
 //! and a loop is judged against a bare sleep loop measured during the same run.
 
+mod bins;
 mod config;
 mod harness;
 mod log;
