@@ -7,7 +7,7 @@ mod run;
 mod style;
 
 pub use envelope::envelope;
-pub use log::{LOG_PLOT_WIDTH, LOG_TOPICS, log_plot_height, plot_log, plot_log_png};
+pub use log::{LOG_PLOT_WIDTH, LOG_TOPICS, log_plot_height, plot_log, plot_log_png, plot_logs_png};
 pub use run::{LabeledRun, plot_run, plot_runs};
 pub use style::ensure_font;
 

@@ -85,3 +85,67 @@ fn info_on_a_missing_file_or_a_text_file_is_bad_input() {
     // `replay` of a missing log is the same bad input.
     assert_eq!(safeloop(&["replay", missing.to_str().unwrap()]).code, 2);
 }
+
+/// A plant daemon's log: the true state only, the Segway's outputs (tilt, voltage) inside.
+fn write_plant_log(path: &std::path::Path) {
+    use daemon::log::{PlantState, RunLog, RunMeta};
+    let meta = RunMeta::new("plant")
+        .with("plant", "segway")
+        .with("period_s", "0.01");
+    let mut log = RunLog::create(path, &meta).unwrap();
+    for k in 0..200u64 {
+        let s = (k as f64 * 0.05).sin();
+        let st = PlantState {
+            step: k,
+            time: k as f64 * 0.01,
+            x: vec![s, 0.02 * s, 0.0, 0.0],
+            x_meas: vec![s, 0.02 * s, 0.0, 0.0],
+            u: vec![3.0 * s],
+            y: vec![0.02 * s, 3.0 * s],
+            violation: false,
+            max_excess: -0.05,
+            fallen: false,
+        };
+        log.write("/plant/state", 1_000 + k * 10_000_000, &st).unwrap();
+    }
+    log.finish().unwrap();
+}
+
+#[test]
+fn replay_draws_a_plant_log_and_several_logs_of_one_run_together() {
+    let dir = tempfile::tempdir().unwrap();
+    let plant = dir.path().join("plant.mcap");
+    write_plant_log(&plant);
+    let plant_s = plant.to_str().unwrap();
+    let png = dir.path().join("plant.png");
+
+    // Alone and without --plot there is nothing to do: bad input, named.
+    let out = safeloop(&["replay", plant_s]);
+    assert_eq!(out.code, 2, "{}", out.stderr);
+    assert!(out.stderr.contains("plant log"), "{}", out.stderr);
+
+    let out = safeloop(&["replay", plant_s, "--plot", png.to_str().unwrap()]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+
+    let sim = dir.path().join("sim.mcap");
+    let mut a: Vec<&str> = SIM.to_vec();
+    a.extend(["--log", sim.to_str().unwrap()]);
+    assert_eq!(safeloop(&a).code, 0);
+    let both = dir.path().join("both.png");
+    let out = safeloop(&[
+        "replay",
+        sim.to_str().unwrap(),
+        plant_s,
+        "--plot",
+        both.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let v: Value = serde_json::from_str(&out.stdout).unwrap();
+    let entries = v.as_array().unwrap();
+    assert_eq!(entries.len(), 2);
+    assert!(entries[0]["report"].is_object(), "{v}");
+    assert!(entries[1]["report"].is_null(), "{v}");
+    assert!(std::fs::metadata(&both).unwrap().len() > 1000);
+}

@@ -9,7 +9,7 @@ mod tests;
 
 use std::path::Path;
 
-use daemon::log::read_log;
+use daemon::log::{LogContents, read_log};
 
 use super::PlotError;
 use draw::draw_log;
@@ -43,7 +43,43 @@ pub fn plot_log(png: &Path, log: &Path) -> Result<(), PlotError> {
 
 /// [`plot_log`], returning the number of panels drawn (the arrival strip counts as one).
 pub fn plot_log_png(png: &Path, log: &Path) -> Result<usize, PlotError> {
-    let contents = read_log(log)?;
+    plot_logs_png(png, &[log])
+}
+
+/// Draws several logs of one run together (the plant's, the actuator's and the controller's
+/// daemon logs, say): their messages are drawn as if one log held them all, and a metadata
+/// key takes the value of the first log that has it. Returns the number of panels drawn.
+pub fn plot_logs_png(png: &Path, logs: &[&Path]) -> Result<usize, PlotError> {
+    let mut merged: Option<LogContents> = None;
+    for log in logs {
+        let c = read_log(log)?;
+        match &mut merged {
+            None => merged = Some(c),
+            Some(m) => {
+                for (k, v) in c.meta.entries {
+                    m.meta.entries.entry(k).or_insert(v);
+                }
+                m.messages.extend(c.messages);
+                m.truncated |= c.truncated;
+                if m.truncation.is_none() {
+                    m.truncation = c.truncation;
+                }
+            }
+        }
+    }
+    let Some(mut contents) = merged else {
+        return Err(PlotError::Empty {
+            path: png.display().to_string(),
+            reason: "no log given".into(),
+        });
+    };
+    // Several writers' messages are interleaved by log time (stable: one writer's order is
+    // kept); one log is drawn in its own order.
+    if logs.len() > 1 {
+        contents.messages.sort_by_key(|m| m.log_time_ns);
+    }
+    let names: Vec<String> = logs.iter().map(|l| l.display().to_string()).collect();
+    let log = names.join(" + ");
     let drawing = LogDrawing::from_log(&contents)?;
     let panels = drawing.panels.len() + usize::from(!drawing.links.is_empty());
     if panels == 0 {
@@ -63,8 +99,7 @@ pub fn plot_log_png(png: &Path, log: &Path) -> Result<usize, PlotError> {
         return Err(PlotError::Empty {
             path: png.display().to_string(),
             reason: format!(
-                "nothing to draw from {}: none of {} ({found}{cut})",
-                log.display(),
+                "nothing to draw from {log}: none of {} ({found}{cut})",
                 LOG_TOPICS.join(", ")
             ),
         });
