@@ -12,7 +12,7 @@ use netem::channel::ChannelSpec;
 use crate::error::{CmdError, check_output_dir};
 use crate::{args, emit, plot, sim_csv, sim_log};
 use sim::scenario::Scenario;
-use sim::{ControllerKind, ControllerOptions, DisturbanceMode, Reference, SimConfig, SimError};
+use sim::{ControllerKind, ControllerOptions, DisturbanceMode, Reference, SimConfig};
 
 /// `safeloop sim` arguments; with `--scenario`, each flag given overrides its field.
 #[derive(Args, Debug, Clone, Default)]
@@ -59,8 +59,12 @@ pub struct SimArgs {
     #[arg(long, value_name = "PNG")]
     pub plot: Option<PathBuf>,
     /// Write the first run as an MCAP log (Foxglove opens it; `safeloop replay` checks it).
+    /// An existing file is refused unless --force.
     #[arg(long, value_name = "MCAP")]
     pub log: Option<PathBuf>,
+    /// Overwrite an existing --log file.
+    #[arg(long, requires = "log")]
+    pub force: bool,
     /// Write every step of the first run as CSV (columns: see the README).
     #[arg(long, value_name = "CSV")]
     pub out: Option<PathBuf>,
@@ -240,8 +244,9 @@ pub fn run(a: SimArgs) -> Result<()> {
             model.period,
             &spec,
             &description,
-        )
-        .map_err(|e| SimError::Log(format!("{}: {e}", path.display())))?;
+            daemon::log::now_ns(),
+            a.force,
+        )?;
         sinks.push(Box::new(log));
     }
     if let Some(path) = &a.out {

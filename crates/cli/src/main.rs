@@ -13,6 +13,7 @@ use clap::{Args, Parser, Subcommand};
 use safeloop::error::CmdError;
 use safeloop::sim::{self, CatalogueError, SimError};
 use safeloop::{
+    cmd_info,
     cmd_moas, cmd_netem, cmd_replay, cmd_setup, cmd_sim, cmd_sweep, cmd_trace, demo, emit, plot,
 };
 
@@ -46,6 +47,8 @@ enum Command {
     Setup(cmd_setup::SetupArgs),
     /// Run a grid of simulations (or one shard of it: Slurm, Kubernetes), or merge shards.
     Sweep(cmd_sweep::SweepArgs),
+    /// Summarise run logs: duration, topics, session, violations (like `mcap info`).
+    Info(cmd_info::InfoArgs),
 }
 
 #[derive(Args, Debug)]
@@ -115,6 +118,7 @@ fn code_of(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
         daemon::setup::SetupError,
         daemon::replay::ReplayError,
         daemon::shell::ShellError,
+        daemon::log::LogError,
         wire::KeyError,
         wire::DecodeError,
         wire::EncodeError,
@@ -158,6 +162,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => cmd_replay::run(args),
         Command::Setup(args) => cmd_setup::run(args),
         Command::Sweep(args) => cmd_sweep::run(args),
+        Command::Info(args) => cmd_info::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
