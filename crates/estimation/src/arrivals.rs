@@ -24,7 +24,10 @@ pub fn closed_form(channel: &Channel, powers: &[f64]) -> Result<[f64; 4], Estima
     if channel.sensors() != 2 {
         return Err(EstimationError::parameter(
             "gains",
-            format!("closed forms exist for 2 sensors, not {}", channel.sensors()),
+            format!(
+                "closed forms exist for 2 sensors, not {}",
+                channel.sensors()
+            ),
         ));
     }
     let (alpha, s2) = (channel.alpha, channel.noise);
@@ -61,8 +64,7 @@ pub fn closed_form(channel: &Channel, powers: &[f64]) -> Result<[f64; 4], Estima
                     let mut p11 = q1 * (-alpha * s2 * (l2 + alpha * l1)).exp()
                         + q2 * (-alpha * s2 * (l1 + alpha * l2)).exp();
                     if alpha < 1.0 {
-                        p11 += (1.0 - f1 - f2)
-                            * (-(l1 + l2) * alpha * s2 / (1.0 - alpha)).exp();
+                        p11 += (1.0 - f1 - f2) * (-(l1 + l2) * alpha * s2 / (1.0 - alpha)).exp();
                     }
                     [p00, p10, p01, p11]
                 }
@@ -82,7 +84,12 @@ pub fn printed_sic_p11(alpha: f64, noise: f64, l1: f64, l2: f64) -> f64 {
 }
 
 /// Outcome counts of `draws` independent fading draws, indexed by outcome mask.
-pub fn monte_carlo(channel: &Channel, powers: &[f64], draws: u64, seed: u64) -> Result<Vec<u64>, EstimationError> {
+pub fn monte_carlo(
+    channel: &Channel,
+    powers: &[f64],
+    draws: u64,
+    seed: u64,
+) -> Result<Vec<u64>, EstimationError> {
     channel.validate()?;
     channel.validate_powers(powers)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -99,7 +106,11 @@ pub fn z_score(p: f64, count: u64, n: u64) -> f64 {
     let p_hat = count as f64 / n as f64;
     let var = p * (1.0 - p) / n as f64;
     if var <= 0.0 {
-        return if (p_hat - p).abs() < 1e-15 { 0.0 } else { f64::INFINITY };
+        return if (p_hat - p).abs() < 1e-15 {
+            0.0
+        } else {
+            f64::INFINITY
+        };
     }
     (p_hat - p) / var.sqrt()
 }
@@ -108,7 +119,11 @@ pub fn z_score(p: f64, count: u64, n: u64) -> f64 {
 /// nodes per axis over the fading CDFs of all transmitting sensors but the last, whose
 /// integral is exact (the outcome is piecewise constant in its received power, with
 /// breakpoints where an SINR crosses alpha or two received powers swap order).
-pub fn integrate(channel: &Channel, powers: &[f64], points: usize) -> Result<Vec<f64>, EstimationError> {
+pub fn integrate(
+    channel: &Channel,
+    powers: &[f64],
+    points: usize,
+) -> Result<Vec<f64>, EstimationError> {
     channel.validate()?;
     channel.validate_powers(powers)?;
     if points == 0 {
@@ -126,7 +141,9 @@ pub fn integrate(channel: &Channel, powers: &[f64], points: usize) -> Result<Vec
     let cells = points
         .checked_pow(d as u32)
         .filter(|&c| c <= 50_000_000)
-        .ok_or_else(|| EstimationError::parameter("points", "too many nodes for this many sensors"))?;
+        .ok_or_else(|| {
+            EstimationError::parameter("points", "too many nodes for this many sensors")
+        })?;
     let weight = 1.0 / cells as f64;
     let mut received = vec![0.0; n];
     let mut idx = vec![0usize; d];
@@ -135,7 +152,14 @@ pub fn integrate(channel: &Channel, powers: &[f64], points: usize) -> Result<Vec
             let u = (idx[j] as f64 + 0.5) / points as f64;
             received[i] = -means[i] * (-u).ln_1p();
         }
-        inner(channel, &mut received, last, means[last], weight, &mut probs);
+        inner(
+            channel,
+            &mut received,
+            last,
+            means[last],
+            weight,
+            &mut probs,
+        );
         // Next multi-index.
         for v in idx.iter_mut() {
             *v += 1;
@@ -150,7 +174,14 @@ pub fn integrate(channel: &Channel, powers: &[f64], points: usize) -> Result<Vec
 
 /// Adds `weight` times the exact distribution of the outcome over sensor `last`'s received
 /// power x ~ Exp(mean), the others fixed in `received`.
-fn inner(channel: &Channel, received: &mut [f64], last: usize, mean: f64, weight: f64, probs: &mut [f64]) {
+fn inner(
+    channel: &Channel,
+    received: &mut [f64],
+    last: usize,
+    mean: f64,
+    weight: f64,
+    probs: &mut [f64],
+) {
     let n = received.len();
     let (alpha, s2) = (channel.alpha, channel.noise);
     let mut cuts = vec![0.0];

@@ -47,7 +47,10 @@ pub(crate) fn check_probability(name: &str, p: f64) -> Result<(), EstimationErro
     if p.is_finite() && (0.0..=1.0).contains(&p) {
         Ok(())
     } else {
-        Err(EstimationError::parameter(name, format!("{p} is not a probability in [0, 1]")))
+        Err(EstimationError::parameter(
+            name,
+            format!("{p} is not a probability in [0, 1]"),
+        ))
     }
 }
 
@@ -56,7 +59,10 @@ pub(crate) fn check_positive(name: &str, v: f64) -> Result<(), EstimationError> 
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(EstimationError::parameter(name, format!("{v} is not a finite positive number")))
+        Err(EstimationError::parameter(
+            name,
+            format!("{v} is not a finite positive number"),
+        ))
     }
 }
 
@@ -65,6 +71,9 @@ pub(crate) fn check_non_negative(name: &str, v: f64) -> Result<(), EstimationErr
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
-        Err(EstimationError::parameter(name, format!("{v} is not a finite non-negative number")))
+        Err(EstimationError::parameter(
+            name,
+            format!("{v} is not a finite non-negative number"),
+        ))
     }
 }

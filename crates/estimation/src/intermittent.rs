@@ -27,7 +27,7 @@ impl Arrivals<'_> {
     pub fn validate(&self) -> Result<(), EstimationError> {
         match self {
             Arrivals::Bernoulli(g) => check_probability("arrival", *g),
-            Arrivals::Sequence(s) if s.is_empty() => Err(EstimationError::parameter(
+            Arrivals::Sequence([]) => Err(EstimationError::parameter(
                 "arrivals",
                 "the arrival sequence is empty",
             )),
@@ -83,7 +83,10 @@ impl ScalarEstimator {
     pub fn validate(&self) -> Result<(), EstimationError> {
         for (name, v) in [("a", self.a), ("c", self.c), ("k", self.k)] {
             if !v.is_finite() {
-                return Err(EstimationError::parameter(name, format!("{v} is not finite")));
+                return Err(EstimationError::parameter(
+                    name,
+                    format!("{v} is not finite"),
+                ));
             }
         }
         check_non_negative("q", self.q)?;
@@ -96,7 +99,13 @@ impl ScalarEstimator {
     }
 
     /// `steps` errors e_t after `burn_in` discarded steps, from e_0 = 0.
-    pub fn simulate(&self, arrivals: Arrivals<'_>, burn_in: usize, steps: usize, seed: u64) -> Vec<f64> {
+    pub fn simulate(
+        &self,
+        arrivals: Arrivals<'_>,
+        burn_in: usize,
+        steps: usize,
+        seed: u64,
+    ) -> Vec<f64> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (sq, sr, f) = (self.q.sqrt(), self.r.sqrt(), self.closed_loop());
         let mut e = 0.0f64;
@@ -238,7 +247,11 @@ fn gain(sys: &VectorSystem, p: &DMatrix<f64>) -> Result<DMatrix<f64>, Estimation
 /// One step of the (modified) Riccati recursion with arrival weight `g` in [0, 1]:
 /// P+ = A P A' + Q - g A P C' (C P C' + R)^-1 C P A' (g = gamma_t for a realization, g = the
 /// arrival rate for the expected recursion, eq. (6.8) after (6.7) by the inversion lemma).
-pub fn mare_step(sys: &VectorSystem, p: &DMatrix<f64>, g: f64) -> Result<DMatrix<f64>, EstimationError> {
+pub fn mare_step(
+    sys: &VectorSystem,
+    p: &DMatrix<f64>,
+    g: f64,
+) -> Result<DMatrix<f64>, EstimationError> {
     let apa = &sys.a * p * sys.a.transpose() + &sys.q;
     if g == 0.0 {
         return Ok(apa);

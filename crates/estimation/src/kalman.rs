@@ -67,7 +67,11 @@ impl MultiSensorSystem {
     }
 
     /// P(t|t) = (P(t|t-1)^-1 + sum_i gamma_i C_i' R_i^-1 C_i)^-1 (6.7), bit i of `mask` = gamma_i.
-    pub fn update(&self, predicted: &DMatrix<f64>, mask: u32) -> Result<DMatrix<f64>, EstimationError> {
+    pub fn update(
+        &self,
+        predicted: &DMatrix<f64>,
+        mask: u32,
+    ) -> Result<DMatrix<f64>, EstimationError> {
         if mask == 0 {
             return Ok(predicted.clone());
         }
@@ -80,16 +84,22 @@ impl MultiSensorSystem {
                 inf += m;
             }
         }
-        let p = inf
-            .try_inverse()
-            .ok_or_else(|| EstimationError::Numerical("the information matrix is singular".into()))?;
+        let p = inf.try_inverse().ok_or_else(|| {
+            EstimationError::Numerical("the information matrix is singular".into())
+        })?;
         Ok((&p + p.transpose()) * 0.5)
     }
 
     /// The same update in covariance form, P - P C' (C P C' + R)^-1 C P over the received
     /// sensors stacked: the independent check of the information form.
-    pub fn update_covariance_form(&self, predicted: &DMatrix<f64>, mask: u32) -> Result<DMatrix<f64>, EstimationError> {
-        let rows: Vec<usize> = (0..self.sensors()).filter(|i| mask & (1 << i) != 0).collect();
+    pub fn update_covariance_form(
+        &self,
+        predicted: &DMatrix<f64>,
+        mask: u32,
+    ) -> Result<DMatrix<f64>, EstimationError> {
+        let rows: Vec<usize> = (0..self.sensors())
+            .filter(|i| mask & (1 << i) != 0)
+            .collect();
         if rows.is_empty() {
             return Ok(predicted.clone());
         }
@@ -117,7 +127,11 @@ impl MultiSensorSystem {
     }
 
     /// The Riccati-like operator g(P, gamma) of (6.34): the next predicted covariance.
-    pub fn next(&self, predicted: &DMatrix<f64>, mask: u32) -> Result<DMatrix<f64>, EstimationError> {
+    pub fn next(
+        &self,
+        predicted: &DMatrix<f64>,
+        mask: u32,
+    ) -> Result<DMatrix<f64>, EstimationError> {
         Ok(self.predict(&self.update(predicted, mask)?))
     }
 

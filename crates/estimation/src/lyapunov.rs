@@ -14,8 +14,16 @@ use crate::stats::{Interval, batch_interval};
 /// The exact Lyapunov exponent of a scalar system, (1 - gamma) log|A| + gamma log|A - KC|
 /// (Theorem 2.2: lambda = mu when n = 1); minus infinity when A - KC = 0 and gamma > 0.
 pub fn scalar_exponent(a: f64, a_kc: f64, gamma: f64) -> f64 {
-    let open = if gamma < 1.0 { (1.0 - gamma) * a.abs().ln() } else { 0.0 };
-    let closed = if gamma > 0.0 { gamma * a_kc.abs().ln() } else { 0.0 };
+    let open = if gamma < 1.0 {
+        (1.0 - gamma) * a.abs().ln()
+    } else {
+        0.0
+    };
+    let closed = if gamma > 0.0 {
+        gamma * a_kc.abs().ln()
+    } else {
+        0.0
+    };
     open + closed
 }
 
@@ -58,7 +66,10 @@ pub fn vector_exponent(
         )));
     }
     if blocks < 2 || steps_per_block == 0 {
-        return Err(EstimationError::parameter("blocks", "need at least 2 blocks of 1 step"));
+        return Err(EstimationError::parameter(
+            "blocks",
+            "need at least 2 blocks of 1 step",
+        ));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     // A generic start: the all-ones direction is not an eigenvector of a typical pair.
@@ -68,7 +79,11 @@ pub fn vector_exponent(
     for _ in 0..blocks {
         let mut sum = 0.0;
         for _ in 0..steps_per_block {
-            let m = if arrivals_at(&arrivals, t, &mut rng) { f } else { a };
+            let m = if arrivals_at(&arrivals, t, &mut rng) {
+                f
+            } else {
+                a
+            };
             v = m * &v;
             let norm = v.norm();
             if norm == 0.0 || !norm.is_finite() {

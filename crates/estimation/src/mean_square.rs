@@ -52,7 +52,11 @@ pub fn critical_rate(sys: &VectorSystem) -> Result<CriticalRate, EstimationError
         .iter()
         .map(|z| z.norm())
         .fold(0.0, f64::max);
-    let lower_bound = if rho > 1.0 { 1.0 - 1.0 / (rho * rho) } else { 0.0 };
+    let lower_bound = if rho > 1.0 {
+        1.0 - 1.0 / (rho * rho)
+    } else {
+        0.0
+    };
     if rho <= 1.0 {
         return Ok(CriticalRate {
             lower_bound,

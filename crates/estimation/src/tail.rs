@@ -106,31 +106,46 @@ pub struct TailEstimates {
 /// each from its `tail_fraction` largest |e|; the interval is the blocks' Student-t interval,
 /// which unlike the i.i.d. formula alpha/sqrt(k) accounts for clustered extremes (a large error
 /// decays over several steps).
-pub fn estimate(errors: &[f64], blocks: usize, tail_fraction: f64) -> Result<TailEstimates, EstimationError> {
+pub fn estimate(
+    errors: &[f64],
+    blocks: usize,
+    tail_fraction: f64,
+) -> Result<TailEstimates, EstimationError> {
     if blocks < 2 {
         return Err(EstimationError::parameter("blocks", "need at least 2"));
     }
     if !(tail_fraction > 0.0 && tail_fraction < 0.5) {
-        return Err(EstimationError::parameter("tail_fraction", "must lie in (0, 0.5)"));
+        return Err(EstimationError::parameter(
+            "tail_fraction",
+            "must lie in (0, 0.5)",
+        ));
     }
     let len = errors.len() / blocks;
     let k = (tail_fraction * len as f64).floor() as usize;
     if k < 10 {
         return Err(EstimationError::parameter(
             "steps",
-            format!("{} steps leave {k} order statistics per block; need 10", errors.len()),
+            format!(
+                "{} steps leave {k} order statistics per block; need 10",
+                errors.len()
+            ),
         ));
     }
     let mut hills = Vec::with_capacity(blocks);
     let mut fits = Vec::with_capacity(blocks);
     for b in 0..blocks {
-        let mut abs: Vec<f64> = errors[b * len..(b + 1) * len].iter().map(|e| e.abs()).collect();
+        let mut abs: Vec<f64> = errors[b * len..(b + 1) * len]
+            .iter()
+            .map(|e| e.abs())
+            .collect();
         // Only the k + 1 largest matter: partition, then sort those.
         abs.select_nth_unstable_by(k, |x, y| y.total_cmp(x));
         let top = &mut abs[..=k];
         top.sort_unstable_by(|x, y| y.total_cmp(x));
         if top[k] <= 0.0 {
-            return Err(EstimationError::Undefined("the error is zero in the tail".into()));
+            return Err(EstimationError::Undefined(
+                "the error is zero in the tail".into(),
+            ));
         }
         hills.push(1.0 / hill(top, k));
         fits.push(loglog_slope(top, k));
@@ -140,7 +155,11 @@ pub fn estimate(errors: &[f64], blocks: usize, tail_fraction: f64) -> Result<Tai
         hill: Interval {
             estimate: 1.0 / h.estimate,
             lo: if h.hi > 0.0 { 1.0 / h.hi } else { 0.0 },
-            hi: if h.lo > 0.0 { 1.0 / h.lo } else { f64::INFINITY },
+            hi: if h.lo > 0.0 {
+                1.0 / h.lo
+            } else {
+                f64::INFINITY
+            },
         },
         loglog: batch_interval(&fits),
         blocks,
@@ -164,7 +183,10 @@ pub struct GaussianComparison {
 }
 
 /// Compares the run's P(|e| > q) = `level` quantile with the Gaussian of the same variance.
-pub fn gaussian_comparison(errors: &[f64], level: f64) -> Result<GaussianComparison, EstimationError> {
+pub fn gaussian_comparison(
+    errors: &[f64],
+    level: f64,
+) -> Result<GaussianComparison, EstimationError> {
     if !(level > 0.0 && level < 1.0) || errors.len() < (2.0 / level) as usize {
         return Err(EstimationError::parameter(
             "level",

@@ -31,10 +31,16 @@ pub struct ExistenceBounds {
 }
 
 /// Lemma 6.1's quantities for the sensor set `set` of `problem`.
-pub fn existence_bounds(problem: &PowerProblem, set: &[usize]) -> Result<ExistenceBounds, EstimationError> {
+pub fn existence_bounds(
+    problem: &PowerProblem,
+    set: &[usize],
+) -> Result<ExistenceBounds, EstimationError> {
     let n = problem.system.sensors();
     if set.is_empty() || set.iter().any(|&i| i >= n) {
-        return Err(EstimationError::parameter("set", format!("{set:?}: sensors are 0..{n}")));
+        return Err(EstimationError::parameter(
+            "set",
+            format!("{set:?}: sensors are 0..{n}"),
+        ));
     }
     let mut u = vec![0.0; n];
     let mut mask = 0u32;

@@ -79,9 +79,17 @@ fn backup(problem: &PowerProblem, tr: &Transitions, value: &[f64]) -> (Vec<f64>,
 
 /// Value iteration from V = 0 until max |V_k+1 - V_k| <= `tolerance` (a contraction of modulus
 /// beta, so the value is then within tolerance beta / (1 - beta) of the fixed point).
-pub fn value_iteration(problem: &PowerProblem, tr: &Transitions, tolerance: f64, max_iterations: usize) -> Result<Solution, EstimationError> {
+pub fn value_iteration(
+    problem: &PowerProblem,
+    tr: &Transitions,
+    tolerance: f64,
+    max_iterations: usize,
+) -> Result<Solution, EstimationError> {
     if problem.beta >= 1.0 {
-        return Err(EstimationError::parameter("beta", "value iteration needs beta < 1"));
+        return Err(EstimationError::parameter(
+            "beta",
+            "value iteration needs beta < 1",
+        ));
     }
     let mut value = vec![0.0; tr.next.len()];
     for it in 1..=max_iterations {
@@ -108,9 +116,16 @@ pub fn value_iteration(problem: &PowerProblem, tr: &Transitions, tolerance: f64,
 
 /// Backward induction over `horizon` stages from V_0 = 0: the value V_K and the first-stage
 /// policy of the K-step problem (K = 1 is the one-step-ahead policy on the grid).
-pub fn finite_horizon(problem: &PowerProblem, tr: &Transitions, horizon: usize) -> Result<Solution, EstimationError> {
+pub fn finite_horizon(
+    problem: &PowerProblem,
+    tr: &Transitions,
+    horizon: usize,
+) -> Result<Solution, EstimationError> {
     if horizon == 0 {
-        return Err(EstimationError::parameter("horizon", "need at least 1 stage"));
+        return Err(EstimationError::parameter(
+            "horizon",
+            "need at least 1 stage",
+        ));
     }
     let mut value = vec![0.0; tr.next.len()];
     let mut policy = vec![0; tr.next.len()];
@@ -128,7 +143,11 @@ pub fn finite_horizon(problem: &PowerProblem, tr: &Transitions, horizon: usize) 
 }
 
 /// The discounted value of a stationary policy on the grid: (I - beta T_pi)^-1 c_pi.
-pub fn evaluate_policy(problem: &PowerProblem, tr: &Transitions, policy: &[usize]) -> Result<Vec<f64>, EstimationError> {
+pub fn evaluate_policy(
+    problem: &PowerProblem,
+    tr: &Transitions,
+    policy: &[usize],
+) -> Result<Vec<f64>, EstimationError> {
     let d = policy.len();
     let mut m = DMatrix::<f64>::identity(d, d);
     let mut c = nalgebra::DVector::<f64>::zeros(d);
@@ -147,7 +166,10 @@ pub fn evaluate_policy(problem: &PowerProblem, tr: &Transitions, policy: &[usize
 
 /// The best stationary deterministic policy by enumerating all |U|^D of them (small grids
 /// only): its value (pointwise, the minimum over policies) and the policy attaining it.
-pub fn brute_force(problem: &PowerProblem, tr: &Transitions) -> Result<(Vec<f64>, Vec<usize>), EstimationError> {
+pub fn brute_force(
+    problem: &PowerProblem,
+    tr: &Transitions,
+) -> Result<(Vec<f64>, Vec<usize>), EstimationError> {
     let d = tr.next.len();
     let a = problem.actions.len();
     let total = (a as u64)

@@ -28,11 +28,20 @@ impl CovarianceGrid {
     /// Visits `paths` sample paths of `length` steps under uniformly random actions, from
     /// P(0) = c Q with c uniform in [1, 10], and clusters the visited covariances into
     /// `clusters` centroids (k-means++ seeding, at most 50 Lloyd iterations).
-    pub fn learn(problem: &PowerProblem, clusters: usize, paths: usize, length: usize, seed: u64) -> Result<Self, EstimationError> {
+    pub fn learn(
+        problem: &PowerProblem,
+        clusters: usize,
+        paths: usize,
+        length: usize,
+        seed: u64,
+    ) -> Result<Self, EstimationError> {
         if clusters == 0 || paths * length < clusters {
             return Err(EstimationError::parameter(
                 "clusters",
-                format!("{clusters} clusters from {} visited covariances", paths * length),
+                format!(
+                    "{clusters} clusters from {} visited covariances",
+                    paths * length
+                ),
             ));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -93,9 +102,17 @@ fn nearest(centroids: &[DMatrix<f64>], p: &DMatrix<f64>) -> (usize, f64) {
 }
 
 /// k-means in the Frobenius norm with k-means++ seeding.
-fn kmeans(points: &[DMatrix<f64>], k: usize, iterations: usize, rng: &mut ChaCha8Rng) -> Vec<DMatrix<f64>> {
+fn kmeans(
+    points: &[DMatrix<f64>],
+    k: usize,
+    iterations: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<DMatrix<f64>> {
     let mut centroids = vec![points[rng.random_range(0..points.len())].clone()];
-    let mut dist: Vec<f64> = points.iter().map(|p| (p - &centroids[0]).norm_squared()).collect();
+    let mut dist: Vec<f64> = points
+        .iter()
+        .map(|p| (p - &centroids[0]).norm_squared())
+        .collect();
     while centroids.len() < k {
         let total: f64 = dist.iter().sum();
         let next = if total > 0.0 {
@@ -112,11 +129,11 @@ fn kmeans(points: &[DMatrix<f64>], k: usize, iterations: usize, rng: &mut ChaCha
         } else {
             rng.random_range(0..points.len())
         };
-        centroids.push(points[next].clone());
-        let c = centroids.last().map(|c| c.clone()).unwrap_or_else(|| points[next].clone());
+        let c = points[next].clone();
         for (d, p) in dist.iter_mut().zip(points) {
             *d = d.min((p - &c).norm_squared());
         }
+        centroids.push(c);
     }
     let mut assign = vec![usize::MAX; points.len()];
     for _ in 0..iterations {

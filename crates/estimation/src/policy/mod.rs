@@ -81,7 +81,10 @@ impl PowerProblem {
         }
         crate::error::check_non_negative("mu", mu)?;
         if !(beta > 0.0 && beta <= 1.0) {
-            return Err(EstimationError::parameter("beta", format!("{beta} is not in (0, 1]")));
+            return Err(EstimationError::parameter(
+                "beta",
+                format!("{beta} is not in (0, 1]"),
+            ));
         }
         let actions = enumerate_actions(&p_max, hardware)?;
         let probs = actions
@@ -101,10 +104,7 @@ impl PowerProblem {
 
     /// The same problem with another power weight (the outcome table is reused).
     pub fn with_mu(&self, mu: f64) -> Self {
-        PowerProblem {
-            mu,
-            ..self.clone()
-        }
+        PowerProblem { mu, ..self.clone() }
     }
 
     /// Number of outcomes 2^N.
@@ -148,7 +148,8 @@ pub(crate) fn argmin(values: &[f64], tie: impl Fn(usize) -> f64) -> (usize, f64)
     let mut best = 0;
     for u in 1..values.len() {
         let tol = 1e-12 * values[best].abs().max(1.0);
-        if values[u] < values[best] - tol || (values[u] <= values[best] + tol && tie(u) < tie(best)) {
+        if values[u] < values[best] - tol || (values[u] <= values[best] + tol && tie(u) < tie(best))
+        {
             best = u;
         }
     }
@@ -156,7 +157,10 @@ pub(crate) fn argmin(values: &[f64], tie: impl Fn(usize) -> f64) -> (usize, f64)
 }
 
 /// The power vectors of `hardware`.
-pub fn enumerate_actions(p_max: &[f64], hardware: Hardware) -> Result<Vec<Vec<f64>>, EstimationError> {
+pub fn enumerate_actions(
+    p_max: &[f64],
+    hardware: Hardware,
+) -> Result<Vec<Vec<f64>>, EstimationError> {
     let n = p_max.len();
     match hardware {
         Hardware::SingleTransmitter => {
@@ -170,12 +174,17 @@ pub fn enumerate_actions(p_max: &[f64], hardware: Hardware) -> Result<Vec<Vec<f6
         }
         Hardware::Levels(m) => {
             if m < 2 {
-                return Err(EstimationError::parameter("levels", format!("{m}: need at least 2 (0 and P_max)")));
+                return Err(EstimationError::parameter(
+                    "levels",
+                    format!("{m}: need at least 2 (0 and P_max)"),
+                ));
             }
             let total = m
                 .checked_pow(n as u32)
                 .filter(|&t| t <= 4096)
-                .ok_or_else(|| EstimationError::parameter("levels", format!("{m}^{n} actions: at most 4096")))?;
+                .ok_or_else(|| {
+                    EstimationError::parameter("levels", format!("{m}^{n} actions: at most 4096"))
+                })?;
             let mut out = Vec::with_capacity(total);
             for code in 0..total {
                 let mut c = code;
@@ -194,7 +203,10 @@ pub fn enumerate_actions(p_max: &[f64], hardware: Hardware) -> Result<Vec<Vec<f6
 }
 
 /// P(outcome | powers): closed form for two sensors, numerical integration otherwise.
-pub fn outcome_distribution(channel: &Channel, powers: &[f64]) -> Result<Vec<f64>, EstimationError> {
+pub fn outcome_distribution(
+    channel: &Channel,
+    powers: &[f64],
+) -> Result<Vec<f64>, EstimationError> {
     if channel.sensors() == 2 {
         Ok(arrivals::closed_form(channel, powers)?.to_vec())
     } else {

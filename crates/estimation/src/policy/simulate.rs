@@ -42,7 +42,11 @@ pub struct Performance {
 }
 
 /// The action `policy` takes at covariance `p`.
-pub fn act(problem: &PowerProblem, policy: Policy<'_>, p: &DMatrix<f64>) -> Result<usize, EstimationError> {
+pub fn act(
+    problem: &PowerProblem,
+    policy: Policy<'_>,
+    p: &DMatrix<f64>,
+) -> Result<usize, EstimationError> {
     Ok(match policy {
         Policy::OneStep => problem.one_step(p)?.0,
         Policy::Psi => threshold::psi_policy(problem, p)?,
@@ -52,7 +56,13 @@ pub fn act(problem: &PowerProblem, policy: Policy<'_>, p: &DMatrix<f64>) -> Resu
 }
 
 /// Runs `policy` for `burn_in + steps` steps from P(0) = Q and averages the last `steps`.
-pub fn simulate(problem: &PowerProblem, policy: Policy<'_>, burn_in: usize, steps: usize, seed: u64) -> Result<Performance, EstimationError> {
+pub fn simulate(
+    problem: &PowerProblem,
+    policy: Policy<'_>,
+    burn_in: usize,
+    steps: usize,
+    seed: u64,
+) -> Result<Performance, EstimationError> {
     if steps == 0 {
         return Err(EstimationError::parameter("steps", "need at least 1"));
     }

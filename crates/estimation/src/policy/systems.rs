@@ -67,7 +67,11 @@ pub fn segway_discrete(length: f64, period: f64) -> DMatrix<f64> {
 
 /// Block-diagonal A of the subsystems, Q = q I, sensor i reading the first state of block i
 /// with noise variance r.
-pub fn decoupled(blocks: &[DMatrix<f64>], q: f64, r: f64) -> Result<MultiSensorSystem, EstimationError> {
+pub fn decoupled(
+    blocks: &[DMatrix<f64>],
+    q: f64,
+    r: f64,
+) -> Result<MultiSensorSystem, EstimationError> {
     let n: usize = blocks.iter().map(|b| b.nrows()).sum();
     let mut a = DMatrix::zeros(n, n);
     let mut cs = Vec::with_capacity(blocks.len());

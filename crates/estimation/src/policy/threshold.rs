@@ -12,7 +12,10 @@ use crate::policy::{PowerProblem, argmin};
 
 /// The action maximizing sum_i psi_i(P) p_i(u) - mu sum(u) (Proposition 6.3), valid when the
 /// system is decoupled and each sensor observes its own subsystem.
-pub fn psi_policy(problem: &PowerProblem, predicted: &DMatrix<f64>) -> Result<usize, EstimationError> {
+pub fn psi_policy(
+    problem: &PowerProblem,
+    predicted: &DMatrix<f64>,
+) -> Result<usize, EstimationError> {
     let n = problem.system.sensors();
     let psi = (0..n)
         .map(|i| problem.system.psi(predicted, i))
@@ -34,11 +37,24 @@ pub fn proposition_6_5(problem: &PowerProblem, psi: [f64; 2]) -> Result<u32, Est
         problem
             .actions
             .iter()
-            .position(|u| (0..2).all(|i| (u[i] > 0.0) == (mask & (1 << i) != 0) && (u[i] == 0.0 || u[i] == problem.p_max[i])))
-            .ok_or_else(|| EstimationError::parameter("levels", "Proposition 6.5 needs powers {0, P_max} for both sensors"))
+            .position(|u| {
+                (0..2).all(|i| {
+                    (u[i] > 0.0) == (mask & (1 << i) != 0)
+                        && (u[i] == 0.0 || u[i] == problem.p_max[i])
+                })
+            })
+            .ok_or_else(|| {
+                EstimationError::parameter(
+                    "levels",
+                    "Proposition 6.5 needs powers {0, P_max} for both sensors",
+                )
+            })
     };
     if problem.system.sensors() != 2 {
-        return Err(EstimationError::parameter("sensors", "Proposition 6.5 is for 2 sensors"));
+        return Err(EstimationError::parameter(
+            "sensors",
+            "Proposition 6.5 is for 2 sensors",
+        ));
     }
     let (a10, a01, a11) = (find(1)?, find(2)?, find(3)?);
     let q1 = marginals(&problem.probs[a10], 2)[0];

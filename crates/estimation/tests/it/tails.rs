@@ -22,7 +22,9 @@ fn toy_thresholds_in_gamma() {
     assert!(mean_square::scalar_factor(A, A_KC, ms - 1e-3) > 1.0);
     // Mean-square stability is the stricter condition (thesis 2.3).
     assert!(lyap < ms, "lyapunov {lyap} ms {ms}");
-    println!("toy A = {A}, A-KC = {A_KC}: lyapunov threshold {lyap:.6}, mean-square threshold {ms:.6}");
+    println!(
+        "toy A = {A}, A-KC = {A_KC}: lyapunov threshold {lyap:.6}, mean-square threshold {ms:.6}"
+    );
     // gamma_c of the optimal estimator (R = 0, K = A): 1 - 1/A^2, from the Riccati bisection.
     let sys = VectorSystem {
         a: DMatrix::from_element(1, 1, A),
@@ -37,10 +39,18 @@ fn toy_thresholds_in_gamma() {
 
 #[test]
 fn tail_exponent_solves_the_kesten_equation() {
-    for (a, f, g) in [(1.2, 0.5, 0.4), (1.2, 0.5, 0.9), (2.0, 0.3, 0.7), (1.2, -0.5, 0.4)] {
+    for (a, f, g) in [
+        (1.2, 0.5, 0.4),
+        (1.2, 0.5, 0.9),
+        (2.0, 0.3, 0.7),
+        (1.2, -0.5, 0.4),
+    ] {
         let alpha = tail::kesten_exponent(a, f, g).unwrap();
         let lhs = (1.0 - g) * f64::powf(a.abs(), alpha) + g * f64::powf(f.abs(), alpha);
-        assert!((lhs - 1.0).abs() < 1e-9, "({a}, {f}, {g}): alpha {alpha}, lhs {lhs}");
+        assert!(
+            (lhs - 1.0).abs() < 1e-9,
+            "({a}, {f}, {g}): alpha {alpha}, lhs {lhs}"
+        );
         // (2.10) is E F^2 < 1: mean-square stable exactly when alpha > 2.
         assert_eq!(mean_square::scalar_factor(a, f, g) < 1.0, alpha > 2.0);
     }
@@ -60,13 +70,26 @@ fn toy_run(steps: usize) -> Vec<f64> {
 #[test]
 fn hill_and_loglog_agree_with_the_equation() {
     let started = Instant::now();
-    let steps = if crate::full() { 100_000_000 } else { 10_000_000 };
+    let steps = if crate::full() {
+        100_000_000
+    } else {
+        10_000_000
+    };
     let errors = toy_run(steps);
     let alpha = tail::kesten_exponent(A, A_KC, GAMMA).unwrap();
     let est = tail::estimate(&errors, 20, 0.002).unwrap();
-    println!("alpha {alpha:.4}; hill {:?}; loglog {:?}; {:?}", est.hill, est.loglog, started.elapsed());
+    println!(
+        "alpha {alpha:.4}; hill {:?}; loglog {:?}; {:?}",
+        est.hill,
+        est.loglog,
+        started.elapsed()
+    );
     assert!(est.hill.contains(alpha), "hill {:?} vs {alpha}", est.hill);
-    assert!(est.loglog.contains(alpha), "loglog {:?} vs {alpha}", est.loglog);
+    assert!(
+        est.loglog.contains(alpha),
+        "loglog {:?} vs {alpha}",
+        est.loglog
+    );
     assert!(est.hill.overlaps(&est.loglog));
     assert!(started.elapsed().as_secs() < 20);
 }
@@ -82,7 +105,8 @@ fn heavier_than_the_gaussian_of_the_same_variance() {
     assert!(far.ratio > 1.2, "{far:?}");
     assert!(far.ratio > near.ratio);
     // Control: with every packet received the error is Gaussian (AR(1) with coefficient 0.5).
-    let gauss = ScalarEstimator::toy(A, A_KC).simulate(Arrivals::Bernoulli(1.0), 1000, 2_000_000, 7);
+    let gauss =
+        ScalarEstimator::toy(A, A_KC).simulate(Arrivals::Bernoulli(1.0), 1000, 2_000_000, 7);
     let g = tail::gaussian_comparison(&gauss, 1e-4).unwrap();
     assert!((g.ratio - 1.0).abs() < 0.05, "{g:?}");
 }
@@ -126,9 +150,12 @@ fn optimal_gain_beats_a_constant_gain() {
     let k = sys.predictor_gain().unwrap();
     let arr = Arrivals::Bernoulli(0.7);
     let ms = |v: Vec<f64>| v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64;
-    let constant = ms(sys.simulate_norms(&Gain::Constant(k), arr, 500, 200_000, 9).unwrap());
-    let optimal = ms(sys.simulate_norms(&Gain::Optimal, arr, 500, 200_000, 9).unwrap());
+    let constant = ms(sys
+        .simulate_norms(&Gain::Constant(k), arr, 500, 200_000, 9)
+        .unwrap());
+    let optimal = ms(sys
+        .simulate_norms(&Gain::Optimal, arr, 500, 200_000, 9)
+        .unwrap());
     println!("mean square error: constant gain {constant:.4}, optimal {optimal:.4}");
     assert!(optimal < constant);
 }
-
