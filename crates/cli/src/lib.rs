@@ -1,6 +1,7 @@
 //! safeloop's command-line library: the subcommands, plots and the demo; the closed loop itself
 //! is the `sim` crate (re-exported as [`sim`]).
 
+pub mod cmd_analyze;
 pub mod cmd_moas;
 pub mod cmd_netem;
 pub mod cmd_record;

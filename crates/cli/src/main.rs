@@ -48,6 +48,9 @@ enum Command {
     Replay(cmd_replay::ReplayArgs),
     /// Write a key and the three daemons' configuration files for one loop.
     Setup(cmd_setup::SetupArgs),
+    /// Estimation over lossy links: error tails, arrival probabilities, sensor power policies.
+    #[command(subcommand)]
+    Analyze(safeloop::cmd_analyze::AnalyzeCmd),
 }
 
 fn parse_controller(s: &str) -> Result<ControllerKind, String> {
@@ -339,6 +342,7 @@ fn main() -> ExitCode {
         Command::Netem(args) => cmd_netem::run(args),
         Command::Replay(args) => cmd_replay::run(args),
         Command::Setup(args) => cmd_setup::run(args),
+        Command::Analyze(cmd) => safeloop::cmd_analyze::run(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

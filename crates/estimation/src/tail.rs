@@ -73,8 +73,10 @@ pub fn hill(desc: &[f64], k: usize) -> f64 {
     1.0 / mean
 }
 
-/// Minus the least-squares slope of log CCDF against log x over the `k` largest of `desc`
-/// (sorted descending), the empirical CCDF at the i-th largest being i / n.
+/// The power-law exponent of a least-squares line through the log-log CCDF of the `k` largest
+/// of `desc` (sorted descending), the empirical CCDF at the i-th largest being i / n. The line
+/// is fitted as log x against log CCDF (exponent = -1 / slope): the CCDF level of an order
+/// statistic is known, its value x is the noisy coordinate.
 pub fn loglog_slope(desc: &[f64], k: usize) -> f64 {
     let n = desc.len() as f64;
     let pts: Vec<(f64, f64)> = (0..k)
@@ -83,8 +85,8 @@ pub fn loglog_slope(desc: &[f64], k: usize) -> f64 {
     let mx = pts.iter().map(|p| p.0).sum::<f64>() / k as f64;
     let my = pts.iter().map(|p| p.1).sum::<f64>() / k as f64;
     let sxy: f64 = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
-    let sxx: f64 = pts.iter().map(|p| (p.0 - mx).powi(2)).sum();
-    -sxy / sxx
+    let syy: f64 = pts.iter().map(|p| (p.1 - my).powi(2)).sum();
+    -syy / sxy
 }
 
 /// Tail-exponent estimates from one long run.

@@ -53,8 +53,14 @@ impl Example {
     /// The coupled-free system of two subsystems, sensor i measuring subsystem i's position
     /// with noise variance `r`.
     pub fn system(self, r: f64) -> Result<MultiSensorSystem, EstimationError> {
+        self.system_with(0.1, r)
+    }
+
+    /// The same with process noise Q = q I instead of the thesis' 0.1 I.
+    pub fn system_with(self, q: f64, r: f64) -> Result<MultiSensorSystem, EstimationError> {
+        check_positive("q", q)?;
         check_positive("r", r)?;
-        decoupled(&[self.subsystem(), self.subsystem()], 0.1, r)
+        decoupled(&[self.subsystem(), self.subsystem()], q, r)
     }
 }
 
