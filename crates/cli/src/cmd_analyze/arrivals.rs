@@ -9,7 +9,7 @@ use estimation::arrivals::{self, z_score};
 use estimation::channel::{Channel, Receiver, outcome_label};
 use serde::Serialize;
 
-use super::{emit, flag_error, parse_finite};
+use super::common::{emit, flag_error, parse_finite};
 use crate::error::{CmdError, check_output_dir};
 
 /// Nodes per axis of the numerical integration for more than two sensors.

@@ -10,8 +10,7 @@ use estimation::intermittent::{Arrivals, ScalarEstimator};
 use estimation::{lyapunov, mean_square};
 use plotters::prelude::*;
 
-use super::power::PowerReport;
-use super::tails::TailsReport;
+use super::report::{PowerReport, TailsReport};
 
 const PALETTE: [RGBColor; 4] = [
     RGBColor(31, 119, 180),

@@ -1,7 +1,6 @@
 //! `safeloop analyze power`: sensor power policies on the systems of thesis 6.6.
 
 use std::path::PathBuf;
-use std::str::FromStr;
 
 use anyhow::{Context as _, Result};
 use estimation::channel::{Channel, Receiver};
@@ -11,37 +10,10 @@ use estimation::policy::grid::CovarianceGrid;
 use estimation::policy::simulate::{Policy, simulate};
 use estimation::policy::systems::Example;
 use estimation::policy::{Hardware, PowerProblem, policy_name};
-use serde::Serialize;
 
-use super::{emit, flag_error, parse_finite};
+use super::common::{emit, flag_error, parse_finite};
+use super::report::{Curve, CurvePoint, Horizon, PowerReport};
 use crate::error::{CmdError, check_output_dir};
-
-/// The planning horizon of the policy.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-pub enum Horizon {
-    /// K = 1: minimize C(P, u) at the exact covariance (6.4-6.5, Fig. 6.8).
-    OneStep,
-    /// K stages of backward induction on the covariance grid, first-stage action applied.
-    Finite(usize),
-    /// Discounted infinite horizon: value iteration on the grid, lookup policy (6.3, 6.6).
-    Infinite,
-}
-
-impl FromStr for Horizon {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "one-step" | "1" => Ok(Horizon::OneStep),
-            "infinite" => Ok(Horizon::Infinite),
-            k => match k.parse::<usize>() {
-                Ok(k) if k >= 2 => Ok(Horizon::Finite(k)),
-                _ => Err(format!(
-                    "`{s}`: expected one-step, infinite or a horizon K >= 1"
-                )),
-            },
-        }
-    }
-}
 
 /// Arguments of `safeloop analyze power`.
 #[derive(clap::Args, Debug)]
@@ -107,67 +79,6 @@ fn parse_receiver(s: &str) -> Result<Receiver, String> {
     s.parse::<Receiver>().map_err(|e| e.to_string())
 }
 
-/// One simulated point of a policy's curve.
-#[derive(Debug, Clone, Serialize)]
-pub struct CurvePoint {
-    /// Power weight mu.
-    pub mu: f64,
-    /// Mean total transmit power over P_max.
-    pub mean_power: f64,
-    /// Mean Tr P(t+1|t).
-    pub mean_trace: f64,
-    /// Fraction of slots with simultaneous transmissions.
-    pub simultaneous: f64,
-    /// Long-run average one-step cost: mean trace + mu * mean power.
-    pub average_cost: f64,
-    /// Value-iteration iterations (infinite horizon).
-    pub vi_iterations: Option<usize>,
-    /// Value-iteration residual max |V_k+1 - V_k| (infinite horizon).
-    pub vi_residual: Option<f64>,
-}
-
-/// A policy's curve over mu.
-#[derive(Debug, Clone, Serialize)]
-pub struct Curve {
-    /// "SIC (M = 4)", "Simple rc (M = 4)", "Simple tx".
-    pub name: String,
-    /// Receiver.
-    pub receiver: Receiver,
-    /// Hardware.
-    pub hardware: Hardware,
-    /// The points, one per mu.
-    pub points: Vec<CurvePoint>,
-    /// Mean trace interpolated at mean power 1 (`null` outside the curve's range).
-    pub trace_at_power_1: Option<f64>,
-}
-
-/// The report of `safeloop analyze power`.
-#[derive(Debug, Serialize)]
-pub struct PowerReport {
-    /// System name.
-    pub system: String,
-    /// alpha.
-    pub alpha: f64,
-    /// sigma^2.
-    pub noise: f64,
-    /// Q = q I.
-    pub q: f64,
-    /// R.
-    pub r: f64,
-    /// beta.
-    pub beta: f64,
-    /// The horizon.
-    pub horizon: Horizon,
-    /// Lemma 6.1 for J = all sensors, simple receiver.
-    pub bounds_simple: ExistenceBounds,
-    /// Lemma 6.1 for J = all sensors, SIC receiver.
-    pub bounds_sic: ExistenceBounds,
-    /// The curves.
-    pub policies: Vec<Curve>,
-    /// SIC's mean trace over Simple rc's at mean power 1 (with --compare).
-    pub sic_over_simple_rc_at_power_1: Option<f64>,
-}
-
 fn problem(args: &PowerArgs, receiver: Receiver, hardware: Hardware) -> Result<PowerProblem> {
     let system = args
         .system
@@ -196,7 +107,7 @@ fn curve(args: &PowerArgs, receiver: Receiver, hardware: Hardware) -> Result<Cur
     let steps = args.steps as usize;
     let mut points = Vec::with_capacity(args.mu.len());
     for (i, &mu) in args.mu.iter().enumerate() {
-        if !(mu >= 0.0) {
+        if mu < 0.0 {
             return Err(CmdError::option("--mu", format!("{mu} is negative")).into());
         }
         let p = base.with_mu(mu);

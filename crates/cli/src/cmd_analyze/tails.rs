@@ -4,13 +4,11 @@ use std::path::PathBuf;
 
 use anyhow::{Context as _, Result};
 use estimation::intermittent::{Arrivals, Gain, ScalarEstimator, VectorSystem};
-use estimation::stats::Interval;
-use estimation::tail::{GaussianComparison, TailEstimates};
 use estimation::{lyapunov, mean_square, tail};
 use nalgebra::DMatrix;
-use serde::Serialize;
 
-use super::{emit, flag_error, parse_finite};
+use super::common::{emit, flag_error, parse_finite};
+use super::report::{TailsReport, Thresholds};
 use crate::error::{CmdError, check_output_dir};
 
 /// Arguments of `safeloop analyze tails`.
@@ -64,59 +62,6 @@ pub struct TailsArgs {
     pub json: bool,
 }
 
-/// Arrival-rate thresholds of the scalar system.
-#[derive(Debug, Serialize)]
-pub struct Thresholds {
-    /// Rate above which the error converges in distribution (Lyapunov exponent < 0).
-    pub lyapunov: Option<f64>,
-    /// Rate above which the constant-gain estimator is mean-square stable (2.10).
-    pub mean_square: Option<f64>,
-    /// gamma_c of the optimal estimator (1 - 1/A^2 for a scalar system).
-    pub gamma_c: Option<f64>,
-}
-
-/// The report of `safeloop analyze tails`.
-#[derive(Debug, Serialize)]
-pub struct TailsReport {
-    /// `scalar` or the plant file.
-    pub system: String,
-    /// Scalar A, when scalar.
-    pub a: Option<f64>,
-    /// Scalar A - KC, when scalar.
-    pub a_kc: Option<f64>,
-    /// The arrival rate (the trace's fraction of arrivals when a trace is used).
-    pub arrival: f64,
-    /// `bernoulli` or `trace:FILE:LINK`.
-    pub arrivals: String,
-    /// The Lyapunov exponent: exact for a scalar system with i.i.d. arrivals (Theorem 2.2),
-    /// otherwise the estimate of `lyapunov_interval`.
-    pub lyapunov_exponent: f64,
-    /// The 95 % interval of the estimated exponent (`null` when exact).
-    pub lyapunov_interval: Option<Interval>,
-    /// The bound mu of condition (2.9).
-    pub lyapunov_bound: f64,
-    /// Whether the error converges to a stationary distribution (exponent < 0).
-    pub bounded_in_probability: bool,
-    /// (1-gamma) A^2 + gamma (A-KC)^2, or the spectral radius of the second-moment map.
-    pub ms_factor: f64,
-    /// Mean-square stable (ms_factor < 1; for a trace, with i.i.d. arrivals at its rate).
-    pub ms_stable: bool,
-    /// Rate thresholds (scalar systems).
-    pub thresholds: Option<Thresholds>,
-    /// The solution of the tail equation (2.15) (scalar, i.i.d. arrivals, stationary).
-    pub tail_exponent: Option<f64>,
-    /// Hill and log-log estimates of the tail exponent from the simulated run.
-    pub estimates: Option<TailEstimates>,
-    /// The Hill estimate (same as `estimates.hill`).
-    pub hill: Option<Interval>,
-    /// The run's 1e-4 quantile of |e| against the Gaussian of the same variance.
-    pub gaussian_1e4: Option<GaussianComparison>,
-    /// Simulated steps.
-    pub steps: u64,
-    /// Seed.
-    pub seed: u64,
-}
-
 /// Where the system comes from, resolved.
 enum System {
     Scalar(ScalarEstimator),
@@ -150,7 +95,7 @@ fn system(args: &TailsArgs) -> Result<System> {
         (None, None, _) => Err(CmdError::option("--a", "give --a with --a-kc, or --plant").into()),
         (Some(path), None, None) => {
             let model = plant::file::read(path)?;
-            if !(args.q > 0.0) || args.r < 0.0 {
+            if args.q <= 0.0 || args.r < 0.0 {
                 return Err(CmdError::option("--q", "a plant needs q > 0 and r >= 0").into());
             }
             let (n, p) = (model.n(), model.c_out.nrows());
