@@ -91,7 +91,8 @@ fn hill_and_loglog_agree_with_the_equation() {
         est.loglog
     );
     assert!(est.hill.overlaps(&est.loglog));
-    assert!(started.elapsed().as_secs() < 20);
+    // The default size stays within the test budget; the full run is ten times longer.
+    assert!(crate::full() || started.elapsed().as_secs() < 20);
 }
 
 #[test]
