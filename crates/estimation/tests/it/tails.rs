@@ -160,3 +160,42 @@ fn optimal_gain_beats_a_constant_gain() {
     println!("mean square error: constant gain {constant:.4}, optimal {optimal:.4}");
     assert!(optimal < constant);
 }
+
+#[test]
+fn crossing_the_mean_square_threshold_changes_nothing_qualitative() {
+    // Thesis Figs. 2.5-2.6: K = A (A - KC = 0), loss probability 0.99 and 1.01 times 1/A^2.
+    let critical = 1.0 / (A * A);
+    let quantile = |loss: f64| {
+        let errors = ScalarEstimator::toy(A, 0.0).simulate(
+            Arrivals::Bernoulli(1.0 - loss),
+            1000,
+            1_000_000,
+            3,
+        );
+        let mut abs: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
+        abs.sort_unstable_by(f64::total_cmp);
+        estimation::stats::sorted_quantile(&abs, 0.999)
+    };
+    let (below, above) = (0.99 * critical, 1.01 * critical);
+    assert!(mean_square::scalar_factor(A, 0.0, 1.0 - below) < 1.0);
+    assert!(mean_square::scalar_factor(A, 0.0, 1.0 - above) > 1.0);
+    // The tail exponent moves continuously through 2 ...
+    let (ab, aa) = (
+        tail::kesten_exponent(A, 0.0, 1.0 - below).unwrap(),
+        tail::kesten_exponent(A, 0.0, 1.0 - above).unwrap(),
+    );
+    assert!(ab > 2.0 && aa < 2.0 && ab - aa < 0.2, "{ab} {aa}");
+    // ... and the error's 1e-3 quantile barely changes.
+    let (qb, qa) = (quantile(below), quantile(above));
+    println!("1e-3 quantile of |e|: {qb:.3} (mean-square stable), {qa:.3} (not)");
+    assert!(qa / qb < 1.5 && qa / qb > 1.0 / 1.5, "{qb} {qa}");
+    // With every packet received, A - KC = 0.99 against 1.01 is the difference between a
+    // bounded error and a divergent one.
+    let peak = |f: f64| {
+        ScalarEstimator::toy(A, f)
+            .simulate(Arrivals::Bernoulli(1.0), 0, 5000, 3)
+            .iter()
+            .fold(0.0f64, |m, e| m.max(e.abs()))
+    };
+    assert!(peak(1.01) > 1e6 * peak(0.99));
+}
