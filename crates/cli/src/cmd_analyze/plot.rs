@@ -171,11 +171,19 @@ fn ccdf(
         .label("Gaussian, same variance")
         .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], PALETTE[1]));
     let alpha = r.tail_exponent.or(r.hill.map(|h| h.estimate));
-    if let (Some(alpha), Some(&(x0, y0))) = (alpha, pts.get(pts.len().saturating_sub(1) / 100)) {
-        let law = (0..50).map(|i| {
-            let x = x0 * (xmax / x0).powf(i as f64 / 49.0);
-            (x, (y0 * (x / x0).powf(-alpha)).max(ymin))
-        });
+    // The power law is anchored where the run's CCDF is 1e-3, inside the tail.
+    let anchor = pts.iter().min_by(|a, b| {
+        (a.1.ln() - 1e-3f64.ln())
+            .abs()
+            .total_cmp(&(b.1.ln() - 1e-3f64.ln()).abs())
+    });
+    if let (Some(alpha), Some(&(x0, y0))) = (alpha, anchor) {
+        let law = (0..50)
+            .map(|i| {
+                let x = x0 / 3.0 * (3.0 * xmax / x0).powf(i as f64 / 49.0);
+                (x, y0 * (x / x0).powf(-alpha))
+            })
+            .take_while(|p| p.1 >= ymin && p.0 <= xmax);
         chart
             .draw_series(LineSeries::new(law, PALETTE[2]))
             .map_err(err)?
