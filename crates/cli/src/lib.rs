@@ -2,6 +2,7 @@
 //! is the `sim` crate (re-exported as [`sim`]).
 
 pub mod args;
+pub mod cmd_analyze;
 pub mod cmd_info;
 pub mod cmd_moas;
 pub mod cmd_netem;

@@ -49,6 +49,9 @@ enum Command {
     Sweep(cmd_sweep::SweepArgs),
     /// Summarise run logs: duration, topics, session, violations (like `mcap info`).
     Info(cmd_info::InfoArgs),
+    /// Estimation over lossy links: error tails, arrival probabilities, sensor power policies.
+    #[command(subcommand)]
+    Analyze(safeloop::cmd_analyze::AnalyzeCmd),
 }
 
 #[derive(Args, Debug)]
@@ -119,6 +122,7 @@ fn code_of(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
         daemon::replay::ReplayError,
         daemon::shell::ShellError,
         daemon::log::LogError,
+        estimation::EstimationError,
         wire::KeyError,
         wire::DecodeError,
         wire::EncodeError,
@@ -163,6 +167,7 @@ fn main() -> ExitCode {
         Command::Setup(args) => cmd_setup::run(args),
         Command::Sweep(args) => cmd_sweep::run(args),
         Command::Info(args) => cmd_info::run(args),
+        Command::Analyze(cmd) => safeloop::cmd_analyze::run(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
