@@ -7,8 +7,10 @@
 pub mod mpc;
 pub mod node;
 pub mod spec;
+pub mod tube;
 pub use mpc::{MpcActuator, SequenceBuffer};
 pub use spec::ActuatorSpec;
+pub use tube::TubeActuator;
 
 use wire::{Command, Uplink};
 

@@ -2,7 +2,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{ActuatorError, Integrator, MpcActuator, SequenceBuffer, SmartActuator, ZeroOrderHold};
+use crate::{
+    ActuatorError, Integrator, MpcActuator, SequenceBuffer, SmartActuator, TubeActuator,
+    ZeroOrderHold,
+};
 
 /// A smart actuator by kind, with the parameters its law needs (`kind = "zero-order-hold"`, ...).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -20,6 +23,18 @@ pub enum ActuatorSpec {
     },
     /// The Networked MPC baseline's buffer: applies the sequence, holds its last entry.
     SequenceBuffer {},
+    /// The tube actuator of `mpc-tracking-robust`: the `mpc` law on a nominal state it
+    /// carries, plus the ancillary feedback on the deviation from it.
+    Tube {
+        /// Terminal gain K (m rows of n), as for `mpc`.
+        gain: Vec<Vec<f64>>,
+        /// Ancillary gain K_a (m rows of n): u = v + K_a (x - z).
+        ancillary: Vec<Vec<f64>>,
+        /// Nominal A (n rows of n): z+ = A z + B v.
+        a: Vec<Vec<f64>>,
+        /// Nominal B (n rows of m).
+        b: Vec<Vec<f64>>,
+    },
 }
 
 impl ActuatorSpec {
@@ -30,6 +45,7 @@ impl ActuatorSpec {
             ActuatorSpec::Integrator {} => "integrator",
             ActuatorSpec::Mpc { .. } => "mpc",
             ActuatorSpec::SequenceBuffer {} => "sequence-buffer",
+            ActuatorSpec::Tube { .. } => "tube",
         }
     }
 
@@ -40,6 +56,19 @@ impl ActuatorSpec {
             ActuatorSpec::Integrator {} => Box::new(Integrator::new(u0)?),
             ActuatorSpec::Mpc { gain } => Box::new(MpcActuator::new(gain.clone(), x0, u0)?),
             ActuatorSpec::SequenceBuffer {} => Box::new(SequenceBuffer::new(u0)?),
+            ActuatorSpec::Tube {
+                gain,
+                ancillary,
+                a,
+                b,
+            } => Box::new(TubeActuator::new(
+                gain.clone(),
+                ancillary.clone(),
+                a.clone(),
+                b.clone(),
+                x0,
+                u0,
+            )?),
         })
     }
 }

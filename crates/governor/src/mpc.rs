@@ -15,6 +15,7 @@ mod dense;
 mod layout;
 mod networked;
 pub mod qp;
+pub mod robust;
 mod template;
 mod tracking;
 

@@ -15,6 +15,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use actuator::{ActuatorSpec, SmartActuator};
+use governor::mpc::robust::RobustMpc;
 use governor::mpc::{MpcTracking, NetworkedMpc, NetworkedOptions, Terminal};
 use governor::rg::{AdditiveUpdate, EventRg, ReferenceReset, RgOptions, WorstCase};
 use governor::{Controller, Family, GovernorError, Naive};
@@ -61,6 +62,8 @@ controller_kinds! {
     MpcTracking => "mpc-tracking",
     /// The Networked MPC baseline (thesis 4.5).
     NetworkedMpc => "networked-mpc",
+    /// Tube-based MPC for Tracking over wireless: safe under disturbances in W (thesis 4.8).
+    MpcTrackingRobust => "mpc-tracking-robust",
 }
 
 impl ControllerKind {
@@ -80,7 +83,9 @@ impl ControllerKind {
             | ControllerKind::RgEvent
             | ControllerKind::RgRr
             | ControllerKind::RgAu => Family::ReferenceGovernor,
-            ControllerKind::MpcTracking | ControllerKind::NetworkedMpc => Family::Mpc,
+            ControllerKind::MpcTracking
+            | ControllerKind::NetworkedMpc
+            | ControllerKind::MpcTrackingRobust => Family::Mpc,
         }
     }
 
@@ -99,6 +104,7 @@ impl ControllerKind {
             ControllerKind::RgAu => Some(ActuatorSpec::Integrator {}),
             ControllerKind::MpcTracking => None,
             ControllerKind::NetworkedMpc => Some(ActuatorSpec::SequenceBuffer {}),
+            ControllerKind::MpcTrackingRobust => None,
         }
     }
 }
@@ -301,7 +307,7 @@ fn check_packet_size(
     opts: &ControllerOptions,
 ) -> Result<(), CatalogueError> {
     let inputs = match kind {
-        ControllerKind::MpcTracking => opts.horizon + 1,
+        ControllerKind::MpcTracking | ControllerKind::MpcTrackingRobust => opts.horizon + 1,
         ControllerKind::NetworkedMpc => opts.horizon + opts.tau + 1,
         _ => return Ok(()),
     };
@@ -336,6 +342,17 @@ pub fn actuator_spec(
     check_packet_size(kind, model, opts)?;
     if let Some(spec) = kind.fixed_actuator() {
         return Ok(spec);
+    }
+    if kind == ControllerKind::MpcTrackingRobust {
+        let d = cache
+            .mpc_robust(model, opts)
+            .map_err(|source| CatalogueError::Design { kind, source })?;
+        return Ok(ActuatorSpec::Tube {
+            gain: d.nominal.gain_rows(),
+            ancillary: d.ancillary_rows(),
+            a: d.a_rows(),
+            b: d.b_rows(),
+        });
     }
     let design = cache
         .mpc(model, opts, opts.terminal)
@@ -379,6 +396,10 @@ pub fn controller(
         ControllerKind::MpcTracking => {
             let design = cache.mpc(model, opts, opts.terminal).map_err(design_err)?;
             Box::new(MpcTracking::new(design, initial).map_err(design_err)?)
+        }
+        ControllerKind::MpcTrackingRobust => {
+            let design = cache.mpc_robust(model, opts).map_err(design_err)?;
+            Box::new(RobustMpc::new(design, initial).map_err(design_err)?)
         }
         ControllerKind::NetworkedMpc => {
             let design = cache.mpc(model, opts, Terminal::None).map_err(design_err)?;

@@ -6,6 +6,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use governor::mpc::robust::RobustDesign;
 use governor::mpc::{MpcDesign, MpcOptions, Terminal};
 use governor::rg::RgDesign;
 use governor::{GovernorError, MoasOptions};
@@ -132,6 +133,7 @@ fn fingerprint(model: &LinearModel, what: &str, params: &[u64]) -> Fingerprint {
 pub struct DesignCache {
     rg: Mutex<HashMap<Fingerprint, Arc<RgDesign>>>,
     mpc: Mutex<HashMap<Fingerprint, Arc<MpcDesign>>>,
+    robust: Mutex<HashMap<Fingerprint, Arc<RobustDesign>>>,
 }
 
 fn cached<T>(
@@ -220,6 +222,45 @@ impl DesignCache {
                 ..MpcOptions::default()
             };
             MpcDesign::new(model, &mpc)
+        })
+    }
+}
+
+impl DesignCache {
+    /// The tube-based MPC for Tracking design of `model` (open loop, with its W): the
+    /// tightening by F∞ and the nominal design with the MPC settings of `opts`.
+    pub fn mpc_robust(
+        &self,
+        model: &LinearModel,
+        opts: &ControllerOptions,
+    ) -> Result<Arc<RobustDesign>, GovernorError> {
+        let mut params = vec![
+            opts.epsilon.to_bits(),
+            opts.horizon as u64,
+            opts.terminal as u64,
+            opts.deadline.map_or(u64::MAX, |d| d.as_nanos() as u64),
+            opts.margin.to_bits(),
+        ];
+        if let Some(w) = &opts.weights {
+            params.push(w.q.len() as u64);
+            params.extend(w.q.iter().chain(&w.r).map(|v| v.to_bits()));
+        }
+        let key = fingerprint(model, "mpc-robust", &params);
+        cached(&self.robust, key, || {
+            let diag = |v: &[f64]| {
+                nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(v))
+            };
+            let mpc = MpcOptions {
+                horizon: opts.horizon,
+                terminal: opts.terminal,
+                epsilon: opts.epsilon,
+                deadline: opts.deadline,
+                margin: opts.margin,
+                q: opts.weights.as_ref().map(|w| diag(&w.q)),
+                r: opts.weights.as_ref().map(|w| diag(&w.r)),
+                ..MpcOptions::default()
+            };
+            RobustDesign::new(model, &mpc)
         })
     }
 }

@@ -4,6 +4,7 @@ mod engine;
 mod mpc_closed_loop;
 mod mpc_networked;
 mod mpc_nonlinear;
+mod mpc_robust;
 mod mpc_sim;
 mod rg_comparisons;
 mod rg_exhaustive;
