@@ -23,10 +23,15 @@ pub const DEMO_TRACE: &str = include_str!("../../../traces/bad.trace");
 /// How the demo's channel is labelled.
 pub const DEMO_CHANNEL: &str = "trace:traces/bad.trace (bundled)";
 
+/// The MPC rows repeated with disturbances at the vertices of W: the nominal MPC for Tracking
+/// (thesis ch. 4) rides its limits and exceeds them, the tube-based `mpc-tracking-robust` does
+/// not (its proof: `governor::mpc::robust`).
+pub const DEMO_DISTURBED: &[ControllerKind] =
+    &[ControllerKind::MpcTracking, ControllerKind::MpcTrackingRobust];
+
 /// The scenario of one demo row: the Segway at 5 ms, a 5 m step, no disturbance realized (the
-/// governors still plan for W). MPC for Tracking (thesis ch. 4) is a nominal design: with
-/// disturbances drawn in W it rides its limits and exceeds them slightly, so the demo compares
-/// every controller on the nominal plant; `safeloop sim --disturbance uniform` shows the rest.
+/// governors still plan for W); the rows of [`DEMO_DISTURBED`] are then repeated with
+/// disturbances at the vertices of W.
 pub fn demo_config(controller: ControllerKind, seed: u64) -> Result<SimConfig, SimError> {
     let reference: Reference = "step:5"
         .parse()
@@ -79,12 +84,18 @@ pub struct DemoRow {
 /// Runs every demo controller once with `seed`.
 pub fn run_demo(seed: u64) -> Result<Vec<DemoRow>, SimError> {
     let cache = DesignCache::new();
-    DEMO_CONTROLLERS
-        .iter()
-        .map(|&c| {
-            let cfg = demo_config(c, seed)?;
+    let nominal = DEMO_CONTROLLERS.iter().map(|&c| (c, DisturbanceMode::None));
+    let disturbed = DEMO_DISTURBED.iter().map(|&c| (c, DisturbanceMode::Vertices));
+    nominal
+        .chain(disturbed)
+        .map(|(c, disturbance)| {
+            let mut cfg = demo_config(c, seed)?;
+            cfg.disturbance = disturbance;
             let (info, stats, records) = run_one_demo(&cfg, seed, &cache)?;
-            let summary = Summary::new(&info, seed, std::slice::from_ref(&stats));
+            let mut summary = Summary::new(&info, seed, std::slice::from_ref(&stats));
+            if disturbance != DisturbanceMode::None {
+                summary.controller = format!("{c}, w at vertices of W");
+            }
             Ok(DemoRow {
                 summary,
                 records,

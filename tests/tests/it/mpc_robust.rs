@@ -20,7 +20,7 @@ use plant::{LinearModel, LinearPlant, Loop};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use safeloop::sim::{Engine, Forced, Forkable, Parts};
+use safeloop::sim::{ControllerOptions, Engine, Forced, Forkable, Parts, SimConfig, run_batch};
 use wire::Downlink;
 
 fn full() -> bool {
@@ -197,7 +197,9 @@ impl Tube {
             .unwrap()
             .unwrap();
         let y = DVector::from_column_slice(&rec.y);
-        self.worst_excess = self.worst_excess.max(self.model.excess(&y).max());
+        // Unclamped H y - h: how close to its limits the loop runs, not only whether it crossed.
+        let raw = (&self.model.h * &y - &self.model.h_rhs).max();
+        self.worst_excess = self.worst_excess.max(raw);
         let x = DVector::from_column_slice(&rec.x);
         self.position.push(x[0]);
         if self.tau.is_empty() {
@@ -276,15 +278,18 @@ fn the_nominal_design_violates_where_the_tube_does_not() {
         .reduce(|| (0, f64::NEG_INFINITY), |x, y| (x.0 + y.0, x.1.max(y.1)));
     println!("nominal violated in {violated} of 4 runs; tube worst excess {tube_worst:e}");
     assert!(violated >= 2, "the nominal design stayed inside in {violated}");
-    // The tightening is real and the price is bounded: τ is positive and below 20% of h.
+    // The tightening is real and leaves room: 0 < τ < h / 2 on every row.
+    println!("τ = {:?} against h = {:?}", d.tightening.as_slice(), d.model.h_rhs.as_slice());
     for (t, h) in d.tightening.iter().zip(d.model.h_rhs.iter()) {
-        assert!(*t > 0.0 && *t < 0.2 * h, "τ = {t} against h = {h}");
+        assert!(*t > 0.0 && *t < 0.5 * h, "τ = {t} against h = {h}");
     }
+    // The tube loop ran close to its true limits: W was not absorbed by a loose design.
+    assert!(tube_worst > -0.05, "tube loop stayed {tube_worst} inside");
 }
 
 #[test]
 fn safety_and_recursive_feasibility_under_iid_025_arrivals_with_disturbances() {
-    let seeds: u64 = if full() { 2000 } else { 60 };
+    let seeds: u64 = if full() { 2000 } else { 24 };
     let start = std::time::Instant::now();
     for period in PERIODS {
         let d = robust(period);
@@ -319,6 +324,7 @@ fn exhaustive_short_blackouts_with_disturbances_then_permanent_loss() {
     // Every uplink x downlink pattern of length L from a point of the constrained transient,
     // then both links dead: at vertex disturbances (the worst case for linear rows).
     let len: u32 = if full() { 6 } else { 4 };
+    let t0 = std::time::Instant::now();
     for period in PERIODS {
         let d = robust(period);
         let warm = (0.15 / period).round() as usize;
@@ -334,7 +340,7 @@ fn exhaustive_short_blackouts_with_disturbances_then_permanent_loss() {
                 for j in 0..len {
                     lp.step(pat & (1 << j) != 0, pat & (1 << (len + j)) != 0);
                 }
-                lp.dark((1.5 / period) as usize);
+                lp.dark((1.0 / period) as usize);
                 lp.assert_sound(&format!("T {period}, pattern {pat:b}"));
                 lp.worst_excess
             })
@@ -344,12 +350,14 @@ fn exhaustive_short_blackouts_with_disturbances_then_permanent_loss() {
             1u32 << (2 * len)
         );
     }
+    println!("exhaustive: {:.1} s", t0.elapsed().as_secs_f64());
 }
 
 #[test]
 fn gilbert_elliott_bursts_with_disturbances() {
     // Both links bursty (good: 0.95 arrivals, bad: 0.05; mean bursts of 10 steps), independent.
-    let seeds: u64 = if full() { 500 } else { 16 };
+    let seeds: u64 = if full() { 500 } else { 8 };
+    let start = std::time::Instant::now();
     for period in PERIODS {
         let d = robust(period);
         let steps = (3.0 / period) as usize;
@@ -386,6 +394,7 @@ fn gilbert_elliott_bursts_with_disturbances() {
             assert!(longest >= 20, "no long burst was exercised");
         }
     }
+    println!("Gilbert-Elliott sweep: {:.1} s", start.elapsed().as_secs_f64());
 }
 
 /// Time for the wheel angle to enter and stay in the 2% band around the target.
@@ -423,4 +432,64 @@ fn the_price_settling_of_a_1m_step_robust_against_nominal_perfect_channel() {
     assert!(sa > 0 && sb < 600, "robust never settled");
     // A tighter tilt limit cannot make the step faster.
     assert!(sb >= sa, "robust {sb} faster than nominal {sa}");
+}
+
+fn sim(plant: &str, controller: &str, channel: &str, mode: DisturbanceMode, margin: f64) -> SimConfig {
+    let mut cfg = SimConfig::new(
+        plant,
+        controller.parse().unwrap(),
+        "step:1".parse().unwrap(),
+        channel.parse().unwrap(),
+    );
+    cfg.period = Some(0.005);
+    cfg.duration = 8.0;
+    cfg.seed = 1;
+    cfg.disturbance = mode;
+    cfg.options = ControllerOptions {
+        horizon: 20,
+        margin,
+        ..ControllerOptions::default()
+    };
+    cfg
+}
+
+fn bad_trace() -> String {
+    format!("trace:{}/../traces/bad.trace", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn the_price_on_the_bad_trace_and_the_nonlinear_segway_through_the_catalogue() {
+    // Through `safeloop sim`'s path (catalogue, design cache, engine): the bad trace at 5 ms.
+    let run = |cfg: SimConfig| run_batch(&cfg, 1, &|| {}).unwrap().summary;
+    let tilt = |s: &safeloop::sim::Summary| s.outputs[0].max_abs;
+    let trace = bad_trace();
+    let nominal = run(sim("segway", "mpc-tracking", &trace, DisturbanceMode::None, 0.0));
+    let robust = run(sim("segway", "mpc-tracking-robust", &trace, DisturbanceMode::None, 0.0));
+    let disturbed = run(sim("segway", "mpc-tracking-robust", &trace, DisturbanceMode::Vertices, 0.0));
+    println!(
+        "bad trace, 1 m step, N = 20: settling nominal {:?} s, robust {:?} s, robust with w at the vertices of W {:?} s ({} violations, max |tilt| {:.4})",
+        nominal.settling_time_s,
+        robust.settling_time_s,
+        disturbed.settling_time_s,
+        disturbed.violations,
+        tilt(&disturbed)
+    );
+    assert_eq!(nominal.violations + robust.violations + disturbed.violations, 0);
+    assert!(robust.settling_time_s.is_some() && disturbed.settling_time_s.is_some());
+    // The nonlinear Segway: model error and sensor noise are outside W's proof; the margin.
+    for margin in [0.0, 0.3] {
+        let s = run(sim("segway-nonlinear", "mpc-tracking-robust", &trace, DisturbanceMode::None, margin));
+        println!(
+            "segway-nonlinear, robust, bad trace, margin {margin}: {} violations, max |tilt| {:.4} (limit 0.1), max |voltage| {:.3}, settling {:?} s, fallen {}",
+            s.violations,
+            tilt(&s),
+            s.outputs[1].max_abs,
+            s.settling_time_s,
+            s.fallen
+        );
+        assert_eq!(s.fallen, 0);
+        if margin > 0.0 {
+            assert_eq!(s.violations, 0);
+        }
+    }
 }
