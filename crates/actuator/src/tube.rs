@@ -35,15 +35,9 @@ fn mat_vec(k: &[Vec<f64>], x: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-fn check_matrix(
-    name: &str,
-    m: &[Vec<f64>],
-    rows: usize,
-    cols: usize,
-) -> Result<(), ActuatorError> {
+fn check_matrix(name: &str, m: &[Vec<f64>], rows: usize, cols: usize) -> Result<(), ActuatorError> {
     if m.len() != rows
-        || m
-            .iter()
+        || m.iter()
             .any(|r| r.len() != cols || r.iter().any(|v| !v.is_finite()))
     {
         return Err(ActuatorError::InitialInput(format!(
@@ -179,7 +173,10 @@ mod tests {
         .unwrap();
         assert_eq!(a.status(), vec![0.0, 0.0, 0.0]);
         // v_1 = 1, z_1 = 0; x_1 = 0.2 off the nominal: u = 1 - 0.2.
-        assert_eq!(a.apply(1, Some(&seq(1, 0, &[1.0, 2.0, 4.0])), &[0.2]), vec![0.8]);
+        assert_eq!(
+            a.apply(1, Some(&seq(1, 0, &[1.0, 2.0, 4.0])), &[0.2]),
+            vec![0.8]
+        );
         assert_eq!(a.status(), vec![1.0, 0.0, 1.0]);
         // z_2 = 0.5 * 0 + 1 = 1, v_2 = 2, x_2 = 1: no deviation.
         assert_eq!(a.apply(2, None, &[1.0]), vec![2.0]);

@@ -26,8 +26,10 @@ pub const DEMO_CHANNEL: &str = "trace:traces/bad.trace (bundled)";
 /// The MPC rows repeated with disturbances at the vertices of W: the nominal MPC for Tracking
 /// (thesis ch. 4) rides its limits and exceeds them, the tube-based `mpc-tracking-robust` does
 /// not (its proof: `governor::mpc::robust`).
-pub const DEMO_DISTURBED: &[ControllerKind] =
-    &[ControllerKind::MpcTracking, ControllerKind::MpcTrackingRobust];
+pub const DEMO_DISTURBED: &[ControllerKind] = &[
+    ControllerKind::MpcTracking,
+    ControllerKind::MpcTrackingRobust,
+];
 
 /// The scenario of one demo row: the Segway at 5 ms, a 5 m step, no disturbance realized (the
 /// governors still plan for W); the rows of [`DEMO_DISTURBED`] are then repeated with
@@ -85,7 +87,9 @@ pub struct DemoRow {
 pub fn run_demo(seed: u64) -> Result<Vec<DemoRow>, SimError> {
     let cache = DesignCache::new();
     let nominal = DEMO_CONTROLLERS.iter().map(|&c| (c, DisturbanceMode::None));
-    let disturbed = DEMO_DISTURBED.iter().map(|&c| (c, DisturbanceMode::Vertices));
+    let disturbed = DEMO_DISTURBED
+        .iter()
+        .map(|&c| (c, DisturbanceMode::Vertices));
     nominal
         .chain(disturbed)
         .map(|(c, disturbance)| {

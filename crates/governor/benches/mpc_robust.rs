@@ -5,7 +5,6 @@
 //! prints the median and p99 of the solve times over 1,600 closed-loop steps of each and their
 //! ratio (the machine is shared and noisy: compare the ratio, not one absolute number).
 
-use std::hint::black_box;
 use std::sync::Arc;
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -75,7 +74,9 @@ impl Nominal {
 
     fn step(&mut self) {
         self.t += 1;
-        let cmd = self.ctrl.compute(self.t, Some(&self.last), &reference(self.t));
+        let cmd = self
+            .ctrl
+            .compute(self.t, Some(&self.last), &reference(self.t));
         let u = first_input(&cmd, &self.last.u);
         let m = &self.design.model;
         self.last = Downlink {
@@ -102,7 +103,9 @@ impl Tube {
 
     fn step(&mut self) {
         self.t += 1;
-        let cmd = self.ctrl.compute(self.t, Some(&self.last), &reference(self.t));
+        let cmd = self
+            .ctrl
+            .compute(self.t, Some(&self.last), &reference(self.t));
         let held = self.last.s.get(5..).map_or(vec![0.0], <[f64]>::to_vec);
         let v = first_input(&cmd, &held);
         let m = &self.design.model;
@@ -117,8 +120,12 @@ impl Tube {
             s,
         };
         // A vertex of W = Bw [-1, 1]: the sign alternates in bursts of 7 steps.
-        let sign = if (self.t / 7) % 2 == 0 { 1.0 } else { -1.0 };
-        self.x = &m.a * &self.x + &m.b * &u + &m.bw.column(0) * sign;
+        let sign = if (self.t / 7).is_multiple_of(2) {
+            1.0
+        } else {
+            -1.0
+        };
+        self.x = &m.a * &self.x + &m.b * &u + m.bw.column(0) * sign;
         self.z = &m.a * &self.z + &m.b * &v;
     }
 }
@@ -154,9 +161,9 @@ fn bench(c: &mut Criterion) {
     );
     let mut group = c.benchmark_group("mpc_step_5ms_n50");
     let mut a = Nominal::new(nominal);
-    group.bench_function("nominal", |bch| bch.iter(|| black_box(a.step())));
+    group.bench_function("nominal", |bch| bch.iter(|| a.step()));
     let mut b = Tube::new(robust);
-    group.bench_function("robust", |bch| bch.iter(|| black_box(b.step())));
+    group.bench_function("robust", |bch| bch.iter(|| b.step()));
     group.finish();
 }
 

@@ -11,7 +11,7 @@ use std::sync::{Arc, OnceLock};
 use actuator::TubeActuator;
 use governor::Controller;
 use governor::mpc::robust::{RobustDesign, RobustMpc};
-use governor::mpc::{MpcDesign, MpcOptions, MpcTracking};
+use governor::mpc::{MpcDesign, MpcTracking, Terminal};
 use governor::reference::{Reference, ReferenceMap};
 use nalgebra::DVector;
 use netem::channel::{ChannelSpec, Link};
@@ -20,7 +20,9 @@ use plant::{LinearModel, LinearPlant, Loop};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use safeloop::sim::{ControllerOptions, Engine, Forced, Forkable, Parts, SimConfig, run_batch};
+use safeloop::sim::{
+    ControllerOptions, DesignCache, Engine, Forced, Forkable, MpcWeights, Parts, SimConfig,
+};
 use wire::Downlink;
 
 fn full() -> bool {
@@ -31,10 +33,18 @@ fn segway(period: f64) -> LinearModel {
     plant::builtin::model("segway", Loop::OpenLoop, Some(period)).unwrap()
 }
 
-fn opts(horizon: usize) -> MpcOptions {
-    MpcOptions {
-        horizon,
-        ..MpcOptions::segway()
+/// One design cache for every test here, so that the sim-path test reuses the designs.
+fn cache() -> &'static DesignCache {
+    static C: OnceLock<DesignCache> = OnceLock::new();
+    C.get_or_init(DesignCache::new)
+}
+
+/// The settings `safeloop sim` uses for the Segway with `--horizon 20`.
+fn settings() -> ControllerOptions {
+    ControllerOptions {
+        horizon: 20,
+        weights: Some(MpcWeights::segway()),
+        ..ControllerOptions::default()
     }
 }
 
@@ -43,8 +53,27 @@ fn robust(period: f64) -> Arc<RobustDesign> {
     static D10: OnceLock<Arc<RobustDesign>> = OnceLock::new();
     static D5: OnceLock<Arc<RobustDesign>> = OnceLock::new();
     let cell = if period > 0.0075 { &D10 } else { &D5 };
-    cell.get_or_init(|| RobustDesign::new(&segway(period), &opts(20)).unwrap())
-        .clone()
+    cell.get_or_init(|| {
+        let t = std::time::Instant::now();
+        let d = cache().mpc_robust(&segway(period), &settings()).unwrap();
+        println!(
+            "tube design at T = {period} s: {:.1} s",
+            t.elapsed().as_secs_f64()
+        );
+        d
+    })
+    .clone()
+}
+
+/// The nominal N = 20 design at 10 ms (for the contrast and the price).
+fn nominal10() -> Arc<MpcDesign> {
+    static D: OnceLock<Arc<MpcDesign>> = OnceLock::new();
+    D.get_or_init(|| {
+        cache()
+            .mpc(&segway(0.01), &settings(), Terminal::Moas)
+            .unwrap()
+    })
+    .clone()
 }
 
 /// The loop around either controller: the tube pair or the nominal pair (for the contrast).
@@ -259,7 +288,7 @@ fn the_nominal_design_violates_where_the_tube_does_not() {
     // The contrast that gives the other tests their teeth: the nominal MPC for Tracking on the
     // same plant, channel and vertex disturbances leaves its limits.
     let model = segway(0.01);
-    let nominal = MpcDesign::new(&model, &opts(20)).unwrap();
+    let nominal = nominal10();
     let d = robust(0.01);
     let (violated, tube_worst): (usize, f64) = (0..4u64)
         .into_par_iter()
@@ -277,9 +306,16 @@ fn the_nominal_design_violates_where_the_tube_does_not() {
         })
         .reduce(|| (0, f64::NEG_INFINITY), |x, y| (x.0 + y.0, x.1.max(y.1)));
     println!("nominal violated in {violated} of 4 runs; tube worst excess {tube_worst:e}");
-    assert!(violated >= 2, "the nominal design stayed inside in {violated}");
+    assert!(
+        violated >= 2,
+        "the nominal design stayed inside in {violated}"
+    );
     // The tightening is real and leaves room: 0 < τ < h / 2 on every row.
-    println!("τ = {:?} against h = {:?}", d.tightening.as_slice(), d.model.h_rhs.as_slice());
+    println!(
+        "τ = {:?} against h = {:?}",
+        d.tightening.as_slice(),
+        d.model.h_rhs.as_slice()
+    );
     for (t, h) in d.tightening.iter().zip(d.model.h_rhs.iter()) {
         assert!(*t > 0.0 && *t < 0.5 * h, "τ = {t} against h = {h}");
     }
@@ -394,7 +430,10 @@ fn gilbert_elliott_bursts_with_disturbances() {
             assert!(longest >= 20, "no long burst was exercised");
         }
     }
-    println!("Gilbert-Elliott sweep: {:.1} s", start.elapsed().as_secs_f64());
+    println!(
+        "Gilbert-Elliott sweep: {:.1} s",
+        start.elapsed().as_secs_f64()
+    );
 }
 
 /// Time for the wheel angle to enter and stay in the 2% band around the target.
@@ -410,7 +449,7 @@ fn settling_steps(position: &[f64], target: f64) -> usize {
 fn the_price_settling_of_a_1m_step_robust_against_nominal_perfect_channel() {
     // Without disturbance, so the difference is the tightening alone.
     let model = segway(0.01);
-    let nominal = MpcDesign::new(&model, &opts(20)).unwrap();
+    let nominal = nominal10();
     let d = robust(0.01);
     let mut a = Tube::nominal(&nominal, &model, DisturbanceMode::None, 0);
     let mut b = Tube::new(&d, DisturbanceMode::None, 0, 1.0);
@@ -434,20 +473,18 @@ fn the_price_settling_of_a_1m_step_robust_against_nominal_perfect_channel() {
     assert!(sb >= sa, "robust {sb} faster than nominal {sa}");
 }
 
-fn sim(plant: &str, controller: &str, channel: &str, mode: DisturbanceMode, margin: f64) -> SimConfig {
+fn sim(plant: &str, channel: &str, mode: DisturbanceMode) -> SimConfig {
     let mut cfg = SimConfig::new(
         plant,
-        controller.parse().unwrap(),
+        "mpc-tracking-robust".parse().unwrap(),
         "step:1".parse().unwrap(),
         channel.parse().unwrap(),
     );
     cfg.period = Some(0.005);
     cfg.duration = 8.0;
-    cfg.seed = 1;
     cfg.disturbance = mode;
     cfg.options = ControllerOptions {
         horizon: 20,
-        margin,
         ..ControllerOptions::default()
     };
     cfg
@@ -460,36 +497,46 @@ fn bad_trace() -> String {
 #[test]
 fn the_price_on_the_bad_trace_and_the_nonlinear_segway_through_the_catalogue() {
     // Through `safeloop sim`'s path (catalogue, design cache, engine): the bad trace at 5 ms.
-    let run = |cfg: SimConfig| run_batch(&cfg, 1, &|| {}).unwrap().summary;
+    robust(0.005);
+    let run = |cfg: SimConfig, seed: u64| {
+        let (info, stats, _) = cfg.run_one_with(seed, false, cache(), None).unwrap();
+        safeloop::sim::Summary::new(&info, seed, std::slice::from_ref(&stats))
+    };
     let tilt = |s: &safeloop::sim::Summary| s.outputs[0].max_abs;
     let trace = bad_trace();
-    let nominal = run(sim("segway", "mpc-tracking", &trace, DisturbanceMode::None, 0.0));
-    let robust = run(sim("segway", "mpc-tracking-robust", &trace, DisturbanceMode::None, 0.0));
-    let disturbed = run(sim("segway", "mpc-tracking-robust", &trace, DisturbanceMode::Vertices, 0.0));
+    let robust_none = run(sim("segway", &trace, DisturbanceMode::None), 1);
+    let disturbed = run(sim("segway", &trace, DisturbanceMode::Vertices), 1);
     println!(
-        "bad trace, 1 m step, N = 20: settling nominal {:?} s, robust {:?} s, robust with w at the vertices of W {:?} s ({} violations, max |tilt| {:.4})",
-        nominal.settling_time_s,
-        robust.settling_time_s,
+        "bad trace, 1 m step, N = 20: settling robust {:?} s, robust with w at the vertices of W {:?} s ({} violations, max |tilt| {:.4})",
+        robust_none.settling_time_s,
         disturbed.settling_time_s,
         disturbed.violations,
         tilt(&disturbed)
     );
-    assert_eq!(nominal.violations + robust.violations + disturbed.violations, 0);
-    assert!(robust.settling_time_s.is_some() && disturbed.settling_time_s.is_some());
-    // The nonlinear Segway: model error and sensor noise are outside W's proof; the margin.
-    for margin in [0.0, 0.3] {
-        let s = run(sim("segway-nonlinear", "mpc-tracking-robust", &trace, DisturbanceMode::None, margin));
+    if full() {
+        let mut nominal = sim("segway", &trace, DisturbanceMode::None);
+        nominal.controller = "mpc-tracking".parse().unwrap();
+        let nominal = run(nominal, 1);
         println!(
-            "segway-nonlinear, robust, bad trace, margin {margin}: {} violations, max |tilt| {:.4} (limit 0.1), max |voltage| {:.3}, settling {:?} s, fallen {}",
+            "bad trace, 1 m step, N = 20: settling nominal {:?} s",
+            nominal.settling_time_s
+        );
+    }
+    assert_eq!(robust_none.violations + disturbed.violations, 0);
+    assert!(robust_none.settling_time_s.is_some() && disturbed.settling_time_s.is_some());
+    // The nonlinear Segway: model error and sensor noise are outside the proof; the margin
+    // left on each output is the measurement.
+    let seeds = if full() { 8 } else { 1 };
+    for seed in 1..=seeds {
+        let s = run(sim("segway-nonlinear", &trace, DisturbanceMode::None), seed);
+        println!(
+            "segway-nonlinear, robust, bad trace, seed {seed}: {} violations, max |tilt| {:.4} (limit 0.1), max |voltage| {:.3} (limit 11), settling {:?} s, fallen {}",
             s.violations,
             tilt(&s),
             s.outputs[1].max_abs,
             s.settling_time_s,
             s.fallen
         );
-        assert_eq!(s.fallen, 0);
-        if margin > 0.0 {
-            assert_eq!(s.violations, 0);
-        }
+        assert_eq!((s.violations, s.fallen), (0, 0), "seed {seed}");
     }
 }

@@ -217,8 +217,7 @@ impl RobustDesign {
         let mut tightening = DVector::zeros(model.q());
         let mut terms = 0;
         for j in 0..model.q() {
-            let (s, used) =
-                reachable_support(&a_k, &model.bw, &rows.row(j).transpose(), &p, rho)?;
+            let (s, used) = reachable_support(&a_k, &model.bw, &rows.row(j).transpose(), &p, rho)?;
             tightening[j] = s;
             terms = terms.max(used);
         }
