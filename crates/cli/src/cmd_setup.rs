@@ -16,7 +16,7 @@ pub struct SetupArgs {
     /// Plant: segway, segway-nonlinear, double-integrator or a model file.
     #[arg(long, default_value = "segway")]
     pub plant: String,
-    /// Controller (rg-rr, rg-au, rg-event, mpc-tracking, networked-mpc, none).
+    /// Controller (rg-rr, rg-au, rg-event, mpc-tracking, mpc-tracking-robust, networked-mpc, none).
     #[arg(long, default_value = "rg-rr")]
     pub controller: String,
     /// Period in milliseconds.

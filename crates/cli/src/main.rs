@@ -85,7 +85,7 @@ struct SimArgs {
     /// Builtin plant: segway, segway-nonlinear, double-integrator.
     #[arg(long)]
     plant: String,
-    /// Remote controller: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc.
+    /// Remote controller: none, rg-event, rg-rr, rg-au, mpc-tracking, mpc-tracking-robust, networked-mpc.
     #[arg(long, value_parser = parse_controller)]
     controller: ControllerKind,
     /// Desired reference in tracked-output units: step:A, step:A@T (T in s), const:A.
@@ -130,7 +130,7 @@ struct SimArgs {
     /// Steady-state margin epsilon (eq. 3.13).
     #[arg(long, value_parser = parse_finite, default_value_t = ControllerOptions::default().epsilon)]
     epsilon: f64,
-    /// MPC prediction horizon N (mpc-tracking, networked-mpc).
+    /// MPC prediction horizon N (mpc-tracking, mpc-tracking-robust, networked-mpc).
     #[arg(long, default_value_t = ControllerOptions::default().horizon)]
     horizon: usize,
     /// MPC for Tracking terminal condition: moas (Õ∞ for tracking) or steady-state (x(N) = x̄).

@@ -19,7 +19,7 @@ struct Args {
     /// Override `network.actuator`.
     #[arg(long, value_name = "ADDR")]
     actuator: Option<std::net::SocketAddr>,
-    /// Override `controller.name`: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc.
+    /// Override `controller.name`: none, rg-event, rg-rr, rg-au, mpc-tracking, mpc-tracking-robust, networked-mpc.
     #[arg(long, value_parser = |s: &str| s.parse::<sim::ControllerKind>().map_err(|e| e.to_string()))]
     controller: Option<sim::ControllerKind>,
     /// Override `log.path`.

@@ -15,7 +15,7 @@
 //! guard = 0.1     # periods before the actuator's tick after which nothing is sent
 //!
 //! [controller]
-//! name = "rg-rr"              # rg-rr | rg-au | rg-event | mpc-tracking | networked-mpc | none
+//! name = "rg-rr"              # rg-rr | rg-au | rg-event | mpc-tracking | mpc-tracking-robust | networked-mpc | none
 //! plant = "segway"            # a builtin model or a model file
 //! reference = "step:5@1"      # tracked-output units, time from the actuator's step 0
 //! # max_blackout, epsilon, exact_blackouts, horizon, terminal, tau, margin: as `safeloop sim`

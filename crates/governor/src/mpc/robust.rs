@@ -46,7 +46,9 @@
 //! arrival pattern, blackouts of any length included, the auxiliary law keeping (z, v) in Õ∞
 //! after the plan ends) hold verbatim for the tightened model. The start is feasible by
 //! construction: [`RobustMpc::new`] refuses an initial condition from which problem 4.15 on
-//! the tightened model is infeasible.
+//! the tightened model is infeasible, and, as in the thesis' special case after Prop. 4.2, the
+//! loop starts in an admissible steady state (x_0, u_0) of the tightened model (the auxiliary
+//! law around it holds z there until the first sequence is accepted).
 //!
 //! Lemmas B and C give H (C z_t + D v_t) <= h - τ for every t, and with Lemma A, H y_t <= h for
 //! every t, every arrival pattern on both links and every disturbance sequence in W. The QP is
