@@ -95,7 +95,7 @@
 //! * Guarantees: both claim constraint satisfaction for every loss pattern and every w in W
 //!   and recursive feasibility; the package shows them in simulation of a double integrator
 //!   and a cart-pole, here they are proved above and tested exhaustively over short blackout
-//!   patterns, 2,000+ random channels and bursty channels at the vertices of W.
+//!   patterns, on random i.i.d. and bursty channels, at the vertices of W and uniform in W.
 //! * Solving: the package solves with cvxpy per step; here the nominal problem 4.15 goes
 //!   through the warm-started dense active-set solver of [`super::qp`] with Clarabel behind.
 
