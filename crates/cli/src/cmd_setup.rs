@@ -26,7 +26,7 @@ pub struct SetupArgs {
     /// Plant: segway, segway-nonlinear, double-integrator, or a model file *.toml.
     #[arg(long, default_value = "segway", value_parser = args::plant)]
     pub plant: String,
-    /// Controller: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc.
+    /// Controller: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc, mpc-tracking-robust.
     #[arg(long, default_value = "rg-rr", value_parser = controller_name)]
     pub controller: String,
     /// Loop period: 5ms, 0.005s, 0.005 [default: 5ms].

@@ -25,8 +25,8 @@ pub struct SimArgs {
     /// without --scenario].
     #[arg(long, value_parser = args::plant)]
     pub plant: Option<String>,
-    /// Remote controller: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc [required
-    /// without --scenario].
+    /// Remote controller: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc,
+    /// mpc-tracking-robust [required without --scenario].
     #[arg(long, value_parser = args::controller)]
     pub controller: Option<ControllerKind>,
     /// Reference in tracked-output units: step:A, step:A@T, const:A, piecewise:A@T0;B@T1;...,
@@ -84,7 +84,7 @@ pub struct SimArgs {
     /// Governors, of the admissible steady states (eq. 4.13) for MPC for Tracking [default: 0.01].
     #[arg(long, visible_alias = "steady-state-margin", value_parser = args::finite, allow_hyphen_values = true)]
     pub epsilon: Option<f64>,
-    /// MPC prediction horizon N (mpc-tracking, networked-mpc) [default: 50].
+    /// MPC prediction horizon N (mpc-tracking, mpc-tracking-robust, networked-mpc) [default: 50].
     #[arg(long)]
     pub horizon: Option<usize>,
     /// MPC for Tracking terminal condition: moas (Õ∞ for tracking) or steady-state (x(N) = x̄)
