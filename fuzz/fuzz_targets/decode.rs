@@ -13,7 +13,7 @@ fuzz_target!(|data: &[u8]| {
     if data.len() >= 44 {
         let mut b = data[..data.len() - 16].to_vec();
         b[0..4].copy_from_slice(b"SLPK");
-        b[4] = 1;
+        b[4] = wire::packet::VERSION;
         let n = (b.len() - 28) as u32;
         b[24..28].copy_from_slice(&n.to_le_bytes());
         let tag = wire::tag(&b, &key);

@@ -43,6 +43,9 @@ pub struct SetupArgs {
     /// MPC relative constraint margin in [0, 1) (e.g. 0.3 for segway-nonlinear).
     #[arg(long, default_value_t = 0.0)]
     pub margin: f64,
+    /// The loop id both daemons tag their packets with (default: a random one).
+    #[arg(long)]
+    pub loop_id: Option<u64>,
     /// Overwrite existing files.
     #[arg(long)]
     pub force: bool,
@@ -62,6 +65,7 @@ impl SetupArgs {
             controller_port: self.controller_port,
             service: self.service.clone(),
             margin: self.margin,
+            loop_id: self.loop_id,
         }
     }
 }

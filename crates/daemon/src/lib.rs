@@ -15,6 +15,8 @@
 //! - [`config`]: TOML configuration files whose errors name the key and the line.
 //! - [`proxy`]: the userspace loss-injection UDP proxy (`safeloop netem`).
 //! - [`recorder`]: the sockets and threads of the two-host trace recorder.
+//! - [`handshake`]: the design fingerprint of protocol v2 and the warnings about refused
+//!   packets.
 //! - [`setup`]: the key and the three consistent configuration files of one loop.
 //! - [`replay`]: a run log fed to the same state machines again.
 
@@ -22,6 +24,7 @@ pub mod actuator;
 pub mod background;
 pub mod config;
 pub mod controller;
+pub mod handshake;
 pub mod log;
 pub mod plant;
 pub mod plant_link;

@@ -37,6 +37,9 @@ pub struct SetupOptions {
     pub service: Option<String>,
     /// MPC relative constraint margin in [0, 1).
     pub margin: f64,
+    /// The loop id both configurations get (default: a random one, so that two loops set up
+    /// with the same key never take each other's packets).
+    pub loop_id: Option<u64>,
 }
 
 impl Default for SetupOptions {
@@ -53,6 +56,7 @@ impl Default for SetupOptions {
             controller_port: 47002,
             service: None,
             margin: 0.0,
+            loop_id: None,
         }
     }
 }
@@ -110,6 +114,9 @@ pub enum SetupError {
     /// The actuator section could not be serialized (a bug).
     #[error("actuator section")]
     Toml(#[source] toml::ser::Error),
+    /// The written controller section does not resolve to a design (a bug).
+    #[error("controller section: {0}")]
+    Design(String),
     /// A file exists and `force` was not given.
     #[error("{} exists (use --force to overwrite)", .0.display())]
     Exists(PathBuf),
@@ -136,7 +143,7 @@ impl SetupError {
             | SetupError::Period(_)
             | SetupError::Plant { .. }
             | SetupError::Exists(_) => 2,
-            SetupError::Toml(_) | SetupError::Write { .. } => 1,
+            SetupError::Toml(_) | SetupError::Design(_) | SetupError::Write { .. } => 1,
         }
     }
 }
@@ -242,6 +249,19 @@ pub fn files(args: &SetupOptions) -> Result<Vec<(&'static str, String)>, SetupEr
         })
     };
     let key_file = PathBuf::from("safeloop.key");
+    let loop_id = args.loop_id.unwrap_or_else(|| rand::rng().next_u64());
+    let section = ControllerSection {
+        margin: (args.margin > 0.0).then_some(args.margin),
+        ..ControllerSection::from_options(kind, &args.plant, &reference, &opts)
+    };
+    // The fingerprint the controller will compute from its own configuration.
+    let design = controller::design(
+        &section,
+        args.period_ms / 1000.0,
+        Path::new("controller.toml"),
+    )
+    .map_err(|e| SetupError::Design(crate::shell::chain(&e)))?;
+    let fingerprint = crate::handshake::to_hex(&crate::handshake::fingerprint(&design, &spec));
     let plant = plant_daemon::PlantConfig {
         plant: plant_daemon::PlantSection {
             model: args.plant.clone(),
@@ -266,12 +286,14 @@ pub fn files(args: &SetupOptions) -> Result<Vec<(&'static str, String)>, SetupEr
             controller: controller_addr,
             key_file: key_file.clone(),
             session: None,
+            loop_id: Some(loop_id),
         },
         timing: actuator::LoopSection {
             period_ms: args.period_ms,
             u0: vec![0.0; model.m()],
             steps: None,
             miss_threshold: None,
+            design: Some(fingerprint),
         },
         actuator: spec,
         plant: actuator::PlantSection {
@@ -286,16 +308,14 @@ pub fn files(args: &SetupOptions) -> Result<Vec<(&'static str, String)>, SetupEr
             listen: c_listen,
             actuator: actuator_addr,
             key_file,
+            loop_id: Some(loop_id),
         },
         timing: controller::LoopSection {
             period_ms: args.period_ms,
             wait: None,
             guard: None,
         },
-        controller: ControllerSection {
-            margin: (args.margin > 0.0).then_some(args.margin),
-            ..ControllerSection::from_options(kind, &args.plant, &reference, &opts)
-        },
+        controller: section,
         log: log("controller.mcap"),
     };
     Ok(vec![
@@ -360,6 +380,13 @@ pub fn write(args: &SetupOptions, dir: &Path, force: bool) -> Result<(), SetupEr
         opts.mode(0o600);
     }
     let mut f = opts.open(&key_path).map_err(key_err)?;
+    // `mode` applies only to a new file: an old key overwritten with --force is made private too.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt as _;
+        f.set_permissions(std::fs::Permissions::from_mode(0o600))
+            .map_err(key_err)?;
+    }
     writeln!(f, "{hex}").map_err(key_err)?;
     for (name, text) in &files {
         write_file(&dir.join(name), text, force)?;

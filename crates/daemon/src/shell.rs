@@ -72,6 +72,9 @@ pub enum ShellError {
     /// The summary could not be written to stdout.
     #[error("cannot write the summary")]
     Output(#[source] std::io::Error),
+    /// The controller refused the actuator's session: the two configurations disagree.
+    #[error("handshake refused")]
+    Refused(#[source] governor::node::NodeError),
 }
 
 impl ShellError {
@@ -79,7 +82,10 @@ impl ShellError {
     /// runtime failure (socket, log write, plant link, thread, signal handler, output).
     pub fn exit_code(&self) -> u8 {
         match self {
-            ShellError::Config(_) | ShellError::Field { .. } | ShellError::Key { .. } => 2,
+            ShellError::Config(_)
+            | ShellError::Field { .. }
+            | ShellError::Key { .. }
+            | ShellError::Refused(_) => 2,
             // An invalid service name is written in the configuration (or on the command line).
             ShellError::PlantLink(LinkError::ServiceName { .. }) => 2,
             ShellError::Socket { .. }

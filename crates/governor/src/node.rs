@@ -11,10 +11,16 @@
 //! arrived. A command is sent only if it is ready before `epoch + (t+1) T - guard T`; otherwise
 //! nothing is sent, which the actuator sees as a loss and the guarantees cover. The controller
 //! follows the actuator's steps: it starts or restarts from the first packet it receives.
+//!
+//! With a handshake ([`ControllerNode::with_handshake`], the daemons), a session starts only
+//! after its hello ([`wire::Hello`]) matched this node's period and design fingerprint; a hello
+//! that does not match is a [`NodeError::Mismatch`] naming the field.
 
 use std::collections::VecDeque;
 
-use wire::{Body, Command, Downlink, Key, Packet, Receiver, Reject, RejectCounters, Role};
+use wire::{
+    Body, Command, Downlink, Hello, Key, Limits, Packet, Receiver, Reject, RejectCounters, Role,
+};
 
 use crate::Controller;
 
@@ -51,6 +57,8 @@ pub type Factory = Box<dyn FnMut(&Downlink) -> Result<Box<dyn Controller>, Strin
 pub enum Accepted {
     /// A downlink of the current session.
     Downlink(u64),
+    /// A hello that matched this node's period and design: its session may start.
+    Hello(u64),
     /// The first packet of a new session: the controller was (re)built from it.
     NewSession {
         /// The session id.
@@ -90,16 +98,35 @@ pub enum NodeError {
         /// Why.
         reason: String,
     },
+    /// The actuator's hello does not match this controller's configuration.
+    #[error(
+        "session {session:#x}: the actuator's {field} is {theirs}, this controller's is {ours}"
+    )]
+    Mismatch {
+        /// The session.
+        session: u64,
+        /// Which field differs (`period`, `design fingerprint`).
+        field: &'static str,
+        /// This controller's value.
+        ours: String,
+        /// The actuator's value.
+        theirs: String,
+    },
 }
 
 impl NodeError {
     /// The process exit code this error calls for: 2, the session's initial packet or the
-    /// configured design cannot start a controller.
+    /// configured design cannot start a controller, or the two configurations disagree.
     pub fn exit_code(&self) -> u8 {
         match self {
-            NodeError::Start { .. } => 2,
+            NodeError::Start { .. } | NodeError::Mismatch { .. } => 2,
         }
     }
+}
+
+/// Lower-case hex of a fingerprint.
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
 }
 
 const EPOCH_WINDOW: usize = 256;
@@ -124,6 +151,11 @@ pub struct ControllerNode {
     last_arrival_ns: u64,
     /// A session just started: its first step is computed at once.
     started: bool,
+    /// `Some(design)`: sessions start only after a matching hello (all-zero design: the
+    /// fingerprint is not checked, the period is).
+    handshake: Option<[u8; 32]>,
+    /// The newest session whose hello matched.
+    verified: Option<u64>,
 }
 
 impl ControllerNode {
@@ -147,7 +179,23 @@ impl ControllerNode {
             epoch: None,
             last_arrival_ns: 0,
             started: false,
+            handshake: None,
+            verified: None,
         }
+    }
+
+    /// This node, starting a session only after its hello matched `design` (this controller's
+    /// design fingerprint; all zero: not checked) and this node's period.
+    pub fn with_handshake(mut self, design: [u8; 32]) -> Self {
+        self.handshake = Some(design);
+        self
+    }
+
+    /// This node, refusing (as `invalid`) downlinks whose numbers break `limits` (the design's
+    /// dimensions, a magnitude bound): they never reach the controller or the epoch estimate.
+    pub fn with_limits(mut self, limits: Limits) -> Self {
+        self.rx.set_limits(limits);
+        self
     }
 
     /// A copy in the current state with reference `reference` (`None` when the controller
@@ -171,6 +219,8 @@ impl ControllerNode {
             epoch: self.epoch,
             last_arrival_ns: self.last_arrival_ns,
             started: self.started,
+            handshake: self.handshake,
+            verified: self.verified,
         })
     }
 
@@ -229,6 +279,19 @@ impl ControllerNode {
         now_ns: u64,
         packet: Packet,
     ) -> Result<Result<Accepted, Reject>, NodeError> {
+        if let Body::Hello(h) = &packet.body {
+            return self.on_hello(packet.session, h);
+        }
+        // A session starts only after its hello.
+        if self.handshake.is_some()
+            && self.verified != Some(packet.session)
+            && self.session != Some(packet.session)
+            && matches!(packet.body, Body::Downlink(_))
+        {
+            let reject = Reject::Unverified(packet.session);
+            self.rx.count_rejection(&reject);
+            return Ok(Err(reject));
+        }
         let mut new_session = self.session.is_none();
         match self.session {
             // Nothing to compare with yet: take the claimed session.
@@ -294,6 +357,32 @@ impl ControllerNode {
         let step = d.step;
         self.pending = Some(d);
         Ok(Ok(Accepted::Downlink(step)))
+    }
+
+    /// A hello: checked against this node's period and design; a match lets its session start.
+    fn on_hello(&mut self, session: u64, h: &Hello) -> Result<Result<Accepted, Reject>, NodeError> {
+        if h.period_ns != self.timing.period_ns {
+            return Err(NodeError::Mismatch {
+                session,
+                field: "period",
+                ours: format!("{} ns", self.timing.period_ns),
+                theirs: format!("{} ns", h.period_ns),
+            });
+        }
+        if let Some(design) = self.handshake
+            && design != [0; 32]
+            && h.design != [0; 32]
+            && h.design != design
+        {
+            return Err(NodeError::Mismatch {
+                session,
+                field: "design fingerprint",
+                ours: hex(&design),
+                theirs: hex(&h.design),
+            });
+        }
+        self.verified = Some(session);
+        Ok(Ok(Accepted::Hello(session)))
     }
 
     fn tick_ns(&self, step: u64) -> Option<i128> {

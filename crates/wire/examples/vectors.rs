@@ -1,4 +1,4 @@
-//! Prints the test vectors of docs/protocol.md.
+//! Prints the test vectors of docs/protocol.md: the loop key, then one packet per line.
 use wire::*;
 fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
@@ -8,7 +8,8 @@ fn main() {
     for (i, b) in k.iter_mut().enumerate() {
         *b = i as u8;
     }
-    let key = Key::from_bytes(k);
+    let key = Key::from_bytes(k).for_loop(1);
+    println!("{}", hex(key.as_bytes()));
     let s = 0x0123_4567_89ab_cdef;
     let pk = [
         Packet::new(s, Body::Uplink(Uplink::empty(7))),
@@ -36,6 +37,14 @@ fn main() {
                     q: 41,
                     inputs: vec![vec![1.0], vec![2.0]],
                 },
+            }),
+        ),
+        Packet::new(
+            s,
+            Body::Hello(Hello {
+                step: 0,
+                period_ns: 5_000_000,
+                design: [0xaa; 32],
             }),
         ),
     ];

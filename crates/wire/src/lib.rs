@@ -5,7 +5,8 @@
 //! Vectors are plain `Vec<f64>` so that this crate stays light enough for a plant-side board.
 //!
 //! On the wire ([`packet`], specified in `docs/protocol.md`): a fixed little-endian header,
-//! a kind-specific payload and an HMAC-SHA256 tag with a pre-shared [`Key`]. A sans-IO
+//! a kind-specific payload and an HMAC-SHA256 tag with the loop's key ([`Key::for_loop`],
+//! HKDF-SHA256 from the pre-shared [`Key`]). A sans-IO
 //! [`Receiver`] decides which authentic packets an end may act on and counts the rest.
 
 #![warn(missing_docs)]
@@ -14,12 +15,12 @@ pub mod key;
 pub mod packet;
 pub mod receiver;
 
-pub use key::{Key, KeyError};
+pub use key::{Key, KeyError, hkdf_sha256};
 pub use packet::{
-    ArrivalReport, Body, DecodeError, EncodeError, FLAG_FIN, Header, Kind, Packet, Probe, decode,
-    encode, peek_header, peek_step, tag, try_encode,
+    ArrivalReport, Body, DecodeError, EncodeError, FLAG_FIN, Header, Hello, Kind, Packet, Probe,
+    decode, encode, peek_header, peek_step, tag, try_encode,
 };
-pub use receiver::{Receiver, Reject, RejectCounters, Role};
+pub use receiver::{DEFAULT_MAX_ABS, Limits, Receiver, Reject, RejectCounters, Role, WINDOW};
 
 use serde::{Deserialize, Serialize};
 

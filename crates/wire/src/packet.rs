@@ -1,10 +1,11 @@
-//! The binary packet format, version 1 (specified byte by byte in `docs/protocol.md`).
+//! The binary packet format, version 2 (specified byte by byte in `docs/protocol.md`).
 //!
 //! ```text
 //! off  len  field
 //!   0    4  magic "SLPK"
-//!   4    1  version (1)
-//!   5    1  kind (1 downlink, 2 uplink-empty, 3 uplink-input, 4 uplink-sequence, 5 probe)
+//!   4    1  version (2)
+//!   5    1  kind (1 downlink, 2 uplink-empty, 3 uplink-input, 4 uplink-sequence, 5 probe,
+//!           6 hello)
 //!   6    2  flags (u16; bit 0 = FIN, others reserved: send 0, ignore on receipt)
 //!   8    8  session id (u64)
 //!  16    8  step index (u64)
@@ -12,6 +13,9 @@
 //!  28    N  payload (depends on kind)
 //! 28+N  16  tag: HMAC-SHA256(key, bytes 0 .. 28+N), first 16 bytes
 //! ```
+//!
+//! Version 2 tags with the per-loop key ([`Key::for_loop`]) and adds the hello, which binds a
+//! session to the actuator's period and design fingerprint.
 //!
 //! All integers and f64 values are little-endian. The tag is checked before the payload is
 //! parsed, so unauthenticated bytes never reach the payload parser.
@@ -25,7 +29,7 @@ use crate::{Command, Downlink, Uplink};
 /// The four magic bytes that open every packet.
 pub const MAGIC: [u8; 4] = *b"SLPK";
 /// The packet format version this crate reads and writes.
-pub const VERSION: u8 = 1;
+pub const VERSION: u8 = 2;
 /// Header length in bytes (magic .. payload length).
 pub const HEADER_LEN: usize = 28;
 /// Authentication tag length in bytes (HMAC-SHA256 truncated).
@@ -43,7 +47,7 @@ pub const MAX_REPORT_DELAYS: usize = 255;
 
 type HmacSha256 = Hmac<Sha256>;
 
-/// The packet kinds of version 1 (the `kind` byte).
+/// The packet kinds of version 2 (the `kind` byte).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
 pub enum Kind {
@@ -57,6 +61,8 @@ pub enum Kind {
     UplinkSequence = 4,
     /// Trace recorder probe (either direction).
     Probe = 5,
+    /// Plant -> controller: the session's period and design fingerprint.
+    Hello = 6,
 }
 
 impl Kind {
@@ -68,6 +74,7 @@ impl Kind {
             3 => Kind::UplinkInput,
             4 => Kind::UplinkSequence,
             5 => Kind::Probe,
+            6 => Kind::Hello,
             _ => return None,
         })
     }
@@ -110,6 +117,19 @@ pub struct Probe {
     pub report: ArrivalReport,
 }
 
+/// The actuator's half of the handshake (plant -> controller): what the session runs at and
+/// for which design; sent at step 0 and then periodically, so that a controller that starts
+/// late learns it too. A controller refuses a session whose hello does not match its own.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Hello {
+    /// The actuator's step when it sent this hello.
+    pub step: u64,
+    /// The actuator's period in nanoseconds.
+    pub period_ns: u64,
+    /// The design fingerprint the actuator was configured with (all zero: none configured).
+    pub design: [u8; 32],
+}
+
 /// The payload of a packet, one variant per direction of use.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Body {
@@ -119,6 +139,8 @@ pub enum Body {
     Uplink(Uplink),
     /// Trace recorder probe.
     Probe(Probe),
+    /// The actuator's handshake.
+    Hello(Hello),
 }
 
 /// A decoded, authenticated packet.
@@ -148,6 +170,7 @@ impl Packet {
             Body::Downlink(d) => d.step,
             Body::Uplink(u) => u.step,
             Body::Probe(p) => p.step,
+            Body::Hello(h) => h.step,
         }
     }
 
@@ -161,6 +184,7 @@ impl Packet {
                 Command::Sequence { .. } => Kind::UplinkSequence,
             },
             Body::Probe(_) => Kind::Probe,
+            Body::Hello(_) => Kind::Hello,
         }
     }
 }
@@ -331,6 +355,10 @@ fn payload(packet: &Packet) -> Result<Vec<u8>, EncodeError> {
                 p.extend_from_slice(&d.to_le_bytes());
             }
         }
+        Body::Hello(h) => {
+            p.extend_from_slice(&h.period_ns.to_le_bytes());
+            p.extend_from_slice(&h.design);
+        }
     }
     if p.len() > MAX_PAYLOAD {
         return Err(EncodeError::TooLarge("packet"));
@@ -380,7 +408,7 @@ fn u64_at(b: &[u8], off: usize) -> Option<u64> {
     Some(u64::from_le_bytes(b.get(off..off + 8)?.try_into().ok()?))
 }
 
-/// Reads the fixed header without the key; `None` if the bytes cannot be a v1 packet
+/// Reads the fixed header without the key; `None` if the bytes cannot be a v2 packet
 /// (too short, bad magic, other version, or a length field that disagrees with the length).
 ///
 /// Nothing here is authenticated: use it only where forging costs nothing (the loss proxy).
@@ -405,7 +433,7 @@ pub fn peek_header(datagram: &[u8]) -> Option<Header> {
     })
 }
 
-/// The step index of a datagram that looks like a v1 packet, without checking its tag.
+/// The step index of a datagram that looks like a v2 packet, without checking its tag.
 pub fn peek_step(datagram: &[u8]) -> Option<u64> {
     peek_header(datagram).map(|h| h.step)
 }
@@ -571,6 +599,16 @@ pub fn decode(datagram: &[u8], key: &Key) -> Result<Packet, DecodeError> {
                     late,
                     delays,
                 },
+            })
+        }
+        Kind::Hello => {
+            let period_ns = c.u64()?;
+            let mut design = [0u8; 32];
+            design.copy_from_slice(c.take(32)?);
+            Body::Hello(Hello {
+                step,
+                period_ns,
+                design,
             })
         }
     };

@@ -4,6 +4,80 @@ use serde::{Deserialize, Serialize};
 
 use crate::key::Key;
 use crate::packet::{Body, DecodeError, Packet, decode};
+use crate::{Command, Downlink};
+
+/// How far ahead of the step about to be applied an uplink may be and still take a queue
+/// slot at the actuator (see [`Receiver::screen`]).
+pub const WINDOW: u64 = 2;
+
+/// The largest magnitude a received number may have unless the design says otherwise.
+pub const DEFAULT_MAX_ABS: f64 = 1e9;
+
+/// What the numbers of an authentic packet must look like to be acted on: the design's
+/// dimensions and a magnitude bound. Finiteness is the decoder's (it refuses NaN and
+/// infinities).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// State dimension of a downlink (`None`: not checked).
+    pub nx: Option<usize>,
+    /// Input dimension of a downlink's u, an uplink's v and a sequence's rows.
+    pub nu: Option<usize>,
+    /// Largest |value| of any received number.
+    pub max_abs: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            nx: None,
+            nu: None,
+            max_abs: DEFAULT_MAX_ABS,
+        }
+    }
+}
+
+impl Limits {
+    /// Why `body` breaks these limits, if it does.
+    pub fn check(&self, body: &Body) -> Result<(), &'static str> {
+        // NaN cannot arrive (the decoder refuses it), but it is no small number either.
+        let big = |v: &[f64]| v.iter().any(|x| x.is_nan() || x.abs() > self.max_abs);
+        let dim = |want: Option<usize>, v: &[f64]| want.is_some_and(|n| n != v.len());
+        match body {
+            Body::Downlink(Downlink { x, u, s, .. }) => {
+                if dim(self.nx, x) {
+                    return Err("state dimension");
+                }
+                if dim(self.nu, u) {
+                    return Err("input dimension");
+                }
+                if big(x) || big(u) || big(s) {
+                    return Err("magnitude");
+                }
+            }
+            Body::Uplink(up) => match &up.command {
+                Command::Empty => {}
+                Command::Input(v) => {
+                    if dim(self.nu, v) {
+                        return Err("input dimension");
+                    }
+                    if big(v) {
+                        return Err("magnitude");
+                    }
+                }
+                Command::Sequence { inputs, .. } => {
+                    if inputs.iter().any(|r| dim(self.nu, r)) {
+                        return Err("input dimension");
+                    }
+                    if inputs.iter().any(|r| big(r)) {
+                        return Err("magnitude");
+                    }
+                }
+            },
+            Body::Probe(_) | Body::Hello(_) => {}
+        }
+        Ok(())
+    }
+}
 
 /// Which end a [`Receiver`] serves, hence which packet kinds it takes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,6 +134,12 @@ pub enum Reject {
         /// The step about to be applied.
         applying: u64,
     },
+    /// Authentic, but its numbers break the design's [`Limits`] (dimension, magnitude).
+    #[error("invalid numbers: {0}")]
+    Invalid(&'static str),
+    /// A downlink of a session whose hello has not been checked yet.
+    #[error("session {0:#x} has sent no valid hello yet")]
+    Unverified(u64),
 }
 
 /// How many datagrams were accepted, and rejected for each reason.
@@ -81,6 +161,12 @@ pub struct RejectCounters {
     pub late: u64,
     /// For a future step.
     pub early: u64,
+    /// Numbers that break the design's limits (dimension, magnitude).
+    #[serde(default)]
+    pub invalid: u64,
+    /// Downlinks of a session without a checked hello.
+    #[serde(default)]
+    pub unverified: u64,
 }
 
 impl RejectCounters {
@@ -95,6 +181,8 @@ impl RejectCounters {
             duplicate: self.duplicate + o.duplicate,
             late: self.late + o.late,
             early: self.early + o.early,
+            invalid: self.invalid + o.invalid,
+            unverified: self.unverified + o.unverified,
         }
     }
 
@@ -107,6 +195,8 @@ impl RejectCounters {
             + self.duplicate
             + self.late
             + self.early
+            + self.invalid
+            + self.unverified
     }
 
     fn count(&mut self, r: &Reject) {
@@ -118,6 +208,8 @@ impl RejectCounters {
             Reject::Duplicate { .. } => &mut self.duplicate,
             Reject::Late { .. } => &mut self.late,
             Reject::Early { .. } => &mut self.early,
+            Reject::Invalid(_) => &mut self.invalid,
+            Reject::Unverified(_) => &mut self.unverified,
         };
         *c += 1;
     }
@@ -142,6 +234,7 @@ pub struct Receiver {
     role: Role,
     last: Option<u64>,
     counters: RejectCounters,
+    limits: Limits,
 }
 
 impl Receiver {
@@ -153,7 +246,24 @@ impl Receiver {
             role,
             last: None,
             counters: RejectCounters::default(),
+            limits: Limits::default(),
         }
+    }
+
+    /// This receiver, refusing (as [`Reject::Invalid`]) packets whose numbers break `limits`.
+    pub fn with_limits(mut self, limits: Limits) -> Self {
+        self.limits = limits;
+        self
+    }
+
+    /// Sets the limits received numbers are checked against.
+    pub fn set_limits(&mut self, limits: Limits) {
+        self.limits = limits;
+    }
+
+    /// The limits received numbers are checked against.
+    pub fn limits(&self) -> Limits {
+        self.limits
     }
 
     /// The counters so far.
@@ -187,7 +297,7 @@ impl Receiver {
         matches!(
             (self.role, body),
             (Role::Actuator, Body::Uplink(_))
-                | (Role::Controller, Body::Downlink(_))
+                | (Role::Controller, Body::Downlink(_) | Body::Hello(_))
                 | (Role::Probe, Body::Probe(_))
         )
     }
@@ -206,6 +316,7 @@ impl Receiver {
         if !self.kind_ok(&p.body) {
             return Err(Reject::WrongKind);
         }
+        self.limits.check(&p.body).map_err(Reject::Invalid)?;
         if let Some(last) = self.last
             && p.step() <= last
         {
@@ -254,9 +365,35 @@ impl Receiver {
                 } else if !self.kind_ok(&p.body) {
                     Err(Reject::WrongKind)
                 } else {
+                    self.limits.check(&p.body).map_err(Reject::Invalid)?;
                     Ok(p)
                 }
             });
+        if let Err(e) = &r {
+            self.counters.count(e);
+        }
+        r
+    }
+
+    /// The actuator's socket thread: [`Receiver::authenticate`], then the step window, before a
+    /// packet takes a queue slot: a step before `applying` (the step about to be applied) is
+    /// `late`, one more than [`WINDOW`] steps ahead `early`, one at or before the last packet
+    /// passed on a `duplicate`. So replays and junk cannot crowd out the packet for `applying`.
+    pub fn screen(&mut self, datagram: &[u8], applying: u64) -> Result<Packet, Reject> {
+        let p = self.authenticate(datagram)?;
+        let step = p.step();
+        let r = if step < applying {
+            Err(Reject::Late { step, applying })
+        } else if step > applying.saturating_add(WINDOW) {
+            Err(Reject::Early { step, applying })
+        } else if let Some(last) = self.last
+            && step <= last
+        {
+            Err(Reject::Duplicate { step, last })
+        } else {
+            self.last = Some(step);
+            Ok(p)
+        };
         if let Err(e) = &r {
             self.counters.count(e);
         }
@@ -307,6 +444,8 @@ impl Receiver {
             })
         } else if !self.kind_ok(&p.body) {
             Err(Reject::WrongKind)
+        } else if let Err(e) = self.limits.check(&p.body) {
+            Err(Reject::Invalid(e))
         } else {
             match self.last {
                 Some(last) if p.step() <= last => Err(Reject::Duplicate {

@@ -25,7 +25,7 @@ fn vectors() -> Vec<(Packet, &'static str)> {
     vec![
         (
             Packet::new(SESSION, Body::Uplink(Uplink::empty(7))),
-            "534c504b01020000efcdab89674523010700000000000000000000000c66c8884c3d6a92d2f5ea4992e292c4",
+            "534c504b02020000efcdab896745230107000000000000000000000042dda046cdf336f15f3c98428c3f4623",
         ),
         (
             Packet::new(
@@ -35,7 +35,7 @@ fn vectors() -> Vec<(Packet, &'static str)> {
                     command: Command::Input(vec![1.5]),
                 }),
             ),
-            "534c504b01030000efcdab89674523012a000000000000000a0000000100000000000000f83f9566005e2c5b787c30ffbf58463f6983",
+            "534c504b02030000efcdab89674523012a000000000000000a0000000100000000000000f83f7e5eb27d3ba3aca1a7f403b8a862e7c1",
         ),
         (
             Packet::new(
@@ -47,7 +47,7 @@ fn vectors() -> Vec<(Packet, &'static str)> {
                     s: vec![],
                 }),
             ),
-            "534c504b01010000efcdab896745230129000000000000001e000000020001000000000000000000f03f00000000000000c0000000000000e03f4956eb09013f581fe05ecd52f22cb769",
+            "534c504b02010000efcdab896745230129000000000000001e000000020001000000000000000000f03f00000000000000c0000000000000e03f6548b9c0b285c5562efa2ab8b4bea1c6",
         ),
         (
             Packet::new(
@@ -60,14 +60,15 @@ fn vectors() -> Vec<(Packet, &'static str)> {
                     },
                 }),
             ),
-            "534c504b01040000efcdab89674523012b000000000000001c000000290000000000000002000100000000000000f03f0000000000000040db3f338af88e395853201b2315e8a170",
+            "534c504b02040000efcdab89674523012b000000000000001c000000290000000000000002000100000000000000f03f0000000000000040b8c199c975529f00d68efb4635286af6",
         ),
     ]
 }
 
 #[test]
 fn test_vectors_encode_and_decode() {
-    let key = test_key();
+    // Version 2 tags with the loop key of loop 1.
+    let key = test_key().for_loop(1);
     for (p, hex) in vectors() {
         let bytes = unhex(hex);
         assert_eq!(encode(&p, &key), bytes, "encoding of {p:?}");
@@ -224,6 +225,8 @@ fn actuator_receiver_rejects_and_counts_each_reason() {
             duplicate: 2,
             late: 1,
             early: 1,
+            invalid: 0,
+            unverified: 0,
         }
     );
     assert_eq!(c.rejected(), 8);
@@ -310,13 +313,20 @@ fn key_files() {
     let dir = std::env::temp_dir().join(format!("wire-key-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let raw = dir.join("raw");
+    let private = |p: &std::path::Path| {
+        use std::os::unix::fs::PermissionsExt as _;
+        std::fs::set_permissions(p, std::fs::Permissions::from_mode(0o600)).unwrap();
+    };
     std::fs::write(&raw, [0x20u8; 32]).unwrap();
+    private(&raw);
     assert_eq!(Key::from_file(&raw).unwrap(), Key::from_bytes([0x20; 32]));
     let hex = dir.join("hex");
     std::fs::write(&hex, format!("{}\n", "ab".repeat(32))).unwrap();
+    private(&hex);
     assert_eq!(Key::from_file(&hex).unwrap(), Key::from_bytes([0xab; 32]));
     let short = dir.join("short");
     std::fs::write(&short, "abcd\n").unwrap();
+    private(&short);
     let e = Key::from_file(&short).unwrap_err().to_string();
     assert!(
         e.contains("4 hex digits") && e.contains("expected 32 raw bytes"),
@@ -373,6 +383,13 @@ fn arb_packet() -> impl Strategy<Value = Packet> {
                     delays
                 },
             })),
+        (any::<u64>(), any::<u64>(), any::<[u8; 32]>()).prop_map(|(step, period_ns, design)| {
+            Body::Hello(Hello {
+                step,
+                period_ns,
+                design,
+            })
+        }),
     ];
     (any::<u64>(), any::<u16>(), body).prop_map(|(session, flags, body)| Packet {
         session,
@@ -411,7 +428,7 @@ proptest! {
         let key = test_key();
         let mut b = Vec::new();
         b.extend_from_slice(b"SLPK");
-        b.push(1);
+        b.push(wire::packet::VERSION);
         b.push(kind);
         b.extend_from_slice(&[0, 0]);
         b.extend_from_slice(&SESSION.to_le_bytes());

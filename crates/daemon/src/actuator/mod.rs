@@ -11,11 +11,14 @@
 //! [network]
 //! listen = "0.0.0.0:47001"             # uplink packets arrive here
 //! controller = "192.168.1.10:47002"    # downlink packets go there
-//! key_file = "safeloop.key"            # relative to this file
-//! # session = 1                        # default: the start time in ns (grows across restarts)
+//! key_file = "safeloop.key"            # mode 0600, relative to this file
+//! loop_id = 1                          # packets are tagged with this loop's key (HKDF of the key)
+//! # session = 1                        # tests only; default: the start time in ns (grows across restarts)
 //!
 //! [loop]
 //! period_ms = 5.0
+//! design = "3f2a..."                   # the design fingerprint (`safeloop setup` writes it); the
+//!                                      # controller refuses a session whose hello carries another
 //! u0 = [0.0]                           # input applied at step 0, one entry per plant input
 //! # steps = 2000                       # stop after this many steps (default: until SIGTERM)
 //! # miss_threshold = 0.5               # a tick later than this many periods is a missed deadline
@@ -61,6 +64,9 @@ pub struct Network {
     /// Session id; default: the start time in nanoseconds.
     #[serde(default)]
     pub session: Option<u64>,
+    /// The loop id: packets are tagged with the key derived for it (default 0).
+    #[serde(default)]
+    pub loop_id: Option<u64>,
 }
 
 /// `[loop]`.
@@ -77,6 +83,9 @@ pub struct LoopSection {
     /// Lateness, in periods, beyond which a tick counts as a missed deadline.
     #[serde(default)]
     pub miss_threshold: Option<f64>,
+    /// The design fingerprint (64 hex digits) the hello carries; none: all zero, not checked.
+    #[serde(default)]
+    pub design: Option<String>,
 }
 
 /// `[plant]`.
@@ -117,8 +126,10 @@ pub struct Resolved {
     pub config: ActuatorConfig,
     /// The file's text, for the log metadata.
     pub text: String,
-    /// The key.
+    /// The loop's key (derived from the key file's for `network.loop_id`).
     pub key: Key,
+    /// The design fingerprint the hello carries (all zero: none configured).
+    pub design: [u8; 32],
     /// Period.
     pub period: Duration,
     /// Log path resolved against the configuration file's directory.
@@ -191,13 +202,19 @@ pub fn resolve(
             format!("{} rows, loop.u0 has {} inputs", gain.len(), t.u0.len()),
         ));
     }
-    let key = shell::load_key(origin, &config.network.key_file)?;
+    let design = match &t.design {
+        Some(d) => crate::handshake::from_hex(d).map_err(|e| field(p, "loop.design", e))?,
+        None => [0; 32],
+    };
+    let key = shell::load_key(origin, &config.network.key_file)?
+        .for_loop(config.network.loop_id.unwrap_or(0));
     let log = shell::log_path(origin, config.log.as_ref());
     let period = Duration::from_secs_f64(t.period_ms / 1000.0);
     Ok(Resolved {
         config,
         text,
         key,
+        design,
         period,
         log,
         origin: origin.to_path_buf(),

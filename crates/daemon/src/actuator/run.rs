@@ -1,15 +1,17 @@
 //! The actuator daemon's run: its sockets, the plant link, the tick loop and the summary
 //! printed at exit.
 
+use std::collections::VecDeque;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver as Rx, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use actuator::node::ActuatorNode;
 use serde::Serialize;
-use wire::{Body, Downlink, Key, Packet, Receiver, RejectCounters, Role, try_encode};
+use wire::{
+    Body, Downlink, Hello, Key, Limits, Packet, Receiver, RejectCounters, Role, try_encode,
+};
 
 use super::{META_SPEC, Resolved};
 use crate::log::{ActuatorTick, Arrival, Level, Rejections, RunMeta, SessionStart, Timing, now_ns};
@@ -30,7 +32,7 @@ pub struct RunSummary {
     pub applied: u64,
     /// Receive counters (socket thread and step filter together).
     pub rejections: RejectCounters,
-    /// Datagrams dropped because the queue to the tick thread was full.
+    /// Packets dropped (the oldest first) because the queue to the tick thread was full.
     pub overflow: u64,
     /// Commands the smart actuator ignored (wrong dimension or kind).
     pub actuator_rejected: u64,
@@ -40,21 +42,49 @@ pub struct RunSummary {
 
 const QUEUE: usize = 64;
 
-/// The socket thread (it authenticates, so junk never costs the tick thread anything) and
-/// the socket the downlinks leave from.
+/// The socket thread (it authenticates and drops what is outside the step window, so junk
+/// and replays never cost the tick thread anything nor take a queue slot) and the socket the
+/// downlinks leave from.
 struct Sockets {
     counters: Arc<Mutex<RejectCounters>>,
     overflow: Arc<AtomicU64>,
     handle: std::thread::JoinHandle<()>,
     stop: Arc<AtomicBool>,
-    rx: Rx<Packet>,
+    queue: Arc<Mutex<VecDeque<Packet>>>,
+    /// The step about to be applied: the socket thread's window starts here.
+    applying: Arc<AtomicU64>,
     send: UdpSocket,
     controller: SocketAddr,
     key: Key,
     session: u64,
+    period_ns: u64,
+    design: [u8; 32],
+    /// A hello goes out every this many steps (about 100 ms), so a controller that starts
+    /// late, or lost the first, learns the session soon.
+    hello_every: u64,
 }
 
 impl Sockets {
+    /// Sends the hello of step `step` (period and design fingerprint; protocol v2).
+    fn send_hello(&self, step: u64) {
+        let pkt = Packet::new(
+            self.session,
+            Body::Hello(Hello {
+                step,
+                period_ns: self.period_ns,
+                design: self.design,
+            }),
+        );
+        if let Ok(datagram) = try_encode(&pkt, &self.key) {
+            let _ = self.send.send_to(&datagram, self.controller);
+        }
+    }
+
+    /// The socket thread's window moves on: packets for steps before `t` are dropped there.
+    fn applying(&self, t: u64) {
+        self.applying.store(t, Ordering::Relaxed);
+    }
+
     /// Sends a downlink; a send error (no route, buffer full) or a state that cannot be encoded
     /// (not finite) is a lost downlink, the loop goes on.
     fn send_downlink(&self, d: Downlink) {
@@ -70,11 +100,10 @@ impl Sockets {
 
     /// The packets that arrived since the last call.
     fn drain(&self) -> Vec<Packet> {
-        let mut v = Vec::new();
-        while let Ok(p) = self.rx.try_recv() {
-            v.push(p);
-        }
-        v
+        self.queue
+            .lock()
+            .map(|mut q| q.drain(..).collect())
+            .unwrap_or_default()
     }
 
     /// Authentication and step-filter counters together.
@@ -111,12 +140,24 @@ fn spawn_receiver(
     (sock, send): (UdpSocket, UdpSocket),
     session: u64,
 ) -> Result<Sockets, ShellError> {
-    let mut auth = Receiver::new(r.key.clone(), session, Role::Actuator);
-    let (tx, rx): (SyncSender<Packet>, _) = sync_channel(QUEUE);
+    let limits = Limits {
+        nx: None,
+        nu: Some(r.config.timing.u0.len()),
+        ..Limits::default()
+    };
+    let mut auth = Receiver::new(r.key.clone(), session, Role::Actuator).with_limits(limits);
+    let queue = Arc::new(Mutex::new(VecDeque::with_capacity(QUEUE)));
+    let applying = Arc::new(AtomicU64::new(0));
     let stop = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(Mutex::new(RejectCounters::default()));
     let overflow = Arc::new(AtomicU64::new(0));
-    let (c, o, s) = (counters.clone(), overflow.clone(), stop.clone());
+    let (c, o, s, q, a) = (
+        counters.clone(),
+        overflow.clone(),
+        stop.clone(),
+        queue.clone(),
+        applying.clone(),
+    );
     let _ = sock.set_read_timeout(Some(Duration::from_millis(100)));
     let handle = std::thread::Builder::new()
         .name("actuator-rx".into())
@@ -126,14 +167,18 @@ fn spawn_receiver(
                 let Ok((n, _src)) = sock.recv_from(&mut buf) else {
                     continue;
                 };
-                let r = auth.authenticate(&buf[..n]);
+                let r = auth.screen(&buf[..n], a.load(Ordering::Relaxed));
                 if let Ok(mut g) = c.lock() {
                     *g = auth.counters();
                 }
-                if let Ok(p) = r
-                    && let Err(TrySendError::Full(_)) = tx.try_send(p)
-                {
-                    o.fetch_add(1, Ordering::Relaxed);
+                let Ok(p) = r else { continue };
+                if let Ok(mut q) = q.lock() {
+                    // The newest packet is the one for the step about to come: drop the oldest.
+                    if q.len() >= QUEUE {
+                        q.pop_front();
+                        o.fetch_add(1, Ordering::Relaxed);
+                    }
+                    q.push_back(p);
                 }
             }
         })
@@ -146,11 +191,15 @@ fn spawn_receiver(
         overflow,
         handle,
         stop,
-        rx,
+        queue,
+        applying,
         send,
         controller: r.config.network.controller,
         key: r.key.clone(),
         session,
+        period_ns: r.period.as_nanos() as u64,
+        design: r.design,
+        hello_every: (0.1 / r.period.as_secs_f64()).ceil().max(1.0) as u64,
     })
 }
 
@@ -293,6 +342,7 @@ fn tick(
     let Some(x) = plant.state(t, node, log)? else {
         // No state: the input stays held, nothing is sent; the packets for t are lost.
         counts.plant_timeouts += 1;
+        sockets.applying(t + 1);
         log.write(
             "/link/uplink",
             Arrival {
@@ -325,6 +375,10 @@ fn tick(
                 plant_ok: true,
             },
         );
+    }
+    sockets.applying(t + 1);
+    if t.is_multiple_of(sockets.hello_every) {
+        sockets.send_hello(t);
     }
     sockets.send_downlink(out.downlink);
     Ok(())
@@ -383,6 +437,8 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     ticks.next();
     let s0 = node.start(&x0);
     plant.send_input(&s0.u)?;
+    sockets.applying(1);
+    sockets.send_hello(0);
     log.write(
         "/actuator/session",
         SessionStart {
@@ -435,6 +491,7 @@ fn tick_loop(
         if last_periodic.elapsed() >= Duration::from_millis(500) {
             last_periodic = Instant::now();
             let c = sockets.counters(node);
+            crate::handshake::warn_refusals("safeloop-actuator", &last_counters, &c, log);
             if c != last_counters {
                 log.write(
                     "/actuator/rejections",

@@ -7,7 +7,8 @@
 //! [network]
 //! listen = "0.0.0.0:47002"          # downlink packets arrive here
 //! actuator = "192.168.1.20:47001"   # uplink packets go there
-//! key_file = "safeloop.key"         # 32 raw bytes or 64 hex digits, relative to this file
+//! key_file = "safeloop.key"         # 32 raw bytes or 64 hex digits, mode 0600, relative to this file
+//! loop_id = 1                       # packets are tagged with this loop's key (HKDF of the key)
 //!
 //! [loop]
 //! period_ms = 5.0
@@ -48,6 +49,9 @@ pub struct Network {
     pub actuator: SocketAddr,
     /// The pre-shared key file.
     pub key_file: PathBuf,
+    /// The loop id: packets are tagged with the key derived for it (default 0).
+    #[serde(default)]
+    pub loop_id: Option<u64>,
 }
 
 /// `[loop]`.
@@ -88,7 +92,7 @@ pub struct Resolved {
     pub text: String,
     /// What the controller is built from.
     pub design: Design,
-    /// The key.
+    /// The loop's key (derived from the key file's for `network.loop_id`).
     pub key: Key,
     /// The log path, resolved against the configuration file's directory.
     pub log: Option<PathBuf>,
@@ -132,7 +136,8 @@ pub fn resolve(
         ));
     }
     let design = design(&config.controller, config.timing.period_ms / 1000.0, origin)?;
-    let key = shell::load_key(origin, &config.network.key_file)?;
+    let key = shell::load_key(origin, &config.network.key_file)?
+        .for_loop(config.network.loop_id.unwrap_or(0));
     let log = shell::log_path(origin, config.log.as_ref());
     Ok(Resolved {
         config,

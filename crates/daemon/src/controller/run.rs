@@ -7,10 +7,11 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, TrySendError, sync_channel};
 use std::time::{Duration, Instant};
 
+use governor::node::NodeError;
 use governor::node::{Accepted, ControllerNode, NodeTiming, StepOutput};
 use serde::Serialize;
 use sim::DesignCache;
-use wire::{Body, Command, Key, Packet, RejectCounters, Uplink, try_encode};
+use wire::{Body, Command, Key, Limits, Packet, RejectCounters, Uplink, try_encode};
 
 use super::{META_PERIOD, META_SECTION, Resolved};
 use crate::log::{ControllerStep, Level, Rejections, RunMeta, SessionStart, Timing};
@@ -172,7 +173,19 @@ fn build_node(r: &Resolved) -> ControllerNode {
             "safeloop-controller: note: no controller from rest ({e}); it is built per session"
         );
     }
+    // The fingerprint of this design and the actuator law it is built for; a spec that cannot
+    // be built leaves only the period checked (the session would fail to start anyway).
+    let design = sim::catalogue::actuator_spec(kind, &r.design.model, &r.design.options, &designs)
+        .map(|spec| crate::handshake::fingerprint(&r.design, &spec))
+        .unwrap_or([0; 32]);
+    let limits = Limits {
+        nx: Some(r.design.model.n()),
+        nu: Some(r.design.model.m()),
+        ..Limits::default()
+    };
     ControllerNode::new(r.key.clone(), timing, factory, reference_fn)
+        .with_handshake(design)
+        .with_limits(limits)
 }
 
 fn open_log(r: &Resolved) -> Result<ShellLog, ShellError> {
@@ -206,7 +219,7 @@ struct Loop<'a> {
 impl Loop<'_> {
     /// Hands a datagram to the node; a new session is logged, a controller that cannot start
     /// from its packet (e.g. an infeasible initial state for the MPC) too.
-    fn on_datagram(&mut self, at: u64, datagram: &[u8]) {
+    fn on_datagram(&mut self, at: u64, datagram: &[u8]) -> Result<(), NodeError> {
         self.last_arrival = at;
         match self.node.on_datagram(at, datagram) {
             Ok(Ok(Accepted::NewSession { session, initial })) => {
@@ -218,13 +231,22 @@ impl Loop<'_> {
                 self.log
                     .write("/controller/session", SessionStart { session, initial });
             }
-            Ok(Ok(Accepted::Downlink(_))) | Ok(Err(_)) => {}
+            Ok(Ok(Accepted::Downlink(_) | Accepted::Hello(_))) | Ok(Err(_)) => {}
+            Err(e @ NodeError::Mismatch { .. }) => {
+                // Two configurations that disagree: no command of this controller is safe for
+                // that actuator, so it stops (exit 2) and the actuator holds its input.
+                eprintln!("safeloop-controller: ERROR refusing the session: {e}");
+                self.log
+                    .event(Level::Error, format!("refusing the session: {e}"));
+                return Err(e);
+            }
             Err(e) => {
                 // Waits for the next session.
                 eprintln!("safeloop-controller: {e}");
                 self.log.event(Level::Error, e.to_string());
             }
         }
+        Ok(())
     }
 
     /// Computes every step that is due and sends what is still in time.
@@ -295,8 +317,8 @@ impl Loop<'_> {
     }
 }
 
-/// Waits for downlinks and computes steps until `stop` is set.
-fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) {
+/// Waits for downlinks and computes steps until `stop` is set, or a hello refused the session.
+fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) -> Result<(), NodeError> {
     let mut last_periodic = (lp.mono)();
     let mut last_rejections = RejectCounters::default();
     while !stop.load(Ordering::Relaxed) {
@@ -310,7 +332,7 @@ fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) {
             // A channel, not SO_RCVTIMEO: the kernel rounds socket timeouts up to whole jiffies
             // (4 ms at HZ = 250), which would miss most wait deadlines of a 5 ms loop.
             match sockets.rx.recv_timeout(Duration::from_nanos(wait_ns)) {
-                Ok((at, datagram)) => lp.on_datagram(at, &datagram),
+                Ok((at, datagram)) => lp.on_datagram(at, &datagram)?,
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
             }
@@ -320,7 +342,8 @@ fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) {
         if now - last_periodic > 500_000_000 {
             last_periodic = now;
             let c = lp.node.counters();
-            if lp.log.is_open() && c != last_rejections {
+            crate::handshake::warn_refusals("safeloop-controller", &last_rejections, &c, lp.log);
+            if c != last_rejections {
                 lp.log.write(
                     "/controller/rejections",
                     Rejections::from_counters(&c, sockets.overflow.load(Ordering::Relaxed)),
@@ -329,6 +352,7 @@ fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) {
             }
         }
     }
+    Ok(())
 }
 
 /// The summary of a finished loop, also logged with the final counters and timing.
@@ -397,9 +421,11 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
         solve_us: Vec::new(),
         last_arrival: 0,
     };
-    tick_loop(&mut lp, &sockets, &stop);
+    let refused = tick_loop(&mut lp, &sockets, &stop);
+    stop.store(true, Ordering::Relaxed);
     let _ = sockets.thread.join();
     let summary = finish(lp, sockets.overflow.load(Ordering::Relaxed));
     log.finish()?;
+    refused.map_err(ShellError::Refused)?;
     Ok(summary)
 }

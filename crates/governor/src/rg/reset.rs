@@ -212,7 +212,9 @@ impl ReferenceReset {
                     }
                     let lo = lo_row.map_or(f64::NEG_INFINITY, |x| x.1);
                     let hi = hi_row.map_or(f64::INFINITY, |x| x.1);
-                    if lo > hi {
+                    // A NaN bound (from a state no finite arithmetic survives) is no range
+                    // either, and `clamp` panics on it.
+                    if lo.is_nan() || hi.is_nan() || lo > hi || !target[0].is_finite() {
                         core.diag.infeasible += 1;
                         return Ok(None);
                     }
