@@ -29,7 +29,7 @@ pub mod config;
 mod run;
 
 pub use config::{ControllerSection, Design, META_PERIOD, META_SECTION, design};
-pub use run::{RunSummary, run};
+pub use run::{RunSummary, build_node, run};
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};

@@ -117,8 +117,9 @@ fn spawn_receiver(
     })
 }
 
-/// The node: its timing, the per-session controller factory and the mapped reference.
-fn build_node(r: &Resolved) -> ControllerNode {
+/// The node of a resolved configuration: its timing, the per-session controller factory, the
+/// mapped reference, the handshake (period, design fingerprint) and the receive limits.
+pub fn build_node(r: &Resolved) -> ControllerNode {
     let cfg = &r.config;
     let period_ns = (cfg.timing.period_ms * 1e6).round() as u64;
     let mut timing = NodeTiming::new(period_ns);

@@ -88,6 +88,10 @@ pub(super) struct RejectCountersSchema {
     late: u64,
     /// For a future step.
     early: u64,
+    /// Numbers outside the design's dimensions or magnitudes.
+    invalid: u64,
+    /// Downlinks of a session without a matching hello.
+    unverified: u64,
 }
 
 /// A [`crate::ticker::LatenessSummary`]: a ticker's lateness so far.

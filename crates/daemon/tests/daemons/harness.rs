@@ -451,3 +451,21 @@ pub struct LoopOutput {
     /// The proxy's counters.
     pub proxy: Option<ProxyCounters>,
 }
+
+/// Sets `table.key = value` in the TOML file `path` (e.g. a period or a key file the test
+/// wants different from what `safeloop setup` wrote).
+pub fn edit_toml(path: &Path, table: &str, key: &str, value: toml::Value) {
+    let text = std::fs::read_to_string(path).expect("read config");
+    let mut doc: toml::Table = text.parse().expect("config is TOML");
+    doc.get_mut(table)
+        .and_then(toml::Value::as_table_mut)
+        .unwrap_or_else(|| panic!("no [{table}] in {}", path.display()))
+        .insert(key.to_string(), value);
+    std::fs::write(path, toml::to_string(&doc).expect("serialize")).expect("write config");
+}
+
+/// The loop's key and the design fingerprint, as the actuator derives them from its config.
+pub fn loop_key(dir: &Path) -> (wire::Key, [u8; 32]) {
+    let r = daemon::actuator::load(&dir.join("actuator.toml")).expect("actuator config");
+    (r.key, r.design)
+}

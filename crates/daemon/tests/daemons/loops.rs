@@ -18,7 +18,7 @@ use crate::harness::{self, Daemons, LoopSpec, bin, kill9, serial};
 use wire::{Body, Command, Key, Packet, Uplink, encode};
 
 /// The plant's log: every step's true state, and the tracked output (wheel position, m).
-fn plant_log(dir: &Path) -> Vec<PlantState> {
+pub(crate) fn plant_log(dir: &Path) -> Vec<PlantState> {
     let c = read_log(&dir.join("plant.mcap")).expect("plant log");
     c.records::<PlantState>("/plant/state")
         .expect("plant records")
@@ -47,7 +47,7 @@ fn replay(log: &Path) -> (bool, String) {
     }
 }
 
-fn violations(states: &[PlantState]) -> (usize, f64) {
+pub(crate) fn violations(states: &[PlantState]) -> (usize, f64) {
     let v = states.iter().filter(|s| s.violation).count();
     let worst = states
         .iter()

@@ -6,8 +6,11 @@
 //! Tests that measure time or spawn processes take [`harness::serial`]: they share two cores,
 //! and a loop is judged against a bare sleep loop measured during the same run.
 
+mod attacks;
 mod config;
+mod fuzz;
 mod harness;
+mod keys;
 mod log;
 mod loops;
 mod netns;

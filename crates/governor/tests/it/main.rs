@@ -6,4 +6,5 @@ mod moas;
 mod mpc;
 mod mpc_dense;
 mod node;
+mod node_handshake;
 mod rg_equivalence;

@@ -120,6 +120,8 @@ pub(crate) fn rejections() -> Vec<Rejections> {
                 duplicate: 5,
                 late: 6,
                 early: 7,
+                invalid: 9,
+                unverified: 10,
             },
             overflow: 8,
         },
