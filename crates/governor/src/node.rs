@@ -124,6 +124,17 @@ impl NodeError {
     }
 }
 
+/// A command with a value that is not finite (a controller fed numbers no arithmetic survives)
+/// becomes an empty packet: the actuator holds its input, which the guarantees cover.
+fn finite_or_empty(c: Command) -> Command {
+    let finite = match &c {
+        Command::Empty => true,
+        Command::Input(v) => v.iter().all(|x| x.is_finite()),
+        Command::Sequence { inputs, .. } => inputs.iter().flatten().all(|x| x.is_finite()),
+    };
+    if finite { c } else { Command::Empty }
+}
+
 /// Lower-case hex of a fingerprint.
 fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
@@ -282,6 +293,21 @@ impl ControllerNode {
         if let Body::Hello(h) = &packet.body {
             return self.on_hello(packet.session, h);
         }
+        // Refused before the session logic below, which may switch the receiver to the packet's
+        // session: a packet that is refused anyway must not move it.
+        let early = if !matches!(packet.body, Body::Downlink(_)) {
+            Some(Reject::WrongKind)
+        } else {
+            self.rx
+                .limits()
+                .check(&packet.body)
+                .err()
+                .map(Reject::Invalid)
+        };
+        if let Some(reject) = early {
+            self.rx.count_rejection(&reject);
+            return Ok(Err(reject));
+        }
         // A session starts only after its hello.
         if self.handshake.is_some()
             && self.verified != Some(packet.session)
@@ -319,6 +345,22 @@ impl ControllerNode {
             }
             Some(_) => {}
         }
+        // Out of the window: a step this far ahead of the clock would have arrived before it
+        // was measured (by more than the session timeout); taken, it would move the epoch
+        // estimate and make every later downlink a duplicate.
+        if !new_session && let Some(epoch) = self.epoch {
+            let period = i128::from(self.timing.period_ns);
+            let offset = i128::from(now_ns) - i128::from(packet.step()) * period;
+            if offset < epoch - i128::from(self.timing.session_timeout_ns) {
+                let expected = (i128::from(now_ns) - epoch).div_euclid(period.max(1));
+                let reject = Reject::Early {
+                    step: packet.step(),
+                    applying: u64::try_from(expected).unwrap_or(0),
+                };
+                self.rx.count_rejection(&reject);
+                return Ok(Err(reject));
+            }
+        }
         let packet = match self.rx.accept_newest_packet(packet) {
             Ok(p) => p,
             Err(e) => return Ok(Err(e)),
@@ -341,7 +383,7 @@ impl ControllerNode {
                 reason,
             })?;
             self.controller = Some(c);
-            self.next = d.step + 1;
+            self.next = d.step.saturating_add(1);
             // The packet arrived (gamma = 1): the first step is computed from it too.
             self.pending = Some(d.clone());
             self.push_offset(offset);
@@ -402,11 +444,11 @@ impl ControllerNode {
             || self
                 .pending
                 .as_ref()
-                .is_some_and(|d| d.step + 1 >= self.next)
+                .is_some_and(|d| d.step.saturating_add(1) >= self.next)
         {
             return Some(0);
         }
-        let at = self.tick_ns(self.next - 1)? + self.frac_ns(self.timing.wait);
+        let at = self.tick_ns(self.next.saturating_sub(1))? + self.frac_ns(self.timing.wait);
         Some(at.max(0) as u64)
     }
 
@@ -422,15 +464,18 @@ impl ControllerNode {
         if let Some(d) = &self.pending
             && d.step >= self.next
         {
-            self.next = d.step + 1;
+            self.next = d.step.saturating_add(1);
         }
-        // Skip to the first step whose command can still arrive in time.
-        loop {
-            let send_by = self.tick_ns(self.next)? - guard;
-            if i128::from(now_ns) < send_by {
-                break;
-            }
-            self.next += 1;
+        // Skip to the first step whose command can still arrive in time, in closed form: after
+        // a stall (or an authentic but absurd step index) the gap may be any number of steps.
+        let period = i128::from(self.timing.period_ns.max(1));
+        if i128::from(now_ns) >= self.tick_ns(self.next)? - guard {
+            let first = (i128::from(now_ns) + guard - self.epoch()?).div_euclid(period) + 1;
+            self.next = u64::try_from(first).ok()?;
+        }
+        // The end of the step counter: nothing more can be computed in this session.
+        if self.next == u64::MAX {
+            return None;
         }
         let step = self.next;
         let send_by_ns = (self.tick_ns(step)? - guard).max(0) as u64;
@@ -438,7 +483,7 @@ impl ControllerNode {
         self.started = false;
         let r = (self.reference)(step);
         let controller = self.controller.as_mut()?;
-        let command = controller.compute(step, downlink.as_ref(), &r);
+        let command = finite_or_empty(controller.compute(step, downlink.as_ref(), &r));
         self.next = step + 1;
         Some(StepOutput {
             step,

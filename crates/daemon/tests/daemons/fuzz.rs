@@ -26,15 +26,16 @@ fn resolved() -> (daemon::controller::Resolved, [u8; 32]) {
 }
 
 fn number(rng: &mut StdRng) -> f64 {
-    match rng.random_range(0..8) {
+    match rng.random_range(0..40) {
         0 => 0.0,
         1 => rng.random_range(-1.0..1.0),
         2 => rng.random_range(-100.0..100.0),
         3 => 1e308 * if rng.random() { 1.0 } else { -1.0 },
-        4 => 1e9,
+        4 => 1e9 * if rng.random() { 1.0 } else { -1.0 },
         5 => f64::MIN_POSITIVE / 3.0,
         6 => f64::MAX,
-        _ => rng.random_range(-1e12..1e12),
+        7 => rng.random_range(-1e12..1e12),
+        _ => rng.random_range(-0.1..0.1),
     }
 }
 
@@ -49,20 +50,24 @@ fn datagram(
     key: &Key,
     (session, near): (u64, u64),
     design: [u8; 32],
-    exact: bool,
+    (exact, nx, nu): (bool, usize, usize),
 ) -> Vec<u8> {
-    let session = match rng.random_range(0..8) {
-        0 => session + 1,
-        1 => session.saturating_sub(1),
-        2 => rng.next_u64(),
+    // Mostly the current session; now and then a newer one (a restart: the controller is
+    // rebuilt), an older one or any.
+    let session = match rng.random_range(0..100) {
+        0 => session.wrapping_add(1),
+        1..=4 => session.saturating_sub(1),
+        5..=9 => rng.next_u64(),
         _ => session,
     };
     let step = match rng.random_range(0..10) {
         0 => 0,
         1 => u64::MAX,
         2 => rng.next_u64(),
-        3 => near + rng.random_range(0..10_000),
-        _ => near.saturating_sub(3) + rng.random_range(0..6),
+        3 => near.saturating_add(rng.random_range(0..10_000)),
+        _ => near
+            .saturating_sub(3)
+            .saturating_add(rng.random_range(0..6)),
     };
     let dim = |rng: &mut StdRng, n: usize| {
         if !exact && rng.random_range(0..4) == 0 {
@@ -71,8 +76,8 @@ fn datagram(
             n
         }
     };
-    let body = match rng.random_range(0..10) {
-        0 => Body::Hello(Hello {
+    let body = match rng.random_range(0..20) {
+        0 | 1 => Body::Hello(Hello {
             step,
             period_ns: if rng.random_range(0..20) == 0 {
                 rng.next_u64()
@@ -85,11 +90,11 @@ fn datagram(
                 design
             },
         }),
-        1 => Body::Uplink(Uplink {
+        2 => Body::Uplink(Uplink {
             step,
             command: Command::Input(vec(rng, 1)),
         }),
-        2 => {
+        3 => {
             // Garbage payload under a valid tag: the payload parsers must refuse it.
             let mut b = encode(
                 &Packet::new(session, Body::Uplink(Uplink::empty(step))),
@@ -106,7 +111,7 @@ fn datagram(
             return b;
         }
         _ => {
-            let (nx, nu) = (dim(rng, 4), dim(rng, 1));
+            let (nx, nu) = (dim(rng, nx), dim(rng, nu));
             let ns = dim(rng, 0);
             Body::Downlink(Downlink {
                 step,
@@ -124,7 +129,7 @@ fn feed(
     node: &mut ControllerNode,
     key: &Key,
     design: [u8; 32],
-    exact: bool,
+    shape: (bool, usize, usize),
     seed: u64,
 ) -> (u64, u64) {
     let n = count();
@@ -134,9 +139,10 @@ fn feed(
     let session = 1_000_000_007u64;
     for _ in 0..n {
         now += rng.random_range(0..2_000_000);
-        let near = node.next_step();
+        // The step a real actuator would be at, so that sessions run on.
+        let near = node.next_step().max(now / 5_000_000);
         let at = (node.session().unwrap_or(session), near);
-        let d = datagram(&mut rng, key, at, design, exact);
+        let d = datagram(&mut rng, key, at, design, shape);
         if node.on_datagram(now, &d).is_err() {
             errors += 1;
         }
@@ -171,15 +177,19 @@ fn random_authenticated_packets_never_panic_the_controller_node() {
     let (r, design) = resolved();
     let mut node = daemon::controller::build_node(&r);
     let t0 = std::time::Instant::now();
-    let (computed, errors) = feed(&mut node, &r.key, design, false, 1);
+    let (nx, nu) = (r.design.model.n(), r.design.model.m());
+    let (computed, errors) = feed(&mut node, &r.key, design, (false, nx, nu), 1);
     let c = node.counters();
     eprintln!(
         "{} packets in {:?}: {computed} steps computed, {errors} refused hellos, {c:?}",
         count(),
         t0.elapsed()
     );
+    // The packets reach every stage: sessions run, steps are computed, each refusal occurs.
+    assert!(computed > count() / 10, "{computed} steps computed");
+    assert!(c.accepted > count() / 10, "{c:?}");
     assert!(
-        computed > 0 && c.accepted > 0 && c.invalid > 0 && c.malformed > 0,
+        c.invalid > 0 && c.malformed > 0 && c.duplicate > 0 && c.early > 0,
         "{c:?}"
     );
     // Without the receive limits, the controller itself meets the huge numbers (of the
@@ -189,6 +199,6 @@ fn random_authenticated_packets_never_panic_the_controller_node() {
         nu: None,
         max_abs: f64::INFINITY,
     });
-    let (computed, _) = feed(&mut bare, &r.key, design, true, 2);
+    let (computed, _) = feed(&mut bare, &r.key, design, (true, nx, nu), 2);
     assert!(computed > 0);
 }
