@@ -22,8 +22,10 @@ use crate::ticker::{LatenessStats, LatenessSummary, Tick, Ticker};
 /// What a run did, printed as JSON at exit.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunSummary {
-    /// The session id.
+    /// The session id (the last one, when the plant restarted).
     pub session: u64,
+    /// Sessions started: 1 + plant restarts.
+    pub sessions: u64,
     /// Steps ticked after step 0.
     pub steps: u64,
     /// Tick lateness and missed deadlines.
@@ -56,7 +58,8 @@ struct Sockets {
     send: UdpSocket,
     controller: SocketAddr,
     key: Key,
-    session: u64,
+    /// The network session; the socket thread follows it when it changes (a plant restart).
+    session: Arc<AtomicU64>,
     period_ns: u64,
     design: [u8; 32],
     /// A hello goes out every this many steps (about 100 ms), so a controller that starts
@@ -68,7 +71,7 @@ impl Sockets {
     /// Sends the hello of step `step` (period and design fingerprint; protocol v2).
     fn send_hello(&self, step: u64) {
         let pkt = Packet::new(
-            self.session,
+            self.session(),
             Body::Hello(Hello {
                 step,
                 period_ns: self.period_ns,
@@ -80,6 +83,18 @@ impl Sockets {
         }
     }
 
+    fn session(&self) -> u64 {
+        self.session.load(Ordering::Relaxed)
+    }
+
+    /// A new session: the socket thread takes only its packets from now on, and what is queued
+    /// (of the old one) is dropped.
+    fn new_session(&self, session: u64) {
+        self.session.store(session, Ordering::Relaxed);
+        self.applying(0);
+        let _ = self.drain();
+    }
+
     /// The socket thread's window moves on: packets for steps before `t` are dropped there.
     fn applying(&self, t: u64) {
         self.applying.store(t, Ordering::Relaxed);
@@ -89,7 +104,7 @@ impl Sockets {
     /// (not finite) is a lost downlink, the loop goes on.
     fn send_downlink(&self, d: Downlink) {
         let step = d.step;
-        let pkt = Packet::new(self.session, Body::Downlink(d));
+        let pkt = Packet::new(self.session(), Body::Downlink(d));
         match try_encode(&pkt, &self.key) {
             Ok(datagram) => {
                 let _ = self.send.send_to(&datagram, self.controller);
@@ -147,6 +162,8 @@ fn spawn_receiver(
     };
     let mut auth = Receiver::new(r.key.clone(), session, Role::Actuator).with_limits(limits);
     let queue = Arc::new(Mutex::new(VecDeque::with_capacity(QUEUE)));
+    let shared_session = Arc::new(AtomicU64::new(session));
+    let ss = shared_session.clone();
     let applying = Arc::new(AtomicU64::new(0));
     let stop = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(Mutex::new(RejectCounters::default()));
@@ -167,6 +184,10 @@ fn spawn_receiver(
                 let Ok((n, _src)) = sock.recv_from(&mut buf) else {
                     continue;
                 };
+                let current = ss.load(Ordering::Relaxed);
+                if current != auth.session() {
+                    auth.reset(current);
+                }
                 let r = auth.screen(&buf[..n], a.load(Ordering::Relaxed));
                 if let Ok(mut g) = c.lock() {
                     *g = auth.counters();
@@ -196,7 +217,7 @@ fn spawn_receiver(
         send,
         controller: r.config.network.controller,
         key: r.key.clone(),
-        session,
+        session: shared_session,
         period_ns: r.period.as_nanos() as u64,
         design: r.design,
         hello_every: (0.1 / r.period.as_secs_f64()).ceil().max(1.0) as u64,
@@ -240,6 +261,8 @@ struct Plant {
     gone_after: u64,
     state_timeout: Duration,
     last_rehello: Instant,
+    /// The plant answered a HELLO after going silent: it restarted, at a state of its own.
+    restarted: bool,
 }
 
 impl Plant {
@@ -300,6 +323,7 @@ impl Plant {
             Ok(x) => {
                 self.next = 0;
                 self.missing = 0;
+                self.restarted = true;
                 answers_again(t, log);
                 Ok(Some(x))
             }
@@ -326,9 +350,15 @@ struct Counts {
     steps: u64,
     applied: u64,
     plant_timeouts: u64,
+    sessions: u64,
+    /// The step filter's counters of the sessions before the current one.
+    earlier: RejectCounters,
+    /// Commands the smart actuators of earlier sessions ignored.
+    earlier_rejected: u64,
 }
 
 /// One tick at step `t >= 1`: apply what arrived, hand u_t to the plant, send the downlink.
+/// Returns the plant's state when the plant restarted instead: a new session starts from it.
 fn tick(
     tick: &Tick,
     node: &mut ActuatorNode,
@@ -336,7 +366,7 @@ fn tick(
     sockets: &Sockets,
     log: &ShellLog,
     counts: &mut Counts,
-) -> Result<(), ShellError> {
+) -> Result<Option<Vec<f64>>, ShellError> {
     let t = tick.step;
     let arrived = sockets.drain();
     let Some(x) = plant.state(t, node, log)? else {
@@ -350,8 +380,11 @@ fn tick(
                 arrived: false,
             },
         );
-        return Ok(());
+        return Ok(None);
     };
+    if std::mem::take(&mut plant.restarted) {
+        return Ok(Some(x));
+    }
     let out = node.tick(t, arrived, &x);
     plant.send_input(&out.u)?;
     counts.applied += u64::from(out.uplink.is_some());
@@ -381,7 +414,67 @@ fn tick(
         sockets.send_hello(t);
     }
     sockets.send_downlink(out.downlink);
+    Ok(None)
+}
+
+/// A node for `session` around a fresh smart actuator for the plant's state `x0`.
+fn new_node(r: &Resolved, x0: &[f64], session: u64) -> Result<ActuatorNode, ShellError> {
+    let actuator = r
+        .config
+        .actuator
+        .build(x0, r.config.timing.u0.clone())
+        .map_err(|e| {
+            field(
+                &r.origin,
+                "actuator",
+                format!("{e} (the plant reports {} states)", x0.len()),
+            )
+        })?;
+    Ok(ActuatorNode::new(actuator, r.key.clone(), session))
+}
+
+/// The plant restarted at state `x`: a new session (a new id, never an old one; a fresh
+/// actuator started from the measured state; steps from 0 again), announced like the first.
+/// The held input of the old session is not applied to a plant that no longer is where it was.
+fn restart_session(
+    r: &Resolved,
+    x: &[f64],
+    lp: &mut LoopState<'_>,
+    counts: &mut Counts,
+) -> Result<(), ShellError> {
+    let session = now_ns().max(lp.sockets.session().saturating_add(1));
+    counts.earlier = counts.earlier.merged(&lp.node.counters());
+    counts.earlier_rejected += lp.node.actuator_rejected();
+    *lp.node = new_node(r, x, session)?;
+    lp.sockets.new_session(session);
+    lp.ticks.ticker = Ticker::starting_at(r.period, Instant::now(), 0);
+    lp.ticks.next();
+    let s0 = lp.node.start(x);
+    lp.plant.send_input(&s0.u)?;
+    lp.sockets.applying(1);
+    lp.sockets.send_hello(0);
+    let msg = format!("the plant restarted: new session {session:#x} from x = {x:?}");
+    eprintln!("safeloop-actuator: WARN {msg}");
+    lp.log.event(Level::Warning, msg);
+    lp.log.write(
+        "/actuator/session",
+        SessionStart {
+            session,
+            initial: s0.clone(),
+        },
+    );
+    lp.sockets.send_downlink(s0);
+    counts.sessions += 1;
     Ok(())
+}
+
+/// What the tick loop drives.
+struct LoopState<'a> {
+    ticks: &'a mut Ticks,
+    node: &'a mut ActuatorNode,
+    plant: &'a mut Plant,
+    sockets: &'a Sockets,
+    log: &'a ShellLog,
 }
 
 /// Runs the daemon until `stop` is set or `loop.steps` have been ticked.
@@ -390,15 +483,7 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     let session = cfg.network.session.unwrap_or_else(now_ns);
     let bound = bind(&r)?;
     let (link, x0) = connect_plant(&r, session)?;
-    let u0 = cfg.timing.u0.clone();
-    let actuator = cfg.actuator.build(&x0, u0.clone()).map_err(|e| {
-        field(
-            &r.origin,
-            "actuator",
-            format!("{e} (the plant reports {} states)", x0.len()),
-        )
-    })?;
-    let mut node = ActuatorNode::new(actuator, r.key.clone(), session);
+    let mut node = new_node(&r, &x0, session)?;
     let log = open_log(&r, session)?;
     let sockets = spawn_receiver(&r, bound, session)?;
     eprintln!(
@@ -430,6 +515,7 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
         gone_after: (1.0 / period.as_secs_f64()).ceil().max(1.0) as u64,
         state_timeout,
         last_rehello: Instant::now(),
+        restarted: false,
     };
 
     // Step 0: the known initial condition (x_0, u_0); no packet is applied. The node decides
@@ -448,10 +534,14 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     );
     sockets.send_downlink(s0);
 
-    let limit = cfg.timing.steps;
-    let counts = tick_loop(
-        &mut ticks, &mut node, &mut plant, &sockets, &log, limit, &stop,
-    )?;
+    let mut lp = LoopState {
+        ticks: &mut ticks,
+        node: &mut node,
+        plant: &mut plant,
+        sockets: &sockets,
+        log: &log,
+    };
+    let counts = tick_loop(&r, &mut lp, &stop)?;
     let _ = plant.link.bye(session);
     summarize(node, sockets, ticks.lateness, counts, log)
 }
@@ -473,24 +563,27 @@ impl Ticks {
 /// Ticks steps 1, 2, ... until `stop` is set or `limit` steps have been ticked; logs the
 /// reject counters when they change (at most every 500 ms).
 fn tick_loop(
-    ticks: &mut Ticks,
-    node: &mut ActuatorNode,
-    plant: &mut Plant,
-    sockets: &Sockets,
-    log: &ShellLog,
-    limit: Option<u64>,
+    r: &Resolved,
+    lp: &mut LoopState<'_>,
     stop: &AtomicBool,
 ) -> Result<Counts, ShellError> {
-    let mut counts = Counts::default();
+    let limit = r.config.timing.steps;
+    let mut counts = Counts {
+        sessions: 1,
+        ..Counts::default()
+    };
     let mut last_counters = RejectCounters::default();
     let mut last_periodic = Instant::now();
+    let (sockets, log) = (lp.sockets, lp.log);
     while !stop.load(Ordering::Relaxed) && limit.is_none_or(|l| counts.steps < l) {
-        let next = ticks.next();
+        let next = lp.ticks.next();
         counts.steps += 1;
-        tick(&next, node, plant, sockets, log, &mut counts)?;
+        if let Some(x) = tick(&next, lp.node, lp.plant, sockets, log, &mut counts)? {
+            restart_session(r, &x, lp, &mut counts)?;
+        }
         if last_periodic.elapsed() >= Duration::from_millis(500) {
             last_periodic = Instant::now();
-            let c = sockets.counters(node);
+            let c = sockets.counters(lp.node).merged(&counts.earlier);
             crate::handshake::warn_refusals("safeloop-actuator", &last_counters, &c, log);
             if c != last_counters {
                 log.write(
@@ -513,18 +606,19 @@ fn summarize(
     log: ShellLog,
 ) -> Result<RunSummary, ShellError> {
     sockets.stop.store(true, Ordering::Relaxed);
-    let rejections = sockets.counters(&node);
+    let rejections = sockets.counters(&node).merged(&counts.earlier);
     let overflow = sockets.overflow();
-    let session = sockets.session;
+    let session = sockets.session();
     sockets.stop();
     let summary = RunSummary {
         session,
+        sessions: counts.sessions,
         steps: counts.steps,
         lateness: lateness.summary(),
         applied: counts.applied,
         rejections,
         overflow,
-        actuator_rejected: node.actuator_rejected(),
+        actuator_rejected: node.actuator_rejected() + counts.earlier_rejected,
         plant_timeouts: counts.plant_timeouts,
     };
     log.write(

@@ -18,4 +18,5 @@ mod plant;
 mod plant_link;
 mod proxy;
 mod recorder;
+mod restarts;
 mod ticker;
