@@ -249,7 +249,10 @@ pub fn files(args: &SetupOptions) -> Result<Vec<(&'static str, String)>, SetupEr
         })
     };
     let key_file = PathBuf::from("safeloop.key");
-    let loop_id = args.loop_id.unwrap_or_else(|| rand::rng().next_u64());
+    // TOML integers are i64: a random id in [0, 2^63).
+    let loop_id = args
+        .loop_id
+        .unwrap_or_else(|| rand::rng().next_u64() & (i64::MAX as u64));
     let section = ControllerSection {
         margin: (args.margin > 0.0).then_some(args.margin),
         ..ControllerSection::from_options(kind, &args.plant, &reference, &opts)
