@@ -11,10 +11,16 @@
 //! arrived. A command is sent only if it is ready before `epoch + (t+1) T - guard T`; otherwise
 //! nothing is sent, which the actuator sees as a loss and the guarantees cover. The controller
 //! follows the actuator's steps: it starts or restarts from the first packet it receives.
+//!
+//! With a handshake ([`ControllerNode::with_handshake`], the daemons), a session starts only
+//! after its hello ([`wire::Hello`]) matched this node's period and design fingerprint; a hello
+//! that does not match is a [`NodeError::Mismatch`] naming the field.
 
 use std::collections::VecDeque;
 
-use wire::{Body, Command, Downlink, Key, Packet, Receiver, Reject, RejectCounters, Role};
+use wire::{
+    Body, Command, Downlink, Hello, Key, Limits, Packet, Receiver, Reject, RejectCounters, Role,
+};
 
 use crate::Controller;
 
@@ -51,6 +57,8 @@ pub type Factory = Box<dyn FnMut(&Downlink) -> Result<Box<dyn Controller>, Strin
 pub enum Accepted {
     /// A downlink of the current session.
     Downlink(u64),
+    /// A hello that matched this node's period and design: its session may start.
+    Hello(u64),
     /// The first packet of a new session: the controller was (re)built from it.
     NewSession {
         /// The session id.
@@ -90,16 +98,46 @@ pub enum NodeError {
         /// Why.
         reason: String,
     },
+    /// The actuator's hello does not match this controller's configuration.
+    #[error(
+        "session {session:#x}: the actuator's {field} is {theirs}, this controller's is {ours}"
+    )]
+    Mismatch {
+        /// The session.
+        session: u64,
+        /// Which field differs (`period`, `design fingerprint`).
+        field: &'static str,
+        /// This controller's value.
+        ours: String,
+        /// The actuator's value.
+        theirs: String,
+    },
 }
 
 impl NodeError {
     /// The process exit code this error calls for: 2, the session's initial packet or the
-    /// configured design cannot start a controller.
+    /// configured design cannot start a controller, or the two configurations disagree.
     pub fn exit_code(&self) -> u8 {
         match self {
-            NodeError::Start { .. } => 2,
+            NodeError::Start { .. } | NodeError::Mismatch { .. } => 2,
         }
     }
+}
+
+/// A command with a value that is not finite (a controller fed numbers no arithmetic survives)
+/// becomes an empty packet: the actuator holds its input, which the guarantees cover.
+fn finite_or_empty(c: Command) -> Command {
+    let finite = match &c {
+        Command::Empty => true,
+        Command::Input(v) => v.iter().all(|x| x.is_finite()),
+        Command::Sequence { inputs, .. } => inputs.iter().flatten().all(|x| x.is_finite()),
+    };
+    if finite { c } else { Command::Empty }
+}
+
+/// Lower-case hex of a fingerprint.
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
 }
 
 const EPOCH_WINDOW: usize = 256;
@@ -124,6 +162,11 @@ pub struct ControllerNode {
     last_arrival_ns: u64,
     /// A session just started: its first step is computed at once.
     started: bool,
+    /// `Some(design)`: sessions start only after a matching hello (all-zero design: the
+    /// fingerprint is not checked, the period is).
+    handshake: Option<[u8; 32]>,
+    /// The newest session whose hello matched.
+    verified: Option<u64>,
 }
 
 impl ControllerNode {
@@ -147,7 +190,23 @@ impl ControllerNode {
             epoch: None,
             last_arrival_ns: 0,
             started: false,
+            handshake: None,
+            verified: None,
         }
+    }
+
+    /// This node, starting a session only after its hello matched `design` (this controller's
+    /// design fingerprint; all zero: not checked) and this node's period.
+    pub fn with_handshake(mut self, design: [u8; 32]) -> Self {
+        self.handshake = Some(design);
+        self
+    }
+
+    /// This node, refusing (as `invalid`) downlinks whose numbers break `limits` (the design's
+    /// dimensions, a magnitude bound): they never reach the controller or the epoch estimate.
+    pub fn with_limits(mut self, limits: Limits) -> Self {
+        self.rx.set_limits(limits);
+        self
     }
 
     /// A copy in the current state with reference `reference` (`None` when the controller
@@ -171,6 +230,8 @@ impl ControllerNode {
             epoch: self.epoch,
             last_arrival_ns: self.last_arrival_ns,
             started: self.started,
+            handshake: self.handshake,
+            verified: self.verified,
         })
     }
 
@@ -229,6 +290,34 @@ impl ControllerNode {
         now_ns: u64,
         packet: Packet,
     ) -> Result<Result<Accepted, Reject>, NodeError> {
+        if let Body::Hello(h) = &packet.body {
+            return self.on_hello(packet.session, h);
+        }
+        // Refused before the session logic below, which may switch the receiver to the packet's
+        // session: a packet that is refused anyway must not move it.
+        let early = if !matches!(packet.body, Body::Downlink(_)) {
+            Some(Reject::WrongKind)
+        } else {
+            self.rx
+                .limits()
+                .check(&packet.body)
+                .err()
+                .map(Reject::Invalid)
+        };
+        if let Some(reject) = early {
+            self.rx.count_rejection(&reject);
+            return Ok(Err(reject));
+        }
+        // A session starts only after its hello.
+        if self.handshake.is_some()
+            && self.verified != Some(packet.session)
+            && self.session != Some(packet.session)
+            && matches!(packet.body, Body::Downlink(_))
+        {
+            let reject = Reject::Unverified(packet.session);
+            self.rx.count_rejection(&reject);
+            return Ok(Err(reject));
+        }
         let mut new_session = self.session.is_none();
         match self.session {
             // Nothing to compare with yet: take the claimed session.
@@ -256,6 +345,22 @@ impl ControllerNode {
             }
             Some(_) => {}
         }
+        // Out of the window: a step this far ahead of the clock would have arrived before it
+        // was measured (by more than the session timeout); taken, it would move the epoch
+        // estimate and make every later downlink a duplicate.
+        if !new_session && let Some(epoch) = self.epoch {
+            let period = i128::from(self.timing.period_ns);
+            let offset = i128::from(now_ns) - i128::from(packet.step()) * period;
+            if offset < epoch - i128::from(self.timing.session_timeout_ns) {
+                let expected = (i128::from(now_ns) - epoch).div_euclid(period.max(1));
+                let reject = Reject::Early {
+                    step: packet.step(),
+                    applying: u64::try_from(expected).unwrap_or(0),
+                };
+                self.rx.count_rejection(&reject);
+                return Ok(Err(reject));
+            }
+        }
         let packet = match self.rx.accept_newest_packet(packet) {
             Ok(p) => p,
             Err(e) => return Ok(Err(e)),
@@ -278,7 +383,7 @@ impl ControllerNode {
                 reason,
             })?;
             self.controller = Some(c);
-            self.next = d.step + 1;
+            self.next = d.step.saturating_add(1);
             // The packet arrived (gamma = 1): the first step is computed from it too.
             self.pending = Some(d.clone());
             self.push_offset(offset);
@@ -294,6 +399,32 @@ impl ControllerNode {
         let step = d.step;
         self.pending = Some(d);
         Ok(Ok(Accepted::Downlink(step)))
+    }
+
+    /// A hello: checked against this node's period and design; a match lets its session start.
+    fn on_hello(&mut self, session: u64, h: &Hello) -> Result<Result<Accepted, Reject>, NodeError> {
+        if h.period_ns != self.timing.period_ns {
+            return Err(NodeError::Mismatch {
+                session,
+                field: "period",
+                ours: format!("{} ns", self.timing.period_ns),
+                theirs: format!("{} ns", h.period_ns),
+            });
+        }
+        if let Some(design) = self.handshake
+            && design != [0; 32]
+            && h.design != [0; 32]
+            && h.design != design
+        {
+            return Err(NodeError::Mismatch {
+                session,
+                field: "design fingerprint",
+                ours: hex(&design),
+                theirs: hex(&h.design),
+            });
+        }
+        self.verified = Some(session);
+        Ok(Ok(Accepted::Hello(session)))
     }
 
     fn tick_ns(&self, step: u64) -> Option<i128> {
@@ -313,11 +444,11 @@ impl ControllerNode {
             || self
                 .pending
                 .as_ref()
-                .is_some_and(|d| d.step + 1 >= self.next)
+                .is_some_and(|d| d.step.saturating_add(1) >= self.next)
         {
             return Some(0);
         }
-        let at = self.tick_ns(self.next - 1)? + self.frac_ns(self.timing.wait);
+        let at = self.tick_ns(self.next.saturating_sub(1))? + self.frac_ns(self.timing.wait);
         Some(at.max(0) as u64)
     }
 
@@ -333,15 +464,18 @@ impl ControllerNode {
         if let Some(d) = &self.pending
             && d.step >= self.next
         {
-            self.next = d.step + 1;
+            self.next = d.step.saturating_add(1);
         }
-        // Skip to the first step whose command can still arrive in time.
-        loop {
-            let send_by = self.tick_ns(self.next)? - guard;
-            if i128::from(now_ns) < send_by {
-                break;
-            }
-            self.next += 1;
+        // Skip to the first step whose command can still arrive in time, in closed form: after
+        // a stall (or an authentic but absurd step index) the gap may be any number of steps.
+        let period = i128::from(self.timing.period_ns.max(1));
+        if i128::from(now_ns) >= self.tick_ns(self.next)? - guard {
+            let first = (i128::from(now_ns) + guard - self.epoch()?).div_euclid(period) + 1;
+            self.next = u64::try_from(first).ok()?;
+        }
+        // The end of the step counter: nothing more can be computed in this session.
+        if self.next == u64::MAX {
+            return None;
         }
         let step = self.next;
         let send_by_ns = (self.tick_ns(step)? - guard).max(0) as u64;
@@ -349,7 +483,7 @@ impl ControllerNode {
         self.started = false;
         let r = (self.reference)(step);
         let controller = self.controller.as_mut()?;
-        let command = controller.compute(step, downlink.as_ref(), &r);
+        let command = finite_or_empty(controller.compute(step, downlink.as_ref(), &r));
         self.next = step + 1;
         Some(StepOutput {
             step,

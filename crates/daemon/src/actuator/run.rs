@@ -1,15 +1,17 @@
 //! The actuator daemon's run: its sockets, the plant link, the tick loop and the summary
 //! printed at exit.
 
+use std::collections::VecDeque;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver as Rx, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use actuator::node::ActuatorNode;
 use serde::Serialize;
-use wire::{Body, Downlink, Key, Packet, Receiver, RejectCounters, Role, try_encode};
+use wire::{
+    Body, Downlink, Hello, Key, Limits, Packet, Receiver, RejectCounters, Role, try_encode,
+};
 
 use super::{META_SPEC, Resolved};
 use crate::log::{ActuatorTick, Arrival, Level, Rejections, RunMeta, SessionStart, Timing, now_ns};
@@ -20,8 +22,10 @@ use crate::ticker::{LatenessStats, LatenessSummary, Tick, Ticker};
 /// What a run did, printed as JSON at exit.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunSummary {
-    /// The session id.
+    /// The session id (the last one, when the plant restarted).
     pub session: u64,
+    /// Sessions started: 1 + plant restarts.
+    pub sessions: u64,
     /// Steps ticked after step 0.
     pub steps: u64,
     /// Tick lateness and missed deadlines.
@@ -30,7 +34,7 @@ pub struct RunSummary {
     pub applied: u64,
     /// Receive counters (socket thread and step filter together).
     pub rejections: RejectCounters,
-    /// Datagrams dropped because the queue to the tick thread was full.
+    /// Packets dropped (the oldest first) because the queue to the tick thread was full.
     pub overflow: u64,
     /// Commands the smart actuator ignored (wrong dimension or kind).
     pub actuator_rejected: u64,
@@ -40,26 +44,67 @@ pub struct RunSummary {
 
 const QUEUE: usize = 64;
 
-/// The socket thread (it authenticates, so junk never costs the tick thread anything) and
-/// the socket the downlinks leave from.
+/// The socket thread (it authenticates and drops what is outside the step window, so junk
+/// and replays never cost the tick thread anything nor take a queue slot) and the socket the
+/// downlinks leave from.
 struct Sockets {
     counters: Arc<Mutex<RejectCounters>>,
     overflow: Arc<AtomicU64>,
     handle: std::thread::JoinHandle<()>,
     stop: Arc<AtomicBool>,
-    rx: Rx<Packet>,
+    queue: Arc<Mutex<VecDeque<Packet>>>,
+    /// The step about to be applied: the socket thread's window starts here.
+    applying: Arc<AtomicU64>,
     send: UdpSocket,
     controller: SocketAddr,
     key: Key,
-    session: u64,
+    /// The network session; the socket thread follows it when it changes (a plant restart).
+    session: Arc<AtomicU64>,
+    period_ns: u64,
+    design: [u8; 32],
+    /// A hello goes out every this many steps (about 100 ms), so a controller that starts
+    /// late, or lost the first, learns the session soon.
+    hello_every: u64,
 }
 
 impl Sockets {
+    /// Sends the hello of step `step` (period and design fingerprint; protocol v2).
+    fn send_hello(&self, step: u64) {
+        let pkt = Packet::new(
+            self.session(),
+            Body::Hello(Hello {
+                step,
+                period_ns: self.period_ns,
+                design: self.design,
+            }),
+        );
+        if let Ok(datagram) = try_encode(&pkt, &self.key) {
+            let _ = self.send.send_to(&datagram, self.controller);
+        }
+    }
+
+    fn session(&self) -> u64 {
+        self.session.load(Ordering::Relaxed)
+    }
+
+    /// A new session: the socket thread takes only its packets from now on, and what is queued
+    /// (of the old one) is dropped.
+    fn new_session(&self, session: u64) {
+        self.session.store(session, Ordering::Relaxed);
+        self.applying(0);
+        let _ = self.drain();
+    }
+
+    /// The socket thread's window moves on: packets for steps before `t` are dropped there.
+    fn applying(&self, t: u64) {
+        self.applying.store(t, Ordering::Relaxed);
+    }
+
     /// Sends a downlink; a send error (no route, buffer full) or a state that cannot be encoded
     /// (not finite) is a lost downlink, the loop goes on.
     fn send_downlink(&self, d: Downlink) {
         let step = d.step;
-        let pkt = Packet::new(self.session, Body::Downlink(d));
+        let pkt = Packet::new(self.session(), Body::Downlink(d));
         match try_encode(&pkt, &self.key) {
             Ok(datagram) => {
                 let _ = self.send.send_to(&datagram, self.controller);
@@ -70,11 +115,10 @@ impl Sockets {
 
     /// The packets that arrived since the last call.
     fn drain(&self) -> Vec<Packet> {
-        let mut v = Vec::new();
-        while let Ok(p) = self.rx.try_recv() {
-            v.push(p);
-        }
-        v
+        self.queue
+            .lock()
+            .map(|mut q| q.drain(..).collect())
+            .unwrap_or_default()
     }
 
     /// Authentication and step-filter counters together.
@@ -111,12 +155,26 @@ fn spawn_receiver(
     (sock, send): (UdpSocket, UdpSocket),
     session: u64,
 ) -> Result<Sockets, ShellError> {
-    let mut auth = Receiver::new(r.key.clone(), session, Role::Actuator);
-    let (tx, rx): (SyncSender<Packet>, _) = sync_channel(QUEUE);
+    let limits = Limits {
+        nx: None,
+        nu: Some(r.config.timing.u0.len()),
+        ..Limits::default()
+    };
+    let mut auth = Receiver::new(r.key.clone(), session, Role::Actuator).with_limits(limits);
+    let queue = Arc::new(Mutex::new(VecDeque::with_capacity(QUEUE)));
+    let shared_session = Arc::new(AtomicU64::new(session));
+    let ss = shared_session.clone();
+    let applying = Arc::new(AtomicU64::new(0));
     let stop = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(Mutex::new(RejectCounters::default()));
     let overflow = Arc::new(AtomicU64::new(0));
-    let (c, o, s) = (counters.clone(), overflow.clone(), stop.clone());
+    let (c, o, s, q, a) = (
+        counters.clone(),
+        overflow.clone(),
+        stop.clone(),
+        queue.clone(),
+        applying.clone(),
+    );
     let _ = sock.set_read_timeout(Some(Duration::from_millis(100)));
     let handle = std::thread::Builder::new()
         .name("actuator-rx".into())
@@ -126,14 +184,22 @@ fn spawn_receiver(
                 let Ok((n, _src)) = sock.recv_from(&mut buf) else {
                     continue;
                 };
-                let r = auth.authenticate(&buf[..n]);
+                let current = ss.load(Ordering::Relaxed);
+                if current != auth.session() {
+                    auth.reset(current);
+                }
+                let r = auth.screen(&buf[..n], a.load(Ordering::Relaxed));
                 if let Ok(mut g) = c.lock() {
                     *g = auth.counters();
                 }
-                if let Ok(p) = r
-                    && let Err(TrySendError::Full(_)) = tx.try_send(p)
-                {
-                    o.fetch_add(1, Ordering::Relaxed);
+                let Ok(p) = r else { continue };
+                if let Ok(mut q) = q.lock() {
+                    // The newest packet is the one for the step about to come: drop the oldest.
+                    if q.len() >= QUEUE {
+                        q.pop_front();
+                        o.fetch_add(1, Ordering::Relaxed);
+                    }
+                    q.push_back(p);
                 }
             }
         })
@@ -146,11 +212,15 @@ fn spawn_receiver(
         overflow,
         handle,
         stop,
-        rx,
+        queue,
+        applying,
         send,
         controller: r.config.network.controller,
         key: r.key.clone(),
-        session,
+        session: shared_session,
+        period_ns: r.period.as_nanos() as u64,
+        design: r.design,
+        hello_every: (0.1 / r.period.as_secs_f64()).ceil().max(1.0) as u64,
     })
 }
 
@@ -191,6 +261,8 @@ struct Plant {
     gone_after: u64,
     state_timeout: Duration,
     last_rehello: Instant,
+    /// The plant answered a HELLO after going silent: it restarted, at a state of its own.
+    restarted: bool,
 }
 
 impl Plant {
@@ -251,6 +323,7 @@ impl Plant {
             Ok(x) => {
                 self.next = 0;
                 self.missing = 0;
+                self.restarted = true;
                 answers_again(t, log);
                 Ok(Some(x))
             }
@@ -277,9 +350,15 @@ struct Counts {
     steps: u64,
     applied: u64,
     plant_timeouts: u64,
+    sessions: u64,
+    /// The step filter's counters of the sessions before the current one.
+    earlier: RejectCounters,
+    /// Commands the smart actuators of earlier sessions ignored.
+    earlier_rejected: u64,
 }
 
 /// One tick at step `t >= 1`: apply what arrived, hand u_t to the plant, send the downlink.
+/// Returns the plant's state when the plant restarted instead: a new session starts from it.
 fn tick(
     tick: &Tick,
     node: &mut ActuatorNode,
@@ -287,12 +366,13 @@ fn tick(
     sockets: &Sockets,
     log: &ShellLog,
     counts: &mut Counts,
-) -> Result<(), ShellError> {
+) -> Result<Option<Vec<f64>>, ShellError> {
     let t = tick.step;
     let arrived = sockets.drain();
     let Some(x) = plant.state(t, node, log)? else {
         // No state: the input stays held, nothing is sent; the packets for t are lost.
         counts.plant_timeouts += 1;
+        sockets.applying(t + 1);
         log.write(
             "/link/uplink",
             Arrival {
@@ -300,8 +380,11 @@ fn tick(
                 arrived: false,
             },
         );
-        return Ok(());
+        return Ok(None);
     };
+    if std::mem::take(&mut plant.restarted) {
+        return Ok(Some(x));
+    }
     let out = node.tick(t, arrived, &x);
     plant.send_input(&out.u)?;
     counts.applied += u64::from(out.uplink.is_some());
@@ -327,8 +410,72 @@ fn tick(
             },
         );
     }
+    sockets.applying(t + 1);
+    if t.is_multiple_of(sockets.hello_every) {
+        sockets.send_hello(t);
+    }
     sockets.send_downlink(out.downlink);
+    Ok(None)
+}
+
+/// A node for `session` around a fresh smart actuator for the plant's state `x0`.
+fn new_node(r: &Resolved, x0: &[f64], session: u64) -> Result<ActuatorNode, ShellError> {
+    let actuator = r
+        .config
+        .actuator
+        .build(x0, r.config.timing.u0.clone())
+        .map_err(|e| {
+            field(
+                &r.origin,
+                "actuator",
+                format!("{e} (the plant reports {} states)", x0.len()),
+            )
+        })?;
+    Ok(ActuatorNode::new(actuator, r.key.clone(), session))
+}
+
+/// The plant restarted at state `x`: a new session (a new id, never an old one; a fresh
+/// actuator started from the measured state; steps from 0 again), announced like the first.
+/// The held input of the old session is not applied to a plant that no longer is where it was.
+fn restart_session(
+    r: &Resolved,
+    x: &[f64],
+    lp: &mut LoopState<'_>,
+    counts: &mut Counts,
+) -> Result<(), ShellError> {
+    let session = now_ns().max(lp.sockets.session().saturating_add(1));
+    counts.earlier = counts.earlier.merged(&lp.node.counters());
+    counts.earlier_rejected += lp.node.actuator_rejected();
+    *lp.node = new_node(r, x, session)?;
+    lp.sockets.new_session(session);
+    lp.ticks.ticker = Ticker::starting_at(r.period, Instant::now(), 0);
+    lp.ticks.next();
+    let s0 = lp.node.start(x);
+    lp.plant.send_input(&s0.u)?;
+    lp.sockets.applying(1);
+    lp.sockets.send_hello(0);
+    let msg = format!("the plant restarted: new session {session:#x} from x = {x:?}");
+    eprintln!("safeloop-actuator: WARN {msg}");
+    lp.log.event(Level::Warning, msg);
+    lp.log.write(
+        "/actuator/session",
+        SessionStart {
+            session,
+            initial: s0.clone(),
+        },
+    );
+    lp.sockets.send_downlink(s0);
+    counts.sessions += 1;
     Ok(())
+}
+
+/// What the tick loop drives.
+struct LoopState<'a> {
+    ticks: &'a mut Ticks,
+    node: &'a mut ActuatorNode,
+    plant: &'a mut Plant,
+    sockets: &'a Sockets,
+    log: &'a ShellLog,
 }
 
 /// Runs the daemon until `stop` is set or `loop.steps` have been ticked.
@@ -337,15 +484,7 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     let session = cfg.network.session.unwrap_or_else(now_ns);
     let bound = bind(&r)?;
     let (link, x0) = connect_plant(&r, session)?;
-    let u0 = cfg.timing.u0.clone();
-    let actuator = cfg.actuator.build(&x0, u0.clone()).map_err(|e| {
-        field(
-            &r.origin,
-            "actuator",
-            format!("{e} (the plant reports {} states)", x0.len()),
-        )
-    })?;
-    let mut node = ActuatorNode::new(actuator, r.key.clone(), session);
+    let mut node = new_node(&r, &x0, session)?;
     let log = open_log(&r, session)?;
     let sockets = spawn_receiver(&r, bound, session)?;
     eprintln!(
@@ -377,6 +516,7 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
         gone_after: (1.0 / period.as_secs_f64()).ceil().max(1.0) as u64,
         state_timeout,
         last_rehello: Instant::now(),
+        restarted: false,
     };
 
     // Step 0: the known initial condition (x_0, u_0); no packet is applied. The node decides
@@ -384,6 +524,8 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     ticks.next();
     let s0 = node.start(&x0);
     plant.send_input(&s0.u)?;
+    sockets.applying(1);
+    sockets.send_hello(0);
     log.write(
         "/actuator/session",
         SessionStart {
@@ -393,10 +535,14 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     );
     sockets.send_downlink(s0);
 
-    let limit = cfg.timing.steps;
-    let counts = tick_loop(
-        &mut ticks, &mut node, &mut plant, &sockets, &log, limit, &stop,
-    )?;
+    let mut lp = LoopState {
+        ticks: &mut ticks,
+        node: &mut node,
+        plant: &mut plant,
+        sockets: &sockets,
+        log: &log,
+    };
+    let counts = tick_loop(&r, &mut lp, &stop)?;
     let _ = plant.link.bye(session);
     summarize(node, sockets, ticks.lateness, counts, log)
 }
@@ -418,24 +564,28 @@ impl Ticks {
 /// Ticks steps 1, 2, ... until `stop` is set or `limit` steps have been ticked; logs the
 /// reject counters when they change (at most every 500 ms).
 fn tick_loop(
-    ticks: &mut Ticks,
-    node: &mut ActuatorNode,
-    plant: &mut Plant,
-    sockets: &Sockets,
-    log: &ShellLog,
-    limit: Option<u64>,
+    r: &Resolved,
+    lp: &mut LoopState<'_>,
     stop: &AtomicBool,
 ) -> Result<Counts, ShellError> {
-    let mut counts = Counts::default();
+    let limit = r.config.timing.steps;
+    let mut counts = Counts {
+        sessions: 1,
+        ..Counts::default()
+    };
     let mut last_counters = RejectCounters::default();
     let mut last_periodic = Instant::now();
+    let (sockets, log) = (lp.sockets, lp.log);
     while !stop.load(Ordering::Relaxed) && limit.is_none_or(|l| counts.steps < l) {
-        let next = ticks.next();
+        let next = lp.ticks.next();
         counts.steps += 1;
-        tick(&next, node, plant, sockets, log, &mut counts)?;
+        if let Some(x) = tick(&next, lp.node, lp.plant, sockets, log, &mut counts)? {
+            restart_session(r, &x, lp, &mut counts)?;
+        }
         if last_periodic.elapsed() >= Duration::from_millis(500) {
             last_periodic = Instant::now();
-            let c = sockets.counters(node);
+            let c = sockets.counters(lp.node).merged(&counts.earlier);
+            crate::handshake::warn_refusals("safeloop-actuator", &last_counters, &c, log);
             if c != last_counters {
                 log.write(
                     "/actuator/rejections",
@@ -457,18 +607,19 @@ fn summarize(
     log: ShellLog,
 ) -> Result<RunSummary, ShellError> {
     sockets.stop.store(true, Ordering::Relaxed);
-    let rejections = sockets.counters(&node);
+    let rejections = sockets.counters(&node).merged(&counts.earlier);
     let overflow = sockets.overflow();
-    let session = sockets.session;
+    let session = sockets.session();
     sockets.stop();
     let summary = RunSummary {
         session,
+        sessions: counts.sessions,
         steps: counts.steps,
         lateness: lateness.summary(),
         applied: counts.applied,
         rejections,
         overflow,
-        actuator_rejected: node.actuator_rejected(),
+        actuator_rejected: node.actuator_rejected() + counts.earlier_rejected,
         plant_timeouts: counts.plant_timeouts,
     };
     log.write(

@@ -6,9 +6,12 @@
 //! Tests that measure time or spawn processes take [`harness::serial`]: they share two cores,
 //! and a loop is judged against a bare sleep loop measured during the same run.
 
+mod attacks;
 mod bins;
 mod config;
+mod fuzz;
 mod harness;
+mod keys;
 mod log;
 mod loops;
 mod netns;
@@ -16,4 +19,5 @@ mod plant;
 mod plant_link;
 mod proxy;
 mod recorder;
+mod restarts;
 mod ticker;
