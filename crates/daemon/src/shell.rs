@@ -247,13 +247,10 @@ pub fn main(name: &str, body: impl FnOnce() -> Result<(), ShellError>) -> ExitCo
     }
 }
 
-/// The `q` quantile (nearest rank) of `sorted`, 0 for an empty slice.
-pub fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
+/// Serializes an id as a decimal string, so that JSON readers that parse numbers as doubles
+/// (jq, JavaScript) read it exactly.
+pub fn as_decimal_string<S: serde::Serializer>(id: &u64, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(&id.to_string())
 }
 
 #[cfg(test)]

@@ -22,7 +22,9 @@ use crate::ticker::{LatenessStats, LatenessSummary, Tick, Ticker};
 /// What a run did, printed as JSON at exit.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunSummary {
-    /// The session id (the last one, when the plant restarted).
+    /// The session id (the last one, when the plant restarted), as a decimal string: a u64
+    /// does not survive JSON readers that parse numbers as doubles (jq, JavaScript).
+    #[serde(serialize_with = "crate::shell::as_decimal_string")]
     pub session: u64,
     /// Sessions started: 1 + plant restarts.
     pub sessions: u64,

@@ -15,7 +15,7 @@ use wire::{Body, Command, Key, Limits, Packet, RejectCounters, Uplink, try_encod
 
 use super::{META_PERIOD, META_SECTION, Resolved};
 use crate::log::{ControllerStep, Level, Rejections, RunMeta, SessionStart, Timing};
-use crate::shell::{ShellError, ShellLog, quantile};
+use crate::shell::{ShellError, ShellLog};
 use crate::ticker::{LatenessStats, LatenessSummary};
 
 /// What a run did, printed as JSON at exit.
@@ -33,8 +33,9 @@ pub struct RunSummary {
     pub sessions: u64,
     /// Lateness of the wake-ups against the node's compute times.
     pub lateness: Option<LatenessSummary>,
-    /// Solve time of the computed steps, microseconds: median, p99, max.
-    pub solve_us: [f64; 3],
+    /// Solve time of the computed steps, microseconds, labeled (`{"p50", "p99", "max"}`) and
+    /// rounded to 0.01 µs (the clock's own resolution is coarser); absent before any step.
+    pub solve_us: Option<sim::Quantiles>,
     /// Receive counters.
     pub rejections: RejectCounters,
     /// Datagrams dropped because the queue to the control thread was full.
@@ -357,14 +358,14 @@ fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) -> Result<
 }
 
 /// The summary of a finished loop, also logged with the final counters and timing.
-fn finish(mut lp: Loop<'_>, overflow: u64) -> RunSummary {
-    lp.solve_us.sort_by(f64::total_cmp);
+fn finish(lp: Loop<'_>, overflow: u64) -> RunSummary {
     let mut summary = lp.summary;
-    summary.solve_us = [
-        quantile(&lp.solve_us, 0.5),
-        quantile(&lp.solve_us, 0.99),
-        lp.solve_us.last().copied().unwrap_or(0.0),
-    ];
+    let round = |v: f64| (v * 100.0).round() / 100.0;
+    summary.solve_us = sim::Quantiles::of(&lp.solve_us).map(|q| sim::Quantiles {
+        p50: round(q.p50),
+        p99: round(q.p99),
+        max: round(q.max),
+    });
     summary.rejections = lp.node.counters();
     summary.overflow = overflow;
     summary.infeasible = lp

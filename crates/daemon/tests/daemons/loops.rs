@@ -93,6 +93,16 @@ fn rg_over_the_bad_trace_is_safe_reaches_the_reference_and_replays() {
     );
     // The proxy replayed the trace: a large share of packets was dropped on each link.
     assert_eq!(a["rejections"]["bad_tag"], 0);
+    // Summaries that jq and JavaScript read exactly: the id as a string, labeled solve times.
+    let session = a["session"].as_str().expect("session id as a string");
+    assert!(session.parse::<u64>().is_ok(), "{session}");
+    let solve = &c["solve_us"];
+    let (p50, p99, max) = (
+        solve["p50"].as_f64().unwrap(),
+        solve["p99"].as_f64().unwrap(),
+        solve["max"].as_f64().unwrap(),
+    );
+    assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{solve}");
 
     for log in ["controller.mcap", "actuator.mcap"] {
         let (ok, text) = replay(&d.dir.join(log));
