@@ -1,0 +1,4 @@
+//! Integration tests of the multi-agent RG.
+
+mod common;
+mod smoke;
