@@ -11,6 +11,8 @@ pub mod demo;
 pub mod error;
 pub mod plot;
 pub mod sim_log;
+pub mod sim_multi;
+pub mod sim_multi_out;
 
 /// The simulator: the `sim` crate, re-exported so the command line's library has one path.
 pub mod sim {

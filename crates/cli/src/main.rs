@@ -82,7 +82,8 @@ fn parse_finite(s: &str) -> Result<f64, String> {
 
 #[derive(Args, Debug)]
 struct SimArgs {
-    /// Builtin plant: segway, segway-nonlinear, double-integrator.
+    /// Builtin plant: segway, segway-nonlinear, double-integrator; the multi-agent segway-pair
+    /// and segway-line:N take their own flags (rg-multi, leader-follower --gain K, rg-slow).
     #[arg(long)]
     plant: String,
     /// Remote controller: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc.
@@ -300,6 +301,7 @@ fn code_of(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
         wire::KeyError,
         wire::DecodeError,
         wire::EncodeError,
+        multi::MultiError,
     );
     // The plot module is being split elsewhere; its variants are classified here until
     // `PlotError` has an `exit_code` of its own.
@@ -330,15 +332,10 @@ fn render(err: &anyhow::Error) -> String {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let result = match cli.command {
-        Command::Sim(args) => run_sim(*args),
-        Command::Demo(args) => run_demo(args),
-        Command::Trace(cmd) => cmd_trace::run(cmd),
-        Command::Moas(args) => cmd_moas::run(args),
-        Command::Netem(args) => cmd_netem::run(args),
-        Command::Replay(args) => cmd_replay::run(args),
-        Command::Setup(args) => cmd_setup::run(args),
+    // A multi-agent plant has its own flags and controllers (sim_multi); the rest is as before.
+    let result = match safeloop::sim_multi::intercept(std::env::args_os().collect()) {
+        Some(result) => result,
+        None => dispatch(Cli::parse()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -346,5 +343,17 @@ fn main() -> ExitCode {
             eprintln!("{}", render(&err));
             ExitCode::from(exit_code(&err))
         }
+    }
+}
+
+fn dispatch(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Sim(args) => run_sim(*args),
+        Command::Demo(args) => run_demo(args),
+        Command::Trace(cmd) => cmd_trace::run(cmd),
+        Command::Moas(args) => cmd_moas::run(args),
+        Command::Netem(args) => cmd_netem::run(args),
+        Command::Replay(args) => cmd_replay::run(args),
+        Command::Setup(args) => cmd_setup::run(args),
     }
 }

@@ -289,7 +289,10 @@ impl MultiRg {
                 let gu = set
                     .g_u
                     .columns(sys.actuators[i].start, sys.actuators[i].len());
-                let extra = &set.g_x * &p.dx + gu * &p.du;
+                // δx_i lives on reach(i): with decoupled dynamics one block, N times cheaper.
+                let span = &self.design.support[i];
+                let gx = set.g_x.columns(span.start, span.len());
+                let extra = gx * p.dx.rows(span.start, span.len()) + gu * &p.du;
                 w += extra.map(|v| v.max(0.0));
             }
         }

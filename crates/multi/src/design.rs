@@ -44,6 +44,8 @@ pub struct MultiDesign {
     pub disturbances: bool,
     /// The options used.
     pub options: DesignOptions,
+    /// Per actuator, the smallest range of states holding reach(i) (where δx_i can be non-zero).
+    pub support: Vec<std::ops::Range<usize>>,
 }
 
 impl MultiDesign {
@@ -74,7 +76,17 @@ impl MultiDesign {
         )?;
         let colouring = Colouring::greedy(interaction_graph(&system));
         let viability = check_viability(&system, options.epsilon)?;
+        let support = system
+            .reach
+            .iter()
+            .map(|r| {
+                let first = r.iter().position(|b| *b).unwrap_or(0);
+                let last = r.iter().rposition(|b| *b).map_or(first, |l| l + 1);
+                first..last.max(first)
+            })
+            .collect();
         Ok(Self {
+            support,
             system,
             moas,
             colouring,

@@ -39,3 +39,9 @@ pub fn pair_w() -> Arc<MultiDesign> {
 pub fn line(n: usize) -> Arc<MultiDesign> {
     build(&format!("segway-line:{n}"), false)
 }
+
+/// segway-line:3, nominal (the smallest line with a non-trivial colouring).
+pub fn line3() -> Arc<MultiDesign> {
+    static D: OnceLock<Arc<MultiDesign>> = OnceLock::new();
+    D.get_or_init(|| line(3)).clone()
+}

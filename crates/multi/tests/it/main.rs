@@ -1,4 +1,6 @@
-//! Integration tests of the multi-agent RG.
+//! Integration tests of the multi-agent RG, one binary: a module per subject.
 
 mod common;
-mod smoke;
+mod design;
+mod invariants;
+mod safety;
