@@ -74,7 +74,10 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
 
 /// `safeloop sim` for multi-agent plants.
 #[derive(Parser, Debug)]
-#[command(name = "safeloop sim", about = "Simulate a multi-agent loop (thesis ch. 5)")]
+#[command(
+    name = "safeloop sim",
+    about = "Simulate a multi-agent loop (thesis ch. 5)"
+)]
 pub struct MultiSimArgs {
     /// Multi-agent plant: segway-pair, segway-line:N (N >= 2).
     #[arg(long)]
@@ -132,7 +135,10 @@ pub struct MultiSimArgs {
 
 /// When `argv` is `safeloop sim ... --plant P ...` with a multi-agent P, runs it.
 pub fn intercept(argv: Vec<OsString>) -> Option<anyhow::Result<()>> {
-    let args: Vec<String> = argv.iter().map(|a| a.to_string_lossy().into_owned()).collect();
+    let args: Vec<String> = argv
+        .iter()
+        .map(|a| a.to_string_lossy().into_owned())
+        .collect();
     if args.get(1).map(String::as_str) != Some("sim") {
         return None;
     }
@@ -175,7 +181,12 @@ pub struct MultiSummary {
     pub idle_steps: u64,
 }
 
-fn per_agent(specs: &[ChannelSpec], fallback: &ChannelSpec, n: usize, flag: &str) -> anyhow::Result<Vec<ChannelSpec>> {
+fn per_agent(
+    specs: &[ChannelSpec],
+    fallback: &ChannelSpec,
+    n: usize,
+    flag: &str,
+) -> anyhow::Result<Vec<ChannelSpec>> {
     match specs.len() {
         0 => Ok(vec![fallback.clone(); n]),
         1 => Ok(vec![specs[0].clone(); n]),
@@ -193,14 +204,21 @@ pub fn run_multi(args: MultiSimArgs) -> anyhow::Result<()> {
         check_output_dir("--plot", path)?;
     }
     if !(args.epsilon > 0.0 && args.epsilon < 1.0) {
-        return Err(multi::MultiError::Invalid(format!("--epsilon {}: must lie in (0, 1)", args.epsilon)).into());
+        return Err(multi::MultiError::Invalid(format!(
+            "--epsilon {}: must lie in (0, 1)",
+            args.epsilon
+        ))
+        .into());
     }
     let period = (args.controller == MultiKind::RgSlow).then_some(SLOW_PERIOD);
     let sys = multi::system::builtin(&args.plant, period)?;
     let n = sys.n_actuators();
     let ideal = args.controller == MultiKind::RgSlow;
     let perfect = ChannelSpec::Perfect;
-    let down = args.downlink.clone().unwrap_or_else(|| args.channel.clone());
+    let down = args
+        .downlink
+        .clone()
+        .unwrap_or_else(|| args.channel.clone());
     let links = if ideal {
         LinkSpecs::uniform(&perfect, n)
     } else {
@@ -282,7 +300,11 @@ fn summarize(
         if specs.iter().all(|s| s.to_string() == first) {
             first
         } else {
-            specs.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(";")
+            specs
+                .iter()
+                .map(|s| s.to_string())
+                .collect::<Vec<_>>()
+                .join(";")
         }
     };
     let controller = match (args.controller, args.colouring) {
@@ -326,13 +348,17 @@ fn summarize(
         })
         .collect();
     let summary = Summary::new(&info, args.seed, &stats);
-    let distance_rows: Vec<usize> = (0..model.p()).filter(|o| sys.output_offset[*o] != 0.0).collect();
+    let distance_rows: Vec<usize> = (0..model.p())
+        .filter(|o| sys.output_offset[*o] != 0.0)
+        .collect();
     let distance_range_m = (!distance_rows.is_empty()).then(|| {
-        results.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |acc, r| {
-            distance_rows.iter().fold(acc, |(lo, hi), o| {
-                (lo.min(r.stats.range[*o].0), hi.max(r.stats.range[*o].1))
+        results
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |acc, r| {
+                distance_rows.iter().fold(acc, |(lo, hi), o| {
+                    (lo.min(r.stats.range[*o].0), hi.max(r.stats.range[*o].1))
+                })
             })
-        })
     });
     let tilt_rows: Vec<usize> = (0..model.p())
         .filter(|o| model.output_names[*o].contains("tilt"))
@@ -390,7 +416,12 @@ fn row_text(design: &MultiDesign, k: usize) -> String {
 
 /// Draws the first run: per agent position, tilt and voltage, the distances with their band,
 /// and the schedule.
-fn plot_multi(path: &Path, design: &MultiDesign, summary: &Summary, run: &RunResult) -> anyhow::Result<()> {
+fn plot_multi(
+    path: &Path,
+    design: &MultiDesign,
+    summary: &Summary,
+    run: &RunResult,
+) -> anyhow::Result<()> {
     crate::sim_multi_out::plot(path, design, summary, run)
         .with_context(|| format!("--plot {}", path.display()))
 }

@@ -78,7 +78,11 @@ pub fn plot(
     ));
     let tilt_of = |i: usize| 2 * i;
     let volt_of = |i: usize| 2 * i + 1;
-    panels.push(per_agent("tilt [rad]", &|r, i| r.y[tilt_of(i)], Some((-0.1, 0.1))));
+    panels.push(per_agent(
+        "tilt [rad]",
+        &|r, i| r.y[tilt_of(i)],
+        Some((-0.1, 0.1)),
+    ));
     panels.push(per_agent(
         "motor voltage [V]",
         &|r, i| r.y[volt_of(i)],
@@ -132,7 +136,11 @@ pub fn plot(
         .draw_text(
             &format!(
                 "{} / {} / θ {} / {} / reference {}",
-                summary.plant, summary.controller, summary.uplink, summary.downlink, summary.reference
+                summary.plant,
+                summary.controller,
+                summary.uplink,
+                summary.downlink,
+                summary.reference
             ),
             &("sans-serif", 18).into_font().color(&BLACK),
             (10, 10),
@@ -156,7 +164,9 @@ fn draw_panel(
         .series
         .iter()
         .flat_map(|s| s.2.iter().map(|p| p.1))
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
     if let Some((blo, bhi)) = panel.band {
         lo = lo.min(blo);
         hi = hi.max(bhi);

@@ -37,15 +37,21 @@ impl LeaderFollower {
             )));
         }
         let sys = &design.system;
-        let block = plant::builtin::model("segway", plant::Loop::PreStabilized, Some(sys.model.period))
-            .map_err(MultiError::Plant)?;
+        let block =
+            plant::builtin::model("segway", plant::Loop::PreStabilized, Some(sys.model.period))
+                .map_err(MultiError::Plant)?;
         if sys.sensors.iter().any(|s| s.len() != block.n()) || !sys.decoupled() {
             return Err(MultiError::Invalid(format!(
                 "{}: leader-follower is defined for a line of Segways",
                 sys.name
             )));
         }
-        let one = MultiSystem::from_blocks("leader", &[block.clone()], &["agent 1".into()], &[])?;
+        let one = MultiSystem::from_blocks(
+            "leader",
+            std::slice::from_ref(&block),
+            &["agent 1".into()],
+            &[],
+        )?;
         let leader_design = Arc::new(MultiDesign::new(one, DesignOptions::default())?);
         let leader = MultiRg::new(
             leader_design,

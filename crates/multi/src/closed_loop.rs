@@ -16,11 +16,11 @@ use plant::violation::ViolationRule;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::MultiError;
 use crate::baselines::LeaderFollower;
 use crate::controller::{Commands, Feedback, MultiRg};
 use crate::design::MultiDesign;
 use crate::scheduler::RoundRobin;
-use crate::MultiError;
 
 /// Which controller closes the loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -158,7 +158,7 @@ fn build_links(
 /// Either controller, behind one step function.
 enum Policy {
     Rg(Box<MultiRg>),
-    Lf(LeaderFollower),
+    Lf(Box<LeaderFollower>),
 }
 
 /// Runs one closed loop of `design` under `strategy` from rest at the origin.
@@ -201,13 +201,25 @@ pub fn run(
             } else {
                 Box::new(RoundRobin::single(na))
             };
-            Policy::Rg(Box::new(MultiRg::new(design.clone(), sched, x0.clone(), u0.clone())))
+            Policy::Rg(Box::new(MultiRg::new(
+                design.clone(),
+                sched,
+                x0.clone(),
+                u0.clone(),
+            )))
         }
         Strategy::Central => Policy::Rg(Box::new(
-            MultiRg::new(design.clone(), Box::new(RoundRobin::all(na)), x0.clone(), u0.clone())
-                .with_joint_update(),
+            MultiRg::new(
+                design.clone(),
+                Box::new(RoundRobin::all(na)),
+                x0.clone(),
+                u0.clone(),
+            )
+            .with_joint_update(),
         )),
-        Strategy::LeaderFollower { gain } => Policy::Lf(LeaderFollower::new(design, gain)?),
+        Strategy::LeaderFollower { gain } => {
+            Policy::Lf(Box::new(LeaderFollower::new(design, gain)?))
+        }
     };
 
     let rule = ViolationRule::from_rhs(model.h_rhs.as_slice());
@@ -349,5 +361,9 @@ fn note(counter: &mut u64, stats: &mut RunStats, family: usize, arrived: bool) {
 /// The tracked outputs' final values: the reference broadcast to every tracked output.
 fn r_final_tracked(sys: &crate::MultiSystem, r: &[f64]) -> Vec<f64> {
     let k = sys.model.c_out.nrows();
-    if r.len() == 1 { vec![r[0]; k] } else { r.to_vec() }
+    if r.len() == 1 {
+        vec![r[0]; k]
+    } else {
+        r.to_vec()
+    }
 }

@@ -161,12 +161,10 @@ impl MultiRg {
             .map(|mask| {
                 let (mut x, mut u) = (self.x_c.clone(), self.u_c.clone());
                 for (bit, &i) in pend.iter().enumerate() {
-                    if mask >> bit & 1 == 1 {
-                        if let Some(p) = &self.pending[i] {
-                            x += &p.dx;
-                            let mut seg = u.rows_mut(sys.actuators[i].start, sys.actuators[i].len());
-                            seg += &p.du;
-                        }
+                    if let (1, Some(p)) = (mask >> bit & 1, &self.pending[i]) {
+                        x += &p.dx;
+                        let mut seg = u.rows_mut(sys.actuators[i].start, sys.actuators[i].len());
+                        seg += &p.du;
                     }
                 }
                 (x, u)
@@ -223,9 +221,8 @@ impl MultiRg {
             if meas.len() != rows.len() || meas.iter().any(|v| !v.is_finite()) {
                 continue;
             }
-            let blocked = (0..na).any(|i| {
-                self.pending[i].is_some() && rows.clone().any(|s| sys.reach[i][s])
-            });
+            let blocked =
+                (0..na).any(|i| self.pending[i].is_some() && rows.clone().any(|s| sys.reach[i][s]));
             if blocked {
                 self.diag.deferred_measurements += 1;
                 continue;
@@ -240,7 +237,9 @@ impl MultiRg {
         self.x_c = &model.a * &self.x_c + &model.b * &self.u_c;
         for (i, p) in self.pending.iter_mut().enumerate() {
             if let Some(p) = p {
-                let bi = model.b.columns(sys.actuators[i].start, sys.actuators[i].len());
+                let bi = model
+                    .b
+                    .columns(sys.actuators[i].start, sys.actuators[i].len());
                 p.dx = &model.a * &p.dx + bi * &p.du;
             }
         }

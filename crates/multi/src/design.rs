@@ -110,6 +110,8 @@ impl MultiDesign {
     pub fn admissible(&self, age: usize, x: &DVector<f64>, u: &DVector<f64>, tol: f64) -> bool {
         let set = self.set(age);
         let lhs = &set.g_x * x + &set.g_u * u;
-        lhs.iter().zip(set.poly.b.iter()).all(|(l, b)| *l <= *b + tol)
+        lhs.iter()
+            .zip(set.poly.b.iter())
+            .all(|(l, b)| *l <= *b + tol)
     }
 }

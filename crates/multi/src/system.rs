@@ -90,7 +90,10 @@ impl MultiSystem {
             bw.view_mut((i0, w0), (bn, bd)).copy_from(&blk.bw);
             let br = blk.c_out.nrows();
             c_out.view_mut((r0, i0), (br, bn)).copy_from(&blk.c_out);
-            let agent = agent_names.get(k).cloned().unwrap_or_else(|| format!("agent {k}"));
+            let agent = agent_names
+                .get(k)
+                .cloned()
+                .unwrap_or_else(|| format!("agent {k}"));
             output_names.extend(blk.output_names.iter().map(|o| format!("{agent} {o}")));
             state_names.extend(blk.state_names.iter().map(|s| format!("{agent} {s}")));
             sensors.push(i0..i0 + bn);
@@ -211,9 +214,9 @@ fn reachability(model: &LinearModel, actuators: &[Range<usize>]) -> Vec<Vec<bool
                 .collect();
             let mut frontier: Vec<usize> = (0..n).filter(|s| seen[*s]).collect();
             while let Some(s) = frontier.pop() {
-                for t in 0..n {
-                    if !seen[t] && model.a[(t, s)] != 0.0 {
-                        seen[t] = true;
+                for (t, seen_t) in seen.iter_mut().enumerate() {
+                    if !*seen_t && model.a[(t, s)] != 0.0 {
+                        *seen_t = true;
                         frontier.push(t);
                     }
                 }
@@ -238,8 +241,8 @@ pub fn segway_line(n_agents: usize, period: Option<f64>) -> Result<MultiSystem, 
             "segway-line:{n_agents}: needs N >= 2 agents"
         )));
     }
-    let one = plant::builtin::model("segway", Loop::PreStabilized, period)
-        .map_err(MultiError::Plant)?;
+    let one =
+        plant::builtin::model("segway", Loop::PreStabilized, period).map_err(MultiError::Plant)?;
     let blocks = vec![one.clone(); n_agents];
     let names: Vec<String> = (1..=n_agents).map(|k| format!("agent {k}")).collect();
     let n = one.n() * n_agents;
@@ -281,9 +284,10 @@ pub fn builtin(name: &str, period: Option<f64>) -> Result<MultiSystem, MultiErro
         return segway_line(2, period);
     }
     if let Some(rest) = name.strip_prefix("segway-line:") {
-        let n: usize = rest.trim().parse().map_err(|_| {
-            MultiError::Invalid(format!("`{name}`: N must be an integer >= 2"))
-        })?;
+        let n: usize = rest
+            .trim()
+            .parse()
+            .map_err(|_| MultiError::Invalid(format!("`{name}`: N must be an integer >= 2")))?;
         let mut sys = segway_line(n, period)?;
         sys.name = name.to_string();
         sys.model.name = name.to_string();

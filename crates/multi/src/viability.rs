@@ -146,11 +146,11 @@ impl FaceSearch<'_> {
             let Some(active) = self.face_point(&s) else {
                 return;
             };
-            if self.seen.insert(active.clone()) {
-                if let Some(w) = self.non_viable(&active) {
-                    self.bad.push(active);
-                    self.witness.get_or_insert(w);
-                }
+            if self.seen.insert(active.clone())
+                && let Some(w) = self.non_viable(&active)
+            {
+                self.bad.push(active);
+                self.witness.get_or_insert(w);
             }
         }
         let last = *s.last().unwrap_or(&0);
@@ -220,10 +220,10 @@ impl FaceSearch<'_> {
         for i in free {
             for s in [1.0, -1.0] {
                 let c = DVector::from_vec(unit(i, s));
-                if let LpOutcome::Optimal(val, v) = maximize(&c, &a, &b) {
-                    if val > 1e-7 {
-                        return Some(v.iter().copied().collect());
-                    }
+                if let LpOutcome::Optimal(val, v) = maximize(&c, &a, &b)
+                    && val > 1e-7
+                {
+                    return Some(v.iter().copied().collect());
                 }
             }
         }

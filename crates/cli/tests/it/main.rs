@@ -3,5 +3,6 @@
 mod cli;
 mod exit_codes;
 mod golden;
+mod multi;
 mod plot_log;
 mod replay;

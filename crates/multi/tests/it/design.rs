@@ -17,9 +17,9 @@ fn segway_line_structure_and_two_colours() {
         assert_eq!(sys.model.q(), 4 * n + 2 * (n - 1));
         let adj = interaction_graph(&sys);
         // A path: neighbours share a rope, nothing else is shared.
-        for i in 0..n {
-            for j in 0..n {
-                assert_eq!(adj[i][j], i.abs_diff(j) == 1, "N = {n}, ({i}, {j})");
+        for (i, row) in adj.iter().enumerate() {
+            for (j, a) in row.iter().enumerate() {
+                assert_eq!(*a, i.abs_diff(j) == 1, "N = {n}, ({i}, {j})");
             }
         }
         let c = Colouring::greedy(adj);
@@ -82,7 +82,13 @@ fn two_scalars(rows: &[([f64; 2], f64)]) -> MultiSystem {
         })
         .collect();
     let b = scalar_block();
-    MultiSystem::from_blocks("two", &[b.clone(), b], &["a".into(), "b".into()], &couplings).unwrap()
+    MultiSystem::from_blocks(
+        "two",
+        &[b.clone(), b],
+        &["a".into(), "b".into()],
+        &couplings,
+    )
+    .unwrap()
 }
 
 #[test]

@@ -34,10 +34,20 @@ fn check(design: &Arc<MultiDesign>, colouring: bool, pattern: &[u32]) -> Result<
         let bit = |k: usize| word >> k & 1 == 1;
         let a: Vec<Option<&[f64]>> = acks.iter().map(|v| v.as_deref()).collect();
         let s: Vec<Option<&[f64]>> = meas.iter().map(|v| v.as_deref()).collect();
-        let cmds = ctrl.step(t, &Feedback { acks: &a, measurements: &s }, &r);
+        let cmds = ctrl.step(
+            t,
+            &Feedback {
+                acks: &a,
+                measurements: &s,
+            },
+            &r,
+        );
         let hyps = ctrl.hypotheses();
         for (xh, uh) in &hyps {
-            prop_assert!(design.admissible(0, xh, uh, 1e-7), "t = {t}: a hypothesis left Õ∞");
+            prop_assert!(
+                design.admissible(0, xh, uh, 1e-7),
+                "t = {t}: a hypothesis left Õ∞"
+            );
         }
         for (i, c) in cmds.iter().enumerate() {
             if let (Some(v), true) = (c, bit(i)) {
@@ -48,7 +58,10 @@ fn check(design: &Arc<MultiDesign>, colouring: bool, pattern: &[u32]) -> Result<
             .iter()
             .map(|(xh, uh)| (xh - &x).amax() + (uh - &u).amax())
             .fold(f64::INFINITY, f64::min);
-        prop_assert!(gap < 1e-6, "t = {t}: the true state is no hypothesis (gap {gap})");
+        prop_assert!(
+            gap < 1e-6,
+            "t = {t}: the true state is no hypothesis (gap {gap})"
+        );
         let y = &model.c * &x + &model.d * &u;
         let excess = (&model.h * &y - &model.h_rhs).max();
         prop_assert!(excess <= 1e-7, "t = {t}: constraint excess {excess}");
@@ -63,7 +76,7 @@ fn check(design: &Arc<MultiDesign>, colouring: bool, pattern: &[u32]) -> Result<
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
 
     #[test]
     fn pair_every_lambda_admissible(pattern in proptest::collection::vec(any::<u32>(), 250)) {

@@ -33,7 +33,11 @@ fn blackout(t0: u64, len: u64, period: f64) -> ChannelSpec {
 
 /// Every combination of blackout lengths 0..=max_len on every link, starting at t0.
 fn exhaustive(name: &str, colouring: bool, lens: &[u64], starts: &[u64]) -> usize {
-    let design = if name == "segway-pair" { common::pair() } else { common::line3() };
+    let design = if name == "segway-pair" {
+        common::pair()
+    } else {
+        common::line3()
+    };
     let na = design.system.n_actuators();
     let links = 3 * na;
     let period = design.system.model.period;
@@ -59,7 +63,11 @@ fn exhaustive(name: &str, colouring: bool, lens: &[u64], starts: &[u64]) -> usiz
                 record: false,
             };
             let r = run(&design, Strategy::RgMulti { colouring }, &cfg).unwrap();
-            assert_eq!(r.stats.violations, 0, "{name} t0 {t0} pattern {code}: {:?}", r.stats);
+            assert_eq!(
+                r.stats.violations, 0,
+                "{name} t0 {t0} pattern {code}: {:?}",
+                r.stats
+            );
             count += 1;
         }
     }
@@ -125,9 +133,15 @@ fn pair_random_channels_with_disturbances() {
             record: false,
         };
         let r = run(&design, Strategy::RgMulti { colouring: false }, &cfg).unwrap();
-        assert_eq!(r.stats.violations, 0, "run {k}: {:?} {:?}", cfg.links, r.stats);
+        assert_eq!(
+            r.stats.violations, 0,
+            "run {k}: {:?} {:?}",
+            cfg.links, r.stats
+        );
         settled += usize::from(r.stats.settling_time_s.is_some());
     }
-    eprintln!("segway-pair, W at its vertices: {runs} random runs, 0 violations, {settled} settled in 6 s");
+    eprintln!(
+        "segway-pair, W at its vertices: {runs} random runs, 0 violations, {settled} settled in 6 s"
+    );
     assert!(settled > 0);
 }
