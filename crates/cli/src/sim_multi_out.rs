@@ -31,10 +31,13 @@ pub fn emit(text: &str) -> anyhow::Result<()> {
     }
 }
 
-/// One panel: series (label, colour, points), optional band [lo, hi].
+/// One line or dot series: label, colour, points.
+type Series = (String, RGBColor, Vec<(f64, f64)>);
+
+/// One panel: series, optional band [lo, hi].
 struct Panel {
     title: String,
-    series: Vec<(String, RGBColor, Vec<(f64, f64)>)>,
+    series: Vec<Series>,
     band: Option<(f64, f64)>,
     dots: bool,
 }
