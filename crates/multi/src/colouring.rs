@@ -1,4 +1,4 @@
-//! Parallel updates by graph colouring (thesis 5.7, last paragraph; after [134]).
+//! Parallel updates by graph colouring (thesis 5.7, last paragraph; after ref. 134 of the thesis).
 //!
 //! # The interaction graph
 //!
@@ -44,7 +44,7 @@ use crate::MultiSystem;
 /// The interaction graph of the actuators and a colouring of it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Colouring {
-    /// adjacency[i][j]: actuators i and j share dynamics or a constraint row.
+    /// `adjacency[i][j]`: actuators i and j share dynamics or a constraint row.
     pub adjacency: Vec<Vec<bool>>,
     /// Colour of each actuator, 0-based.
     pub colour: Vec<usize>,
@@ -52,7 +52,7 @@ pub struct Colouring {
     pub classes: Vec<Vec<usize>>,
 }
 
-/// touches[i][o]: actuator i can move constrained output o.
+/// `touches[i][o]`: actuator i can move constrained output o.
 pub fn touches(sys: &MultiSystem) -> Vec<Vec<bool>> {
     let model = &sys.model;
     (0..sys.n_actuators())

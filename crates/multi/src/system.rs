@@ -33,9 +33,9 @@ pub struct MultiSystem {
     pub name: String,
     /// The joint model x+ = A x + B u + w, y = C x + D u, H y <= h.
     pub model: LinearModel,
-    /// State block of each sensor (sensor j measures x[sensors[j]]).
+    /// State block of each sensor (sensor j measures `x[sensors[j]]`).
     pub sensors: Vec<Range<usize>>,
-    /// Input block of each actuator (actuator i applies u[actuators[i]]).
+    /// Input block of each actuator (actuator i applies `u[actuators[i]]`).
     pub actuators: Vec<Range<usize>>,
     /// Per constrained output, the value of the physical quantity at y = 0 (plots add it).
     pub output_offset: Vec<f64>,
@@ -203,7 +203,7 @@ impl MultiSystem {
     }
 }
 
-/// reach[i][s]: some input of actuator i reaches state s through B and powers of A.
+/// `reach[i][s]`: some input of actuator i reaches state s through B and powers of A.
 fn reachability(model: &LinearModel, actuators: &[Range<usize>]) -> Vec<Vec<bool>> {
     let n = model.n();
     actuators

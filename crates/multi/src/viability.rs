@@ -11,7 +11,7 @@
 //! A point in the relative interior of a facet is always viable (a v with a'v <= 0 has some
 //! a_i v_i <= 0), so only faces of two or more active rows are checked; they are enumerated
 //! depth first (a superset of an empty face is empty) up to [`FACE_BUDGET`] LPs. The inner
-//! approximation U' of [133] (cutting the non-viable vertices) is not built: the report names
+//! approximation U' of ref. 133 of the thesis (cutting the non-viable vertices) is not built: the report names
 //! the non-viable faces instead.
 
 use std::collections::BTreeSet;
