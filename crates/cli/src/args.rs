@@ -52,10 +52,19 @@ pub fn plant(s: &str) -> Result<String, String> {
     if PLANTS.contains(&s) || plant::file::is_model_file(s) {
         return Ok(s.to_string());
     }
+    // The multi-agent plants are handled before this parser; a misspelling of one is still
+    // worth a suggestion.
+    const ALL: &[&str] = &[
+        "segway",
+        "segway-nonlinear",
+        "double-integrator",
+        "segway-pair",
+        "segway-line:N",
+    ];
     Err(format!(
         "unknown plant `{s}`: expected one of {}, or a model file *.toml{}",
-        PLANTS.join(", "),
-        did_you_mean(s, PLANTS)
+        ALL.join(", "),
+        did_you_mean(s, ALL)
     ))
 }
 

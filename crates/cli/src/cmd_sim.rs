@@ -22,7 +22,8 @@ pub struct SimArgs {
     #[arg(long, value_name = "TOML")]
     pub scenario: Option<PathBuf>,
     /// Plant: segway, segway-nonlinear, double-integrator, or a model file *.toml [required
-    /// without --scenario].
+    /// without --scenario]; the multi-agent segway-pair and segway-line:N take their own
+    /// flags (controllers rg-multi, leader-follower --gain K, rg-slow).
     #[arg(long, value_parser = args::plant)]
     pub plant: Option<String>,
     /// Remote controller: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc,

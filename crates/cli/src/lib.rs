@@ -17,6 +17,8 @@ pub mod error;
 pub mod plot;
 pub mod sim_csv;
 pub mod sim_log;
+pub mod sim_multi;
+pub mod sim_multi_out;
 pub mod sweep_grid;
 pub mod sweep_merge;
 

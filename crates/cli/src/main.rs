@@ -126,6 +126,7 @@ fn code_of(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
         wire::KeyError,
         wire::DecodeError,
         wire::EncodeError,
+        multi::MultiError,
     );
     // The plot module is being split elsewhere; its variants are classified here until
     // `PlotError` has an `exit_code` of its own.
@@ -156,8 +157,22 @@ fn render(err: &anyhow::Error) -> String {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let result = match cli.command {
+    // A multi-agent plant has its own flags and controllers (sim_multi); the rest is as before.
+    let result = match safeloop::sim_multi::intercept(std::env::args_os().collect()) {
+        Some(result) => result,
+        None => dispatch(Cli::parse()),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("{}", render(&err));
+            ExitCode::from(exit_code(&err))
+        }
+    }
+}
+
+fn dispatch(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
         Command::Sim(args) => cmd_sim::run(*args),
         Command::Demo(args) => run_demo(args),
         Command::Trace(cmd) => cmd_trace::run(cmd),
@@ -168,12 +183,5 @@ fn main() -> ExitCode {
         Command::Sweep(args) => cmd_sweep::run(args),
         Command::Info(args) => cmd_info::run(args),
         Command::Analyze(cmd) => safeloop::cmd_analyze::run(cmd),
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(err) => {
-            eprintln!("{}", render(&err));
-            ExitCode::from(exit_code(&err))
-        }
     }
 }

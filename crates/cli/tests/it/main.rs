@@ -6,6 +6,7 @@ mod consistency;
 mod exit_codes;
 mod golden;
 mod info;
+mod multi;
 mod plot_log;
 mod replay;
 mod scenario;
