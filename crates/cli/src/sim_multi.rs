@@ -325,6 +325,17 @@ fn summarize(
         output_limits: output_limits(model),
         constraints: (0..model.q()).map(|k| row_text(design, k)).collect(),
         tracked_dim: model.c_out.nrows(),
+        // Each agent settles on the reference itself (the multi-agent RG keeps it admissible
+        // or reports the design as not viable).
+        settling_target: {
+            let r = args.reference.at_step(steps, model.period);
+            if r.len() == 1 {
+                vec![r[0]; model.c_out.nrows()]
+            } else {
+                r
+            }
+        },
+        settling_against: crate::sim::SettlingAgainst::Reference,
     };
     let stats: Vec<RunStats> = results
         .iter()
