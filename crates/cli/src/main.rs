@@ -13,8 +13,8 @@ use clap::{Args, Parser, Subcommand};
 use safeloop::error::CmdError;
 use safeloop::sim::{self, CatalogueError, SimError};
 use safeloop::{
-    cmd_info,
-    cmd_moas, cmd_netem, cmd_replay, cmd_setup, cmd_sim, cmd_sweep, cmd_trace, demo, emit, plot,
+    cmd_info, cmd_moas, cmd_netem, cmd_replay, cmd_setup, cmd_sim, cmd_sweep, cmd_trace, demo,
+    emit, plot,
 };
 
 #[derive(Parser, Debug)]

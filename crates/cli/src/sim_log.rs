@@ -71,7 +71,8 @@ impl SimLog {
     /// The log time of step `t`: the run's wall-clock start plus t periods, so that Foxglove
     /// shows the date the run was made, not 1970.
     fn time(&self, t: u64) -> u64 {
-        self.epoch_ns.saturating_add((t as f64 * self.period_ns) as u64)
+        self.epoch_ns
+            .saturating_add((t as f64 * self.period_ns) as u64)
     }
 
     /// The initial condition, known to both sides.

@@ -33,8 +33,17 @@ fn sim_log_refuses_an_existing_file_unless_forced_and_info_summarises_it() {
     let again = with_log(&[]);
     assert_eq!(again.code, 2, "{}", again.stderr);
     assert!(again.stderr.contains("already exists") && again.stderr.contains("--force"));
-    assert_eq!(again.stderr.matches("run.mcap").count(), 1, "{}", again.stderr);
-    assert_eq!(std::fs::read(&log).unwrap(), first, "the refused run touched the log");
+    assert_eq!(
+        again.stderr.matches("run.mcap").count(),
+        1,
+        "{}",
+        again.stderr
+    );
+    assert_eq!(
+        std::fs::read(&log).unwrap(),
+        first,
+        "the refused run touched the log"
+    );
     assert_eq!(with_log(&["--force"]).code, 0);
 
     let out = safeloop(&["info", log_s, "--json"]);
@@ -55,11 +64,20 @@ fn sim_log_refuses_an_existing_file_unless_forced_and_info_summarises_it() {
         .iter()
         .map(|t| t["topic"].as_str().unwrap())
         .collect();
-    for t in ["/plant/state", "/controller/step", "/actuator/tick", "/link/uplink"] {
+    for t in [
+        "/plant/state",
+        "/controller/step",
+        "/actuator/tick",
+        "/link/uplink",
+    ] {
         assert!(topics.contains(&t), "{t} missing from {topics:?}");
     }
     let text = safeloop(&["info", log_s]);
-    assert!(text.stdout.contains("100 plant steps, 0 violating"), "{}", text.stdout);
+    assert!(
+        text.stdout.contains("100 plant steps, 0 violating"),
+        "{}",
+        text.stdout
+    );
 
     // A log cut short still gets a summary, flagged.
     let cut = dir.path().join("cut.mcap");
@@ -106,7 +124,8 @@ fn write_plant_log(path: &std::path::Path) {
             max_excess: -0.05,
             fallen: false,
         };
-        log.write("/plant/state", 1_000 + k * 10_000_000, &st).unwrap();
+        log.write("/plant/state", 1_000 + k * 10_000_000, &st)
+            .unwrap();
     }
     log.finish().unwrap();
 }

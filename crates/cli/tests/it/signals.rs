@@ -33,7 +33,13 @@ fn netem_stops_on_sigterm_and_prints_its_counters() {
     // The handler is installed on the proxy's runtime right after the banner; give it a moment.
     std::thread::sleep(Duration::from_millis(300));
     let pid = child.id().to_string();
-    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
     let start = Instant::now();
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
@@ -46,8 +52,16 @@ fn netem_stops_on_sigterm_and_prints_its_counters() {
         std::thread::sleep(Duration::from_millis(20));
     };
     let mut out = String::new();
-    child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    child
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
     assert_eq!(status.code(), Some(0), "status {status:?}, stdout {out}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
-    assert!(v.get("uplink").is_some() && v.get("downlink").is_some(), "{v}");
+    assert!(
+        v.get("uplink").is_some() && v.get("downlink").is_some(),
+        "{v}"
+    );
 }

@@ -153,9 +153,19 @@ impl std::fmt::Display for LogInfo {
         writeln!(f, "file:      {} ({} bytes)", self.path, self.bytes)?;
         if self.truncated {
             let why = self.truncation.as_deref().unwrap_or("no footer");
-            writeln!(f, "truncated: yes ({why}); everything before the cut is read")?;
+            writeln!(
+                f,
+                "truncated: yes ({why}); everything before the cut is read"
+            )?;
         }
-        for key in ["role", "session", "controller", "plant", "period_s", "version"] {
+        for key in [
+            "role",
+            "session",
+            "controller",
+            "plant",
+            "period_s",
+            "version",
+        ] {
             if let Some(v) = self.metadata.get(key) {
                 writeln!(f, "{:<10} {v}", format!("{key}:"))?;
             }
@@ -173,21 +183,19 @@ impl std::fmt::Display for LogInfo {
             writeln!(f, "topics:")?;
             let w = self.topics.iter().map(|t| t.topic.len()).max().unwrap_or(0);
             for t in &self.topics {
-                writeln!(
-                    f,
-                    "  {:<w$}  {:>8} msgs  {}",
-                    t.topic, t.messages, t.schema
-                )?;
+                writeln!(f, "  {:<w$}  {:>8} msgs  {}", t.topic, t.messages, t.schema)?;
             }
         }
         if !self.events.is_empty() {
-            let list: Vec<String> = self.events.iter().map(|(k, n)| format!("{n} {k}")).collect();
+            let list: Vec<String> = self
+                .events
+                .iter()
+                .map(|(k, n)| format!("{n} {k}"))
+                .collect();
             writeln!(f, "events:    {}", list.join(", "))?;
         }
         if let Some(s) = &self.safety {
-            let excess = s
-                .max_excess
-                .map_or("n/a".to_owned(), |e| format!("{e:.6}"));
+            let excess = s.max_excess.map_or("n/a".to_owned(), |e| format!("{e:.6}"));
             writeln!(
                 f,
                 "safety:    {} plant steps, {} violating, {} fallen, max excess {excess}",

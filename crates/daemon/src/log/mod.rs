@@ -54,12 +54,12 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+pub use info::{LogInfo, SafetyInfo, TopicInfo, summarize};
 pub use reader::{LogContents, LoggedMessage, read_log};
 pub use records::{
     ActuatorTick, Arrival, ControllerStep, Level, LogEvent, PlantState, Rejections, SessionStart,
     Timestamp, Timing,
 };
-pub use info::{LogInfo, SafetyInfo, TopicInfo, summarize};
 pub use writer::{Existing, LogOptions, RunLog, stamped_path};
 
 /// The name of the metadata record that holds the [`RunMeta`].
@@ -91,7 +91,15 @@ fn civil(ns: u64) -> (i64, u64, u64, u64, u64, u64, u64) {
     let day = (doy - (153 * mp + 2) / 5 + 1) as u64;
     let month = if mp < 10 { mp + 3 } else { mp - 9 } as u64;
     let year = yoe + era * 400 + i64::from(month <= 2);
-    (year, month, day, rem / 3600, rem % 3600 / 60, rem % 60, ns % 1_000_000_000)
+    (
+        year,
+        month,
+        day,
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60,
+        ns % 1_000_000_000,
+    )
 }
 
 /// `YYYYMMDDTHHMMSSZ` (ISO 8601 basic, safe in file names) of `ns` since the UNIX epoch, UTC.
@@ -103,7 +111,10 @@ pub fn utc_stamp(ns: u64) -> String {
 /// `YYYY-MM-DDTHH:MM:SS.mmmZ` (ISO 8601) of `ns` since the UNIX epoch, UTC.
 pub fn utc_iso(ns: u64) -> String {
     let (y, mo, d, h, mi, s, n) = civil(ns);
-    format!("{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}.{:03}Z", n / 1_000_000)
+    format!(
+        "{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}.{:03}Z",
+        n / 1_000_000
+    )
 }
 
 /// What went wrong with a run log; every variant names the file or the topic.

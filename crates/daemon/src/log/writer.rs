@@ -66,7 +66,11 @@ fn open_new(path: &Path, policy: Existing) -> Result<(File, PathBuf), LogError> 
     }
     let mut candidate = path.to_owned();
     for attempt in 0..1000u32 {
-        match File::options().write(true).create_new(true).open(&candidate) {
+        match File::options()
+            .write(true)
+            .create_new(true)
+            .open(&candidate)
+        {
             Ok(f) => return Ok((f, candidate)),
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
                 if policy == Existing::Refuse {

@@ -20,6 +20,9 @@ fn every_daemon_names_itself_and_its_job() {
         let text = String::from_utf8_lossy(&help.stdout);
         let first = text.lines().next().unwrap_or("");
         assert!(first.contains(job), "{name} --help starts with {first:?}");
-        assert!(!text.contains("All of safeloop's IO"), "{name} shows the library's about");
+        assert!(
+            !text.contains("All of safeloop's IO"),
+            "{name} shows the library's about"
+        );
     }
 }

@@ -40,7 +40,11 @@ fn an_existing_log_is_refused_by_default_and_left_intact() {
     assert!(matches!(e, LogError::Exists { .. }), "{e:?}");
     assert_eq!(e.exit_code(), 2);
     assert!(e.to_string().contains("--force"), "{e}");
-    assert_eq!(std::fs::read(&path).unwrap(), before, "the refused create touched the file");
+    assert_eq!(
+        std::fs::read(&path).unwrap(),
+        before,
+        "the refused create touched the file"
+    );
 }
 
 #[test]
@@ -51,10 +55,16 @@ fn rename_keeps_both_logs_and_overwrite_only_on_request() {
     let second = write_run(&path, "second", Existing::Rename);
     let third = write_run(&path, "third", Existing::Rename);
     assert_ne!(second, path);
-    assert_ne!(third, second, "two restarts within one second still get two files");
+    assert_ne!(
+        third, second,
+        "two restarts within one second still get two files"
+    );
     for p in [&second, &third] {
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
-        assert!(name.starts_with("controller-") && name.ends_with(".mcap"), "{name}");
+        assert!(
+            name.starts_with("controller-") && name.ends_with(".mcap"),
+            "{name}"
+        );
     }
     assert_eq!(role_of(&path), "first");
     assert_eq!(role_of(&second), "second");
@@ -104,10 +114,7 @@ fn stamped_names_and_utc_times_match_the_calendar() {
         stamped_path(Path::new("/d/run.mcap"), "S", 0),
         Path::new("/d/run-S.mcap")
     );
-    assert_eq!(
-        stamped_path(Path::new("run"), "S", 2),
-        Path::new("run-S-2")
-    );
+    assert_eq!(stamped_path(Path::new("run"), "S", 2), Path::new("run-S-2"));
 }
 
 #[test]
@@ -118,7 +125,10 @@ fn events_queued_through_the_log_thread_name_their_caller() {
     let line = line!() + 1;
     bg.event(5, Level::Error, "from the test".into());
     bg.finish().unwrap();
-    let events = read_log(&path).unwrap().records::<LogEvent>("/events").unwrap();
+    let events = read_log(&path)
+        .unwrap()
+        .records::<LogEvent>("/events")
+        .unwrap();
     let (_, e) = &events[0];
     assert!(e.file.ends_with("never_overwrite.rs"), "source {}", e.file);
     assert_eq!(e.line, line);
@@ -147,7 +157,8 @@ fn info_counts_topics_and_violations_including_non_finite_ones() {
     let excess = [-0.5, 0.25, f64::NAN, -0.1];
     for (k, e) in excess.iter().enumerate() {
         let s = plant_state(k as u64, *e, *e > 0.0);
-        log.write("/plant/state", t0 + k as u64 * 10_000_000, &s).unwrap();
+        log.write("/plant/state", t0 + k as u64 * 10_000_000, &s)
+            .unwrap();
     }
     log.event(t0, Level::Warning, "w").unwrap();
     log.finish().unwrap();
@@ -156,8 +167,15 @@ fn info_counts_topics_and_violations_including_non_finite_ones() {
     assert!(!info.truncated);
     assert_eq!(info.metadata.get("session").map(String::as_str), Some("42"));
     assert_eq!(info.messages, 5);
-    let plant = info.topics.iter().find(|t| t.topic == "/plant/state").unwrap();
-    assert_eq!((plant.messages, plant.schema.as_str()), (4, "safeloop.PlantState"));
+    let plant = info
+        .topics
+        .iter()
+        .find(|t| t.topic == "/plant/state")
+        .unwrap();
+    assert_eq!(
+        (plant.messages, plant.schema.as_str()),
+        (4, "safeloop.PlantState")
+    );
     let s = info.safety.as_ref().unwrap();
     // The NaN step is a violation although its `violation` flag says false.
     assert_eq!((s.steps, s.violating_steps), (4, 2));

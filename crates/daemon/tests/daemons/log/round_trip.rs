@@ -200,7 +200,11 @@ fn bad_files_are_errors_naming_the_path() {
     let unwritable = dir.path().join("no-such-dir").join("run.mcap");
     let e = RunLog::create(&unwritable, &RunMeta::new("x")).unwrap_err();
     assert!(e.to_string().contains("no-such-dir"), "{e}");
-    assert_eq!(e.exit_code(), 1, "a log that cannot be written is a runtime failure");
+    assert_eq!(
+        e.exit_code(),
+        1,
+        "a log that cannot be written is a runtime failure"
+    );
 
     // MCAP magic followed by garbage: nothing readable, reported as cut short, no panic.
     let garbage = dir.path().join("garbage.mcap");
