@@ -26,15 +26,35 @@ pub struct MoasArgs {
     pub json: bool,
 }
 
+/// Which set a row describes: Õ∞(i) for a blackout of i steps, or the tail set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SetIndex {
+    /// Õ∞(i), computed exactly; JSON: the number i.
+    Blackout(usize),
+    /// The tail set used past the exactly computed blackouts; JSON: the string "tail".
+    Tail,
+}
+
+impl Serialize for SetIndex {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Blackout(i) => s.serialize_u64(*i as u64),
+            Self::Tail => s.serialize_str("tail"),
+        }
+    }
+}
+
 /// One blackout length's set.
 #[derive(Debug, Serialize)]
 pub struct MoasRow {
-    /// Blackout length i.
-    pub i: usize,
-    /// Determination index t_i (an upper bound: the largest prediction step keeping a row).
+    /// Blackout length i, or "tail" for the tail set.
+    pub i: SetIndex,
+    /// Determination index t_i: the largest prediction step among the set's facets.
     pub t_star: usize,
-    /// Number of rows kept (screened; see the governor's moas module).
+    /// Number of rows: the facets of the set (no row is implied by the others).
     pub rows: usize,
+    /// Rows the screening kept before the redundancy removal (see the governor's moas module).
+    pub screened: usize,
     /// Interval of reference steps from rest admissible at once, in tracked-output units;
     /// `None` for vector inputs.
     pub step_from_rest: Option<(f64, f64)>,
@@ -78,7 +98,7 @@ pub fn report(args: &MoasArgs) -> anyhow::Result<MoasReport> {
         .tracking_gain()
         .filter(|g| g.nrows() == 1 && g.ncols() == 1)
         .map(|g| g[(0, 0)]);
-    let row = |i: usize, set: &governor::MoasSet| {
+    let row = |i: SetIndex, set: &governor::MoasSet| {
         // From rest (x = 0): the admissible constant inputs v satisfy g_u v <= b.
         let step = (model.m() == 1).then(|| {
             let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
@@ -100,11 +120,12 @@ pub fn report(args: &MoasArgs) -> anyhow::Result<MoasReport> {
             i,
             t_star: set.t_star,
             rows: set.rows(),
+            screened: set.screened,
             step_from_rest: step,
         }
     };
     let sets = (0..=args.max_blackout)
-        .map(|i| row(i, moas.set(i)))
+        .map(|i| row(SetIndex::Blackout(i), moas.set(i)))
         .collect();
     Ok(MoasReport {
         plant: args.plant.clone(),
@@ -114,7 +135,7 @@ pub fn report(args: &MoasArgs) -> anyhow::Result<MoasReport> {
         k_end: moas.k_end,
         build_s,
         sets,
-        tail: row(usize::MAX, &moas.tail),
+        tail: row(SetIndex::Tail, &moas.tail),
     })
 }
 
@@ -130,27 +151,25 @@ pub fn run(args: MoasArgs) -> anyhow::Result<()> {
         rep.plant, rep.period_s, rep.epsilon, rep.sigma_inf, rep.k_end, rep.build_s
     );
     println!(
-        "{:>6} {:>8} {:>6}  step from rest (tracked units)",
-        "i", "t_i <=", "rows"
+        "{:>6} {:>8} {:>6} {:>9}  step from rest (tracked units)",
+        "i", "t_i", "rows", "screened"
     );
     let fmt_step = |s: &Option<(f64, f64)>| {
         s.map_or("-".to_string(), |(lo, hi)| format!("[{lo:.4}, {hi:.4}]"))
     };
-    for r in &rep.sets {
+    for r in rep.sets.iter().chain(std::iter::once(&rep.tail)) {
+        let name = match r.i {
+            SetIndex::Blackout(i) => i.to_string(),
+            SetIndex::Tail => "tail".to_string(),
+        };
         println!(
-            "{:>6} {:>8} {:>6}  {}",
-            r.i,
+            "{:>6} {:>8} {:>6} {:>9}  {}",
+            name,
             r.t_star,
             r.rows,
+            r.screened,
             fmt_step(&r.step_from_rest)
         );
     }
-    println!(
-        "{:>6} {:>8} {:>6}  {}",
-        "tail",
-        rep.tail.t_star,
-        rep.tail.rows,
-        fmt_step(&rep.tail.step_from_rest)
-    );
     Ok(())
 }

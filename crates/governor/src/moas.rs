@@ -22,25 +22,29 @@
 //! H_l C A^k e + H_l D̄ u <= h_l - σ_l(F_{k+i}).
 //! ```
 //!
-//! On O_ε, H_l D̄ u <= (1-ε)(h_l - σ_l(F∞)). Let E be a box with |e_d| <= E_d for every z in
-//! Õ_t(0) for some t (computed by 2n LPs over a bounded outer set; Õ∞(i) ⊆ Õ_t(0) for all i).
-//! Then row (k, l) is implied for blackout i whenever
+//! Let Õ_t(0) be a bounded outer set for some t (Õ∞(i) ⊆ Õ_t(0) for all i, and S too), E a box
+//! with |e_d| <= E_d on it (2n LPs), and μ_l = max H_l D̄ u over it (an LP per row): at most
+//! (1-ε)(h_l - σ_l(F∞)) by O_ε, and 0 for a row without steady-state gain (the Segway's tilt
+//! and voltage). With the margin δ_l = h_l - σ_l(F∞) - μ_l, row (k, l) is implied for blackout
+//! i whenever
 //!
 //! ```text
-//! |H_l C A^k| · E <= ε (h_l - σ_l(F∞)) + σ_l(F∞) - σ_l(F_{k+i})        (*)
+//! |H_l C A^k| · E <= δ_l + σ_l(F∞) - σ_l(F_{k+i})        (*)
 //! ```
 //!
 //! and such rows are dropped (screening). For all k >= K at once: with M such that
 //! ||A^M||_F <= 1/2 and k = K + r + sM, ||H_l C A^k||_2 <= max_{r<M} ||H_l C A^{K+r}||_2, so
-//! (*) holds for every k >= K as soon as max_{r<M} ||H_l C A^{K+r}||_2 ||E||_2 <= ε (h_l - σ_l(F∞)).
-//! The smallest such K bounds the prediction steps; the set kept is exactly Õ∞(i), and its
-//! determination index t_i is at most the largest k that keeps an unscreened row (reported).
+//! (*) holds for every k >= K as soon as max_{r<M} ||H_l C A^{K+r}||_2 ||E||_2 <= δ_l.
+//! The smallest such K bounds the prediction steps.
 //!
 //! The screening needs no LP per row, which matters: the Segway's pre-stabilized loop has a slow
 //! wheel-position mode (spectral radius 0.974 at 10 ms, pinned in `plant::builtin`'s tests), so
-//! many prediction steps are screened. The rows kept are a sound description of the set, not a
-//! minimal one: some are implied by others.
-//! [`crate::polytope::Polytope::remove_redundant`] (an LP per row) prunes them.
+//! many prediction steps are screened. The rows it keeps are a sound description of the set but
+//! many are implied by others; an LP per kept row then removes those
+//! ([`crate::polytope::Polytope::irredundant`]: each row is kept only if the rows kept so far do
+//! not imply it, then every kept row the others imply is dropped). What remains are the facets
+//! of Õ∞(i), and t_i is the largest prediction step among them. The screening remains the proof
+//! that no row past k_end is needed; the LPs only choose among the rows it kept.
 //!
 //! For blackouts longer than the last exactly computed set we use the tail set
 //! S = {z ∈ O_ε : C̄ Ā^k z ∈ Y ~ F∞ ∀ k}: S ⊆ Õ∞(i) for every i, so an input admissible for S is
@@ -63,6 +67,10 @@ pub struct MoasOptions {
     pub exact_blackouts: usize,
     /// Give up when the sets are not determined after this many prediction steps.
     pub max_steps: usize,
+    /// Remove the redundant rows (the facets only, the default). `false` keeps every row the
+    /// screening keeps, with the margin ε (h - σ∞) for every row: the construction before the
+    /// redundancy removal, the same sets with more rows (kept for comparisons).
+    pub minimal: bool,
 }
 
 impl Default for MoasOptions {
@@ -71,12 +79,13 @@ impl Default for MoasOptions {
             epsilon: 0.01,
             exact_blackouts: 20,
             max_steps: 5000,
+            minimal: true,
         }
     }
 }
 
 /// Which row family a MOAS row came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum RowOrigin {
     /// The steady-state margin O_ε.
     Epsilon,
@@ -100,6 +109,8 @@ pub struct MoasSet {
     pub origin: Vec<RowOrigin>,
     /// Determination index t_i: the largest prediction step keeping a row.
     pub t_star: usize,
+    /// Rows the screening kept before the redundancy removal (O_ε included).
+    pub screened: usize,
     /// The x-columns G of the rows (the governors evaluate G x̂ + g v <= b every step).
     pub g_x: DMatrix<f64>,
     /// The u-columns g of the rows.
@@ -107,7 +118,7 @@ pub struct MoasSet {
 }
 
 impl MoasSet {
-    /// Number of non-redundant rows.
+    /// Number of rows (each a facet: none is implied by the others).
     pub fn rows(&self) -> usize {
         self.poly.rows()
     }
@@ -174,13 +185,13 @@ impl Moas {
 
         // The e-box, first over a bounded outer set Õ_t(0), then refined over the screened set.
         let mut t_outer = 2 * (n + m);
-        let mut ebox = loop {
+        let (mut ebox, outer) = loop {
             let outer = rows
                 .stack(0..=t_outer, |k| &model.h_rhs - tight.sigma(k))
                 .stacked(&eps_poly.a, &eps_poly.b)
                 .normalized()?;
             if let Some(b) = error_box(&outer, &gain)? {
-                break b;
+                break (b, outer);
             }
             t_outer *= 2;
             if t_outer > opts.max_steps {
@@ -190,7 +201,11 @@ impl Moas {
                 )));
             }
         };
-        let margin: DVector<f64> = &y_inf * opts.epsilon;
+        let margin = if opts.minimal {
+            screening_margin(model, &gain, &outer, &y_inf, opts.epsilon)
+        } else {
+            &y_inf * opts.epsilon
+        };
         let mut k_end = tail_index(model, &ebox, &margin, opts.max_steps)?;
         let ctx = Screen {
             model,
@@ -198,18 +213,22 @@ impl Moas {
             tight: &tight,
             eps_poly: &eps_poly,
             margin: &margin,
+            minimal: opts.minimal,
         };
         // One refinement: the box over the screened Õ∞(0) is tighter and still valid for all i.
-        let first = ctx.set(&ebox, k_end, Some(0));
+        let (first, _) = ctx.screened(&ebox, k_end, Some(0));
         // A refinement the solver cannot settle keeps the outer box (valid, only looser).
-        if let Ok(Some(b)) = error_box(&first.poly, &gain) {
+        if let Ok(Some(b)) = error_box(&first, &gain) {
             ebox = b;
             k_end = tail_index(model, &ebox, &margin, opts.max_steps)?;
         }
-        let sets = (0..=opts.exact_blackouts)
-            .map(|i| ctx.set(&ebox, k_end, Some(i)))
-            .collect();
-        let tail = ctx.set(&ebox, k_end, None);
+        // Õ∞(i+1) ⊆ Õ∞(i) share most facets: each set's facets are tried first for the next.
+        let mut sets: Vec<MoasSet> = Vec::with_capacity(opts.exact_blackouts + 1);
+        for i in 0..=opts.exact_blackouts {
+            let set = ctx.set(&ebox, k_end, Some(i), sets.last().map(|s| s.origin.as_slice()));
+            sets.push(set);
+        }
+        let tail = ctx.set(&ebox, k_end, None, sets.last().map(|s| s.origin.as_slice()));
         Ok(Self {
             n,
             m,
@@ -230,11 +249,18 @@ struct Screen<'a> {
     tight: &'a Tightening,
     eps_poly: &'a Polytope,
     margin: &'a DVector<f64>,
+    minimal: bool,
 }
 
 impl Screen<'_> {
-    /// Rows k < k_end of Õ∞(i) (or of S for `None`) that condition (*) cannot drop, plus O_ε.
-    fn set(&self, ebox: &DVector<f64>, k_end: usize, blackout: Option<usize>) -> MoasSet {
+    /// Rows k < k_end of Õ∞(i) (or of S for `None`) that condition (*) cannot drop, plus O_ε,
+    /// normalized, with their origins.
+    fn screened(
+        &self,
+        ebox: &DVector<f64>,
+        k_end: usize,
+        blackout: Option<usize>,
+    ) -> (Polytope, Vec<RowOrigin>) {
         let model = self.model;
         let q = model.q();
         let mut new_rows = Vec::new();
@@ -274,6 +300,32 @@ impl Screen<'_> {
                 &DVector::from_column_slice(&new_rhs),
             )
         };
+        (poly, origin)
+    }
+
+    /// Õ∞(i) (or S) without redundant rows: the screened rows, each kept only if the others do
+    /// not imply it (an LP per row). `seed` lists the origins of a neighbouring set's facets,
+    /// tried first: they are mostly facets here too, and the other rows then meet small LPs.
+    fn set(
+        &self,
+        ebox: &DVector<f64>,
+        k_end: usize,
+        blackout: Option<usize>,
+        seed: Option<&[RowOrigin]>,
+    ) -> MoasSet {
+        let (screened, origin) = self.screened(ebox, k_end, blackout);
+        let seeded: std::collections::HashSet<RowOrigin> =
+            seed.unwrap_or(&[]).iter().copied().collect();
+        let (mut order, rest): (Vec<usize>, Vec<usize>) =
+            (0..screened.rows()).partition(|&j| seeded.contains(&origin[j]));
+        order.extend(rest);
+        let keep = if self.minimal {
+            screened.irredundant(&order)
+        } else {
+            (0..screened.rows()).collect()
+        };
+        let poly = screened.select_indices(&keep);
+        let origin: Vec<RowOrigin> = keep.iter().map(|&j| origin[j]).collect();
         let t_star = origin
             .iter()
             .filter_map(|o| {
@@ -285,7 +337,7 @@ impl Screen<'_> {
             })
             .max()
             .unwrap_or(0);
-        let (n, m) = (model.n(), model.m());
+        let (n, m) = (self.model.n(), self.model.m());
         let g_x = poly.a.columns(0, n).into_owned();
         let g_u = poly.a.columns(n, m).into_owned();
         MoasSet {
@@ -293,10 +345,39 @@ impl Screen<'_> {
             poly,
             origin,
             t_star,
+            screened: screened.rows(),
             g_x,
             g_u,
         }
     }
+}
+
+/// Per constraint row l, the margin h_l - σ_l(F∞) - max H_l D̄ u (over the bounded outer set
+/// Õ_t(0), which contains every Õ∞(i) and S) that condition (*) may spend on the transient.
+/// O_ε alone gives ε (h_l - σ_l(F∞)); a row with no steady-state gain (H_l D̄ = 0 up to
+/// rounding: the Segway's tilt and voltage) has the whole h_l - σ_l(F∞), and using it screens
+/// far more rows. The LP value is padded by its accuracy, and the margin never drops below the
+/// ε one, which is always valid.
+fn screening_margin(
+    model: &LinearModel,
+    gain: &DMatrix<f64>,
+    outer: &Polytope,
+    y_inf: &DVector<f64>,
+    eps: f64,
+) -> DVector<f64> {
+    let (n, m) = (model.n(), model.m());
+    let hd = &model.h * (&model.c * gain + &model.d);
+    DVector::from_fn(model.q(), |l, _| {
+        let fallback = eps * y_inf[l];
+        let mut c = DVector::zeros(n + m);
+        for j in 0..m {
+            c[n + j] = hd[(l, j)];
+        }
+        match outer.support(&c) {
+            LpOutcome::Optimal(v, _) => (y_inf[l] - v - 1e-8 * (1.0 + v.abs())).max(fallback),
+            _ => fallback,
+        }
+    })
 }
 
 /// Smallest K such that condition (*) holds for every k >= K and every row (see module docs).

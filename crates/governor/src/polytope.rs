@@ -15,6 +15,9 @@ pub const REDUNDANCY_TOL: f64 = 1e-9;
 /// Rows with a normal shorter than this are read as 0'z <= b.
 const ZERO_ROW_TOL: f64 = 1e-10;
 
+/// LP vertices kept for warm starts by [`Polytope::irredundant`].
+const WARM_POOL: usize = 8;
+
 /// Two normalized rows closer than this (and their bounds) are the same half-space.
 const DUPLICATE_TOL: f64 = 1e-12;
 
@@ -129,33 +132,136 @@ impl Polytope {
     /// Whether the half-space `a'z <= b` is implied by this polytope (max a'z over P is below
     /// `b - REDUNDANCY_TOL`, or P is empty).
     pub fn implies(&self, a: &DVector<f64>, b: f64) -> Result<bool, GovernorError> {
-        // Bounding the objective with the candidate row itself keeps the LP bounded.
-        let probe = self.stacked(
-            &DMatrix::from_row_slice(1, a.len(), a.as_slice()),
-            &DVector::from_element(1, b + 1.0),
-        );
-        match probe.support(a) {
-            LpOutcome::Optimal(v, _) => Ok(v <= b - REDUNDANCY_TOL),
-            LpOutcome::Infeasible => Ok(true),
-            // An LP the solver cannot settle keeps the row: a redundant row costs time only.
-            LpOutcome::Unbounded | LpOutcome::Failed(_) => Ok(false),
-        }
+        let rows = RowMajor::new(self);
+        Ok(implied_by(&[rows.view(0, rows.len())], a.as_slice(), b))
     }
 
     /// The same set without redundant rows (normalized, duplicates merged, each remaining row
     /// checked by an LP against all the others).
     pub fn remove_redundant(&self) -> Result<Self, GovernorError> {
-        let p = self.normalized()?.deduplicated();
-        let mut keep: Vec<bool> = vec![true; p.rows()];
-        for j in 0..p.rows() {
-            keep[j] = false;
-            let others = p.select(&keep);
-            let row = p.a.row(j).transpose();
-            if !others.implies(&row, p.b[j])? {
-                keep[j] = true;
+        let p = self.normalized()?;
+        let order: Vec<usize> = (0..p.rows()).collect();
+        Ok(p.select_indices(&p.irredundant(&order)))
+    }
+
+    /// Indices of a redundancy-free subset of the (normalized) rows that describes the same set.
+    ///
+    /// Incremental: the rows are visited in `order` (rows left out of `order` are treated as
+    /// implied, so pass every index), each kept unless the rows kept so far imply it; a final
+    /// pass drops every kept row that the other kept rows imply. Each row dropped at any point
+    /// is implied by rows that are still there, so the set never changes. Listing the likely
+    /// facets first (e.g. those of a neighbouring set) keeps the LPs small.
+    pub fn irredundant(&self, order: &[usize]) -> Vec<usize> {
+        let rows = RowMajor::new(self);
+        let dim = self.dim();
+        let mut kept = RowMajor {
+            a: Vec::with_capacity(order.len().min(4096) * dim),
+            b: Vec::new(),
+            dim,
+        };
+        let mut index: Vec<usize> = Vec::new();
+        // Recent LP vertices of the kept rows' set. The next candidate starts from the one
+        // highest along its normal (often the vertex of the same constraint one prediction step
+        // earlier, nearly parallel), a pivot or two from its optimum; and a vertex above the
+        // candidate's bound proves, without an LP, that the candidate is needed.
+        let mut pool: Vec<(Vec<f64>, Vec<usize>)> = Vec::new();
+        let mut next_slot = 0usize;
+        // Per kept row, a point of the kept rows' set beyond it when it was admitted: the final
+        // pass keeps the row without an LP if that point still satisfies the other rows.
+        let mut witness: Vec<Option<Vec<f64>>> = Vec::new();
+        for &j in order {
+            let (a, b) = (rows.row(j), rows.b[j]);
+            // Near-duplicates are settled without an LP (an exact copy would keep both: the LP
+            // only drops rows strictly inside).
+            let mut dup = false;
+            let mut k = 0;
+            while k < index.len() {
+                let same = kept
+                    .row(k)
+                    .iter()
+                    .zip(a)
+                    .all(|(x, y)| (x - y).abs() < DUPLICATE_TOL);
+                if same && kept.b[k] <= b {
+                    dup = true;
+                    break;
+                }
+                if same {
+                    kept.remove(k);
+                    index.remove(k);
+                    witness.remove(k);
+                    pool.clear();
+                } else {
+                    k += 1;
+                }
+            }
+            if dup {
+                continue;
+            }
+            let best = pool
+                .iter()
+                .enumerate()
+                .map(|(p, (z, _))| (p, lp::dot(a, z)))
+                .max_by(|x, y| x.1.total_cmp(&y.1));
+            let seen = match best {
+                Some((p, v)) if v > b - REDUNDANCY_TOL => Some(pool[p].0.clone()),
+                _ => {
+                    let start = best.map(|(p, _)| pool[p].clone());
+                    let (implied, vertex) = implied_warm(kept.view(0, kept.len()), a, b, start);
+                    // The witness is where the segment from the origin (inside every row) to
+                    // the maximizer crosses the candidate's plane: further rows cut it less.
+                    let seen = vertex.as_ref().map(|(z, _)| {
+                        let t = (b / lp::dot(a, z)).clamp(0.0, 1.0);
+                        z.iter().map(|v| v * t).collect()
+                    });
+                    if let Some(v) = vertex {
+                        if pool.len() < WARM_POOL {
+                            pool.push(v);
+                        } else {
+                            pool[next_slot % WARM_POOL] = v;
+                            next_slot += 1;
+                        }
+                    }
+                    if implied {
+                        continue;
+                    }
+                    seen
+                }
+            };
+            kept.push(a, b);
+            index.push(j);
+            witness.push(seen);
+            pool.retain(|(z, _)| lp::dot(a, z) <= b + 1e-12);
+        }
+        // Final pass, newest first: early rows were admitted against few others.
+        let mut k = kept.len();
+        while k > 0 {
+            k -= 1;
+            let (a, b) = (kept.row(k).to_vec(), kept.b[k]);
+            let still_needed = witness[k].as_ref().is_some_and(|z| {
+                lp::dot(&a, z) >= b - 0.5 * REDUNDANCY_TOL
+                    && (0..kept.len())
+                        .filter(|&r| r != k)
+                        .all(|r| lp::dot(kept.row(r), z) <= kept.b[r] + 1e-12)
+            });
+            if still_needed {
+                continue;
+            }
+            let others = [kept.view(0, k), kept.view(k + 1, kept.len())];
+            if implied_by(&others, &a, b) {
+                kept.remove(k);
+                index.remove(k);
+                witness.remove(k);
             }
         }
-        Ok(p.select(&keep))
+        index.sort_unstable();
+        index
+    }
+
+    /// The rows with the given indices, in that order.
+    pub fn select_indices(&self, idx: &[usize]) -> Self {
+        let rows: Vec<_> = idx.iter().map(|&j| self.a.row(j).into_owned()).collect();
+        let rhs: Vec<f64> = idx.iter().map(|&j| self.b[j]).collect();
+        Self::from_rows(&rows, &rhs, self.dim())
     }
 
     /// Merges rows with the same normal, keeping the tightest bound.
@@ -211,6 +317,119 @@ impl Polytope {
             a: self.a.clone(),
             b,
         })
+    }
+}
+
+/// Rows stored row-major, the layout the active-set LP scans.
+struct RowMajor {
+    a: Vec<f64>,
+    b: Vec<f64>,
+    dim: usize,
+}
+
+impl RowMajor {
+    fn new(p: &Polytope) -> Self {
+        let dim = p.dim();
+        let mut a = Vec::with_capacity(p.rows() * dim);
+        for r in p.a.row_iter() {
+            a.extend(r.iter());
+        }
+        Self {
+            a,
+            b: p.b.iter().copied().collect(),
+            dim,
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.b.len()
+    }
+
+    fn row(&self, j: usize) -> &[f64] {
+        &self.a[j * self.dim..(j + 1) * self.dim]
+    }
+
+    fn push(&mut self, a: &[f64], b: f64) {
+        self.a.extend_from_slice(a);
+        self.b.push(b);
+    }
+
+    fn remove(&mut self, j: usize) {
+        self.a.drain(j * self.dim..(j + 1) * self.dim);
+        self.b.remove(j);
+    }
+
+    fn view(&self, from: usize, to: usize) -> lp::DenseRows<'_> {
+        lp::DenseRows {
+            a: &self.a[from * self.dim..to * self.dim],
+            b: &self.b[from..to],
+            dim: self.dim,
+        }
+    }
+}
+
+/// [`implied_by`] over one block of rows, warm-started from a vertex of them; also returns the
+/// vertex the LP ended at (without the probe row) for the next call.
+fn implied_warm(
+    rows: lp::DenseRows,
+    a: &[f64],
+    b: f64,
+    warm: Option<(Vec<f64>, Vec<usize>)>,
+) -> (bool, Option<(Vec<f64>, Vec<usize>)>) {
+    let cap_b = [b + 1.0];
+    let cap = lp::DenseRows {
+        a,
+        b: &cap_b,
+        dim: a.len(),
+    };
+    let n = rows.b.len();
+    match lp::active_set(a, &[rows, cap], warm) {
+        lp::ActiveSet::Optimal { value, z, active } => {
+            let active: Vec<usize> = active.into_iter().filter(|j| *j < n).collect();
+            (value <= b - REDUNDANCY_TOL, Some((z, active)))
+        }
+        lp::ActiveSet::Unbounded => (false, None),
+        lp::ActiveSet::Failed(_) => (implied_by(&[rows], a, b), None),
+    }
+}
+
+/// Whether the rows of `sets` imply `a'z <= b` (max a'z below `b - REDUNDANCY_TOL`): the
+/// active-set LP first, Clarabel when it cannot settle; an unsettled LP keeps the row.
+fn implied_by(sets: &[lp::DenseRows], a: &[f64], b: f64) -> bool {
+    // Capping the objective with the candidate row itself keeps the LP bounded.
+    let cap_b = [b + 1.0];
+    let cap = lp::DenseRows {
+        a,
+        b: &cap_b,
+        dim: a.len(),
+    };
+    let mut all: Vec<lp::DenseRows> = sets.to_vec();
+    all.push(cap);
+    let outcome = match lp::maximize_active_set(a, &all) {
+        LpOutcome::Failed(_) => {
+            let dim = a.len();
+            let rows: usize = all.iter().map(|s| s.b.len()).sum();
+            let mut m = DMatrix::zeros(rows, dim);
+            let mut rhs = DVector::zeros(rows);
+            let mut r = 0;
+            for s in &all {
+                for j in 0..s.b.len() {
+                    for d in 0..dim {
+                        m[(r, d)] = s.a[j * dim + d];
+                    }
+                    rhs[r] = s.b[j];
+                    r += 1;
+                }
+            }
+            lp::maximize(&DVector::from_column_slice(a), &m, &rhs)
+        }
+        done => done,
+    };
+    match outcome {
+        LpOutcome::Optimal(v, _) => v <= b - REDUNDANCY_TOL,
+        LpOutcome::Infeasible => true,
+        // An LP the solver cannot settle keeps the row: a redundant row costs time only.
+        LpOutcome::Unbounded | LpOutcome::Failed(_) => false,
     }
 }
 

@@ -431,6 +431,7 @@ fn moas_reports_every_blackout_length() {
         assert!(hi <= prev_hi + 1e-12);
         prev_hi = hi;
     }
+    assert_eq!(v["tail"]["i"], "tail");
     let tail = v["tail"]["step_from_rest"].as_array().unwrap();
     assert!(tail[1].as_f64().unwrap() <= prev_hi + 1e-12);
 }

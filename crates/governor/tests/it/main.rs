@@ -3,6 +3,7 @@
 mod common;
 mod exit_codes;
 mod moas;
+mod moas_minimal;
 mod mpc;
 mod mpc_dense;
 mod node;
