@@ -1,5 +1,6 @@
 //! Reference Governor costs: one Reference Reset step by blackout length (dynamic program vs
-//! brute-force enumeration, measured in the same run) and building Õ∞(0..=20) for the Segway.
+//! brute-force enumeration, and the redundancy-free sets against the screened ones they
+//! replace, measured in the same run) and building Õ∞(0..=20) for the Segway (both ways).
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -11,9 +12,13 @@ use nalgebra::DVector;
 use plant::builtin::{self, Loop};
 use wire::Downlink;
 
-fn segway() -> Arc<RgDesign> {
+fn segway(minimal: bool) -> Arc<RgDesign> {
     let model = builtin::model("segway", Loop::PreStabilized, None).expect("builtin");
-    RgDesign::new(model, &MoasOptions::default()).expect("design")
+    let opts = MoasOptions {
+        minimal,
+        ..MoasOptions::default()
+    };
+    RgDesign::new(model, &opts).expect("design")
 }
 
 /// A governor that has been computing for `i` steps without any downlink report.
@@ -43,9 +48,20 @@ fn in_blackout(design: &Arc<RgDesign>, i: usize, method: WorstCase) -> (Referenc
 }
 
 fn rr_step(c: &mut Criterion) {
-    let design = segway();
+    let design = segway(true);
+    let screened = segway(false);
     let mut group = c.benchmark_group("rr_step");
     group.sample_size(20);
+    for i in [0usize, 16, 1000] {
+        let (rr, r) = in_blackout(&screened, i, WorstCase::DynamicProgram);
+        group.bench_with_input(BenchmarkId::new("dp_screened_sets", i), &i, |b, &i| {
+            b.iter_batched(
+                || rr.clone(),
+                |mut rr| black_box(rr.compute(i as u64 + 1, None, &r)),
+                BatchSize::SmallInput,
+            )
+        });
+    }
     for i in [0usize, 4, 16, 64, 256, 1000] {
         let (rr, r) = in_blackout(&design, i, WorstCase::DynamicProgram);
         group.bench_with_input(BenchmarkId::new("dp", i), &i, |b, &i| {
@@ -74,20 +90,23 @@ fn moas_build(c: &mut Criterion) {
     let model = builtin::model("segway", Loop::PreStabilized, None).expect("builtin");
     let mut group = c.benchmark_group("moas");
     group.sample_size(10);
-    group.bench_function("segway_0_to_20", |b| {
-        b.iter(|| {
-            black_box(
-                Moas::build(
-                    &model,
-                    &MoasOptions {
-                        exact_blackouts: 20,
-                        ..Default::default()
-                    },
+    for (name, minimal) in [("segway_0_to_20", true), ("segway_0_to_20_screened", false)] {
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                black_box(
+                    Moas::build(
+                        &model,
+                        &MoasOptions {
+                            exact_blackouts: 20,
+                            minimal,
+                            ..Default::default()
+                        },
+                    )
+                    .expect("moas"),
                 )
-                .expect("moas"),
-            )
-        })
-    });
+            })
+        });
+    }
     group.finish();
 }
 

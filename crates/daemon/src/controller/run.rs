@@ -129,8 +129,11 @@ fn build_node(r: &Resolved) -> ControllerNode {
     }
     let kind = cfg.controller.name;
     let (model, opts) = (r.design.model.clone(), r.design.options.clone());
-    // The daemon owns its designs: every session after the first reuses them.
-    let designs = std::sync::Arc::new(DesignCache::new());
+    // The daemon owns its designs: every session after the first reuses them, and the disk
+    // layer (SAFELOOP_CACHE_DIR, else the user's cache directory) spares a restart the build.
+    let designs = std::sync::Arc::new(
+        DesignCache::default_dir().map_or_else(DesignCache::new, DesignCache::with_disk),
+    );
     let session_designs = designs.clone();
     let factory = Box::new(move |d: &wire::Downlink| {
         sim::catalogue::controller(kind, &model, d, &opts, &session_designs)

@@ -381,6 +381,7 @@ impl Daemons {
     pub fn start_controller_to(&mut self, target: &str, log: &str) {
         let mut c = spawn(
             Command::new(bin("safeloop-controller"))
+                .env("SAFELOOP_CACHE_DIR", self.dir.join("design-cache"))
                 .arg("--config")
                 .arg(self.dir.join("controller.toml"))
                 .args(["--actuator", target])

@@ -93,6 +93,29 @@ impl RgDesign {
     /// Validates the model and builds the MOAS family.
     pub fn new(model: LinearModel, opts: &MoasOptions) -> Result<Arc<Self>, GovernorError> {
         let moas = Moas::build(&model, opts)?;
+        Self::from_moas(model, moas)
+    }
+
+    /// The design around a MOAS family built earlier for `model` (e.g. read from a cache).
+    /// Errors: a family whose dimensions do not match the model.
+    pub fn from_moas(model: LinearModel, moas: Moas) -> Result<Arc<Self>, GovernorError> {
+        model.validate()?;
+        let dim = model.n() + model.m();
+        let bad = moas.n != model.n()
+            || moas.m != model.m()
+            || moas.sets.iter().chain([&moas.tail]).any(|s| {
+                s.poly.dim() != dim
+                    || s.g_x.shape() != (s.rows(), model.n())
+                    || s.g_u.shape() != (s.rows(), model.m())
+                    || s.origin.len() != s.rows()
+            });
+        if bad {
+            return Err(GovernorError::Dimension {
+                what: "MOAS family".into(),
+                expected: format!("sets over (x, u) of dimension {dim}"),
+                found: format!("n = {}, m = {}", moas.n, moas.m),
+            });
+        }
         let mut ab = Vec::with_capacity(POWERS + 1);
         let mut p = model.b.clone();
         for _ in 0..=POWERS {
