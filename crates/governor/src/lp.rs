@@ -236,9 +236,12 @@ pub(crate) fn active_set(
         let (k_min, l_min) = lambda
             .iter()
             .enumerate()
-            .fold((0, f64::INFINITY), |acc, (k, l)| {
-                if *l < acc.1 { (k, *l) } else { acc }
-            });
+            .fold(
+                (0, f64::INFINITY),
+                |acc, (k, l)| {
+                    if *l < acc.1 { (k, *l) } else { acc }
+                },
+            );
         if l_min >= -1e-12 * (1.0 + lambda.amax()) {
             // Weak duality with λ >= 0 on the active rows bounds the value from above; the
             // larger of the two (primal value, dual bound) is reported: never optimistic.

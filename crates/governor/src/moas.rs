@@ -225,7 +225,12 @@ impl Moas {
         // Õ∞(i+1) ⊆ Õ∞(i) share most facets: each set's facets are tried first for the next.
         let mut sets: Vec<MoasSet> = Vec::with_capacity(opts.exact_blackouts + 1);
         for i in 0..=opts.exact_blackouts {
-            let set = ctx.set(&ebox, k_end, Some(i), sets.last().map(|s| s.origin.as_slice()));
+            let set = ctx.set(
+                &ebox,
+                k_end,
+                Some(i),
+                sets.last().map(|s| s.origin.as_slice()),
+            );
             sets.push(set);
         }
         let tail = ctx.set(&ebox, k_end, None, sets.last().map(|s| s.origin.as_slice()));

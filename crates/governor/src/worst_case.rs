@@ -112,6 +112,7 @@ impl Line {
 }
 
 /// Upper envelope of lines over a fixed sorted set of query points.
+#[derive(Clone)]
 struct LiChao {
     xs: Vec<f64>,
     nodes: Vec<Option<Line>>,
@@ -196,6 +197,7 @@ impl LiChao {
 /// Scalar-input zero-order-hold worst case, reusable across the rows of one step: the sort of
 /// the candidate inputs and the tree storage are shared, so a step with R rows costs one sort
 /// and R passes of O(i log i) without allocation.
+#[derive(Clone)]
 pub struct RrScalar {
     /// Candidate value of each relative step (NaN = empty packet).
     values: Vec<f64>,
@@ -225,6 +227,37 @@ impl RrScalar {
             slot,
             tree: LiChao::new(xs),
         }
+    }
+
+    /// An empty workspace, to be [`RrScalar::reset`] before use.
+    pub fn empty() -> Self {
+        Self {
+            values: Vec::new(),
+            slot: Vec::new(),
+            tree: LiChao::new(Vec::new()),
+        }
+    }
+
+    /// Prepares for new candidates like [`RrScalar::new`], reusing the buffers (no allocation
+    /// once they have grown to the longest blackout seen).
+    pub fn reset(&mut self, inputs: &[Option<f64>]) {
+        let xs = &mut self.tree.xs;
+        xs.clear();
+        xs.extend(inputs.iter().flatten().copied());
+        xs.sort_by(f64::total_cmp);
+        xs.dedup();
+        self.slot.clear();
+        self.slot.extend(inputs.iter().map(|v| {
+            v.map_or(usize::MAX, |v| {
+                xs.binary_search_by(|p| p.total_cmp(&v))
+                    .unwrap_or(usize::MAX)
+            })
+        }));
+        self.values.clear();
+        self.values
+            .extend(inputs.iter().map(|v| v.unwrap_or(f64::NAN)));
+        let size = 4 * xs.len().max(1);
+        self.tree.nodes.resize(size, None);
     }
 
     /// The worst case for one row whose coefficient of relative step j is `coef_rev[i - j]`

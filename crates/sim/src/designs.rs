@@ -547,9 +547,12 @@ mod tests {
         // Round trip: the stored family is the built one, bit for bit.
         let back = disk::decode(disk::unframe(&key, &good).unwrap(), &model).unwrap();
         assert_eq!(back.sets.len(), fresh.moas.sets.len());
-        for (a, b) in back.sets.iter().chain([&back.tail]).zip(
-            fresh.moas.sets.iter().chain([&fresh.moas.tail]),
-        ) {
+        for (a, b) in back
+            .sets
+            .iter()
+            .chain([&back.tail])
+            .zip(fresh.moas.sets.iter().chain([&fresh.moas.tail]))
+        {
             assert_eq!(a.poly, b.poly);
             assert_eq!(a.origin, b.origin);
             assert_eq!((a.t_star, a.screened), (b.t_star, b.screened));
@@ -559,7 +562,10 @@ mod tests {
         tweaked.sets[0].poly.b[0] *= 0.5;
         std::fs::write(&file, disk::frame(&key, &disk::encode(&tweaked))).unwrap();
         let loaded = DesignCache::with_disk(&dir).rg(&model, &opts).unwrap();
-        assert_eq!(loaded.moas.sets[0].poly.b[0], fresh.moas.sets[0].poly.b[0] * 0.5);
+        assert_eq!(
+            loaded.moas.sets[0].poly.b[0],
+            fresh.moas.sets[0].poly.b[0] * 0.5
+        );
         // Anything off is rebuilt and the file replaced by a good one.
         let mut flipped = good.clone();
         let mid = flipped.len() / 2;
@@ -596,7 +602,9 @@ mod tests {
     #[test]
     fn a_cache_without_a_directory_writes_nothing() {
         let dir = temp_dir("designs-off");
-        let _ = DesignCache::new().rg(&model(), &ControllerOptions::default()).unwrap();
+        let _ = DesignCache::new()
+            .rg(&model(), &ControllerOptions::default())
+            .unwrap();
         assert!(!dir.exists());
         assert!(DesignCache::new().disk_dir().is_none());
     }

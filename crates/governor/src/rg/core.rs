@@ -195,6 +195,42 @@ pub(super) struct Core {
     pub(super) opts: RgOptions,
     pub(super) history: History,
     pub(super) diag: Diagnostics,
+    /// Buffers of the scalar step, reused: no allocation per step once grown.
+    pub(super) scratch: Scratch,
+}
+
+/// The working memory of one scalar RR/AU step.
+#[derive(Clone)]
+pub(super) struct Scratch {
+    pub(super) x: DVector<f64>,
+    pub(super) x_next: DVector<f64>,
+    pub(super) free: Vec<f64>,
+    pub(super) scalars: Vec<Option<f64>>,
+    pub(super) hi: Vec<f64>,
+    pub(super) lo: Vec<f64>,
+    pub(super) blocks: Vec<(usize, usize, f64, f64)>,
+    pub(super) slack: Vec<f64>,
+    pub(super) exact: Vec<bool>,
+    pub(super) coef_rev: Vec<f64>,
+    pub(super) ws: crate::worst_case::RrScalar,
+}
+
+impl Scratch {
+    fn new(n: usize) -> Self {
+        Self {
+            x: DVector::zeros(n),
+            x_next: DVector::zeros(n),
+            free: Vec::new(),
+            scalars: Vec::new(),
+            hi: Vec::new(),
+            lo: Vec::new(),
+            blocks: Vec::new(),
+            slack: Vec::new(),
+            exact: Vec::new(),
+            coef_rev: Vec::new(),
+            ws: crate::worst_case::RrScalar::empty(),
+        }
+    }
 }
 
 /// One governor decision: the new input (or increment) for blackout `i`, or `None` (empty).
@@ -215,6 +251,7 @@ impl Core {
         }
         let history = History::new(initial, design.model.n(), design.model.m())?;
         Ok(Self {
+            scratch: Scratch::new(design.model.n()),
             design,
             opts,
             history,

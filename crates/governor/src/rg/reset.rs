@@ -96,23 +96,38 @@ impl ReferenceReset {
         let model = &design.model;
         let set = design.moas.set(i);
         let rows = set.rows();
-        let mut x = core.history.x_s.clone();
+        let Core {
+            history,
+            scratch,
+            diag,
+            ..
+        } = &mut *core;
+        let sc = scratch;
+        sc.x.copy_from(&history.x_s);
         for _ in 0..=i {
-            x = &model.a * x;
+            model.a.mul_to(&sc.x, &mut sc.x_next);
+            std::mem::swap(&mut sc.x, &mut sc.x_next);
         }
-        let free = &set.g_x * x;
-        let scalars: Vec<Option<f64>> = core.inputs().iter().map(|v| v.map(|v| v[0])).collect();
+        sc.free.clear();
+        sc.free
+            .extend((0..rows).map(|r| set.g_x.row(r).dot(&sc.x.transpose())));
+        sc.scalars.clear();
+        sc.scalars.push(Some(history.u_s[0]));
+        sc.scalars
+            .extend(history.sent.iter().map(|v| v.as_ref().map(|v| v[0])));
         // Candidates that can be held at relative step j are those of steps 0..=j.
-        let (mut hi, mut lo) = (Vec::with_capacity(i + 1), Vec::with_capacity(i + 1));
+        sc.hi.clear();
+        sc.lo.clear();
         let (mut h, mut l) = (f64::NEG_INFINITY, f64::INFINITY);
-        for v in &scalars {
+        for v in &sc.scalars {
             if let Some(v) = v {
                 h = h.max(*v);
                 l = l.min(*v);
             }
-            hi.push(h);
-            lo.push(l);
+            sc.hi.push(h);
+            sc.lo.push(l);
         }
+        let (hi, lo) = (&sc.hi, &sc.lo);
         let table = design.table(i);
         let in_table = i.min(table.lags() - 1);
         let recent = i.min(LAZY_EXACT_STEPS);
@@ -120,12 +135,12 @@ impl ReferenceReset {
         // block holds a candidate of relative steps 0..=i-a, a value in [lo, hi], so the block
         // adds at most hi Σ c⁺ + lo Σ c⁻ (prefix sums of the table). Lags past the table (only
         // for blackouts longer than TABLE_LAGS) get mid G_r Σ A^l B + ||G_r|| half Σ ||A^l B||.
-        let mut blocks: Vec<(usize, usize, f64, f64)> = Vec::new(); // (a, b, lo, hi)
+        sc.blocks.clear();
         let mut a = recent + 1;
         while a <= in_table {
             let b = (2 * a).min(in_table);
             let j = i - a;
-            blocks.push((a, b, lo[j], hi[j]));
+            sc.blocks.push((a, b, lo[j], hi[j]));
             a = b + 1;
         }
         let beyond = (in_table < i).then(|| {
@@ -136,39 +151,47 @@ impl ReferenceReset {
                 .into_owned();
             (mid, half * design.tail_sum(in_table + 1, i), sum)
         });
-        let mut slack: Vec<f64> = (0..rows)
-            .map(|r| {
-                let mut ub = free[r];
-                for &(a, b, lo_b, hi_b) in &blocks {
-                    ub += hi_b * (table.pos[(b + 1, r)] - table.pos[(a, r)])
-                        + lo_b * (table.neg[(b + 1, r)] - table.neg[(a, r)]);
-                }
-                if let Some((mid, spread, sum)) = &beyond {
-                    ub += mid * sum[r] + set.g_x.row(r).norm() * spread;
-                }
-                for (lag, c) in table.row(r).iter().enumerate().take(recent + 1) {
-                    let j = i - lag;
-                    ub += (c * hi[j]).max(c * lo[j]);
-                }
-                set.poly.b[r] - ub
-            })
-            .collect();
-        let mut exact = vec![false; rows];
-        let mut ws = worst_case::RrScalar::new(&scalars);
-        let mut coef_rev = vec![0.0; i + 1];
+        sc.slack.clear();
+        for r in 0..rows {
+            let mut ub = sc.free[r];
+            for &(a, b, lo_b, hi_b) in &sc.blocks {
+                ub += hi_b * (table.pos[(b + 1, r)] - table.pos[(a, r)])
+                    + lo_b * (table.neg[(b + 1, r)] - table.neg[(a, r)]);
+            }
+            if let Some((mid, spread, sum)) = &beyond {
+                ub += mid * sum[r] + set.g_x.row(r).norm() * spread;
+            }
+            for (lag, c) in table.row(r).iter().enumerate().take(recent + 1) {
+                let j = i - lag;
+                ub += (c * hi[j]).max(c * lo[j]);
+            }
+            sc.slack.push(set.poly.b[r] - ub);
+        }
+        sc.exact.clear();
+        sc.exact.resize(rows, false);
+        sc.ws.reset(&sc.scalars);
+        sc.coef_rev.clear();
+        sc.coef_rev.resize(i + 1, 0.0);
         // Lags past the table (very long blackouts) come from the impulse responses.
         let responses = (in_table < i).then(|| {
             DMatrix::from_fn(model.n(), i - in_table, |d, k| {
                 design.ab(in_table + 1 + k)[(d, 0)]
             })
         });
+        let (slack, exact, coef_rev, ws, free) = (
+            &mut sc.slack,
+            &mut sc.exact,
+            &mut sc.coef_rev,
+            &mut sc.ws,
+            &sc.free,
+        );
         let mut refine = |r: usize, slack: &mut [f64], exact: &mut [bool]| {
             coef_rev[..=in_table].copy_from_slice(&table.row(r)[..=in_table]);
             if let Some(resp) = &responses {
                 let row = set.g_x.row(r) * resp;
                 coef_rev[in_table + 1..].copy_from_slice(row.as_slice());
             }
-            slack[r] = set.poly.b[r] - free[r] - ws.worst_rev(&coef_rev);
+            slack[r] = set.poly.b[r] - free[r] - ws.worst_rev(coef_rev);
             exact[r] = true;
         };
         let g_u = &set.g_u;
@@ -202,23 +225,23 @@ impl ReferenceReset {
                 .find(|&r| !exact[r]);
             match pending {
                 Some(r) => {
-                    refine(r, &mut slack, &mut exact);
-                    core.diag.exact_rows += 1;
+                    refine(r, slack, exact);
+                    diag.exact_rows += 1;
                 }
                 None => {
                     if zero_bad.is_some() {
-                        core.diag.infeasible += 1;
+                        diag.infeasible += 1;
                         return Ok(None);
                     }
                     let lo = lo_row.map_or(f64::NEG_INFINITY, |x| x.1);
                     let hi = hi_row.map_or(f64::INFINITY, |x| x.1);
                     if lo > hi {
-                        core.diag.infeasible += 1;
+                        diag.infeasible += 1;
                         return Ok(None);
                     }
                     let v = DVector::from_element(1, target[0].clamp(lo, hi));
-                    if (target - &v).norm() > (target - &core.history.u_s).norm() {
-                        core.diag.discarded += 1;
+                    if (target - &v).norm() > (target - &history.u_s).norm() {
+                        diag.discarded += 1;
                         return Ok(None);
                     }
                     return Ok(Some(v));

@@ -26,7 +26,11 @@ fn both(model: &LinearModel, exact: usize) -> (Moas, Moas) {
     };
     let start = Instant::now();
     let minimal = Moas::build(model, &opts).unwrap();
-    println!("{}: minimal sets built in {:?}", model.name, start.elapsed());
+    println!(
+        "{}: minimal sets built in {:?}",
+        model.name,
+        start.elapsed()
+    );
     let screened = Moas::build(
         model,
         &MoasOptions {
@@ -113,7 +117,10 @@ fn check_membership(label: &str, minimal: &MoasSet, screened: &MoasSet, points: 
             .fold(f64::INFINITY, f64::min);
         assert!(t_max.is_finite(), "{label}: unbounded along {d}");
         let z = &d * (t_max * (1.0 + rng.random_range(-1e-3..1e-3)));
-        let (vs, vm) = (screened.poly.max_violation(&z), minimal.poly.max_violation(&z));
+        let (vs, vm) = (
+            screened.poly.max_violation(&z),
+            minimal.poly.max_violation(&z),
+        );
         if vs.abs() < 1e-9 || vm.abs() < 1e-9 {
             continue;
         }
@@ -126,8 +133,14 @@ fn check_membership(label: &str, minimal: &MoasSet, screened: &MoasSet, points: 
         inside += (vs <= 0.0) as usize;
     }
     // Both sides of the boundary are sampled, and almost no point falls in the tolerance band.
-    assert!(compared >= points * 99 / 100, "{label}: {compared} of {points}");
-    assert!(inside > points / 5 && inside < points * 4 / 5, "{label}: {inside} inside");
+    assert!(
+        compared >= points * 99 / 100,
+        "{label}: {compared} of {points}"
+    );
+    assert!(
+        inside > points / 5 && inside < points * 4 / 5,
+        "{label}: {inside} inside"
+    );
 }
 
 fn check_model(model: &LinearModel, exact: usize, points_total: usize) {
