@@ -110,5 +110,29 @@ fn moas_build(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, rr_step, moas_build);
+/// The MPC for Tracking design for the Segway with its terminal set Õ∞ for tracking, against the
+/// same design with the steady-state terminal condition (no set) in the same run.
+fn mpc_terminal(c: &mut Criterion) {
+    use governor::mpc::{MpcDesign, MpcOptions, Terminal};
+    let mut group = c.benchmark_group("mpc_design");
+    group.sample_size(10);
+    for (name, period, terminal) in [
+        ("terminal_set_10ms", 0.01, Terminal::Moas),
+        ("terminal_set_5ms", 0.005, Terminal::Moas),
+        ("steady_state_5ms", 0.005, Terminal::SteadyState),
+    ] {
+        let model = builtin::model("segway", Loop::OpenLoop, Some(period)).expect("builtin");
+        let opts = MpcOptions {
+            horizon: 50,
+            terminal,
+            ..MpcOptions::segway()
+        };
+        group.bench_function(name, |b| {
+            b.iter(|| black_box(MpcDesign::new(&model, &opts).expect("design")))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, rr_step, moas_build, mpc_terminal);
 criterion_main!(benches);

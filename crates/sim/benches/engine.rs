@@ -1,7 +1,9 @@
 //! The one loop's cost: a closed-loop run of the linear Segway with `rg-rr` through the engine
 //! (the daemons' nodes on a virtual clock) against the same run with the controller, actuator and
 //! plant called directly (what the simulator did before it ran the nodes), in the same run. The
-//! ratio is the price of running the real state machines.
+//! ratio is the price of running the real state machines. Also in the same run: the engine with
+//! the screened MOAS sets the governor used before the redundancy removal (the old RG path), and
+//! with `--controller none` (the loop without a governor).
 
 use std::hint::black_box;
 
@@ -79,10 +81,32 @@ fn one_loop(c: &mut Criterion) {
     let cache = DesignCache::new();
     // Build the design once, outside the measurement.
     let _ = engine(&cfg, &cache);
+    let screened = DesignCache::new();
+    let model = plant::builtin::model("segway", plant::Loop::PreStabilized, None).expect("model");
+    let opts = sim::ControllerOptions::default();
+    let old = governor::RgDesign::new(
+        model.clone(),
+        &governor::MoasOptions {
+            epsilon: opts.epsilon,
+            exact_blackouts: opts.exact_blackouts,
+            minimal: false,
+            ..Default::default()
+        },
+    )
+    .expect("screened design");
+    screened.preload_rg(&model, &opts, old);
+    let mut none = config();
+    none.controller = ControllerKind::None;
     let mut group = c.benchmark_group("rg_rr_segway_1000_steps");
     group.sample_size(20);
     group.bench_function("by_hand", |b| b.iter(|| black_box(by_hand(&cfg, &cache))));
     group.bench_function("engine", |b| b.iter(|| black_box(engine(&cfg, &cache))));
+    group.bench_function("engine_screened_sets", |b| {
+        b.iter(|| black_box(engine(&cfg, &screened)))
+    });
+    group.bench_function("engine_no_controller", |b| {
+        b.iter(|| black_box(engine(&none, &cache)))
+    });
     group.finish();
 }
 

@@ -181,6 +181,20 @@ impl DesignCache {
         env("HOME").map(|h| PathBuf::from(h).join(".cache").join("safeloop"))
     }
 
+    /// Makes `design` the RG design of (`model`, `opts`), e.g. one built with other MOAS options
+    /// for a comparison (the screened sets against the minimal ones in a benchmark).
+    pub fn preload_rg(&self, model: &LinearModel, opts: &ControllerOptions, design: Arc<RgDesign>) {
+        let key = fingerprint(
+            model,
+            "rg",
+            &[opts.epsilon.to_bits(), opts.exact_blackouts as u64],
+        );
+        self.rg
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(key, design);
+    }
+
     /// The directory of the disk layer, if any.
     pub fn disk_dir(&self) -> Option<&Path> {
         self.disk.as_deref()
