@@ -15,6 +15,9 @@ pub const REDUNDANCY_TOL: f64 = 1e-9;
 /// Rows with a normal shorter than this are read as 0'z <= b.
 const ZERO_ROW_TOL: f64 = 1e-10;
 
+/// A vertex of an LP and the rows tight at it (a warm start for the next LP over those rows).
+type Vertex = (Vec<f64>, Vec<usize>);
+
 /// LP vertices kept for warm starts by [`Polytope::irredundant`].
 const WARM_POOL: usize = 8;
 
@@ -164,7 +167,7 @@ impl Polytope {
         // highest along its normal (often the vertex of the same constraint one prediction step
         // earlier, nearly parallel), a pivot or two from its optimum; and a vertex above the
         // candidate's bound proves, without an LP, that the candidate is needed.
-        let mut pool: Vec<(Vec<f64>, Vec<usize>)> = Vec::new();
+        let mut pool: Vec<Vertex> = Vec::new();
         let mut next_slot = 0usize;
         // Per kept row, a point of the kept rows' set beyond it when it was admitted: the final
         // pass keeps the row without an LP if that point still satisfies the other rows.
@@ -374,8 +377,8 @@ fn implied_warm(
     rows: lp::DenseRows,
     a: &[f64],
     b: f64,
-    warm: Option<(Vec<f64>, Vec<usize>)>,
-) -> (bool, Option<(Vec<f64>, Vec<usize>)>) {
+    warm: Option<Vertex>,
+) -> (bool, Option<Vertex>) {
     let cap_b = [b + 1.0];
     let cap = lp::DenseRows {
         a,
