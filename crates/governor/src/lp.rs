@@ -161,7 +161,10 @@ pub(crate) fn active_set(
     let (mut z, mut active) = match start {
         Some((z, active)) if z.len() == dim && active.iter().all(|j| *j < total) => (z, active),
         _ => {
-            if sets.iter().any(|s| s.b.iter().any(|b| b.is_nan() || *b < 0.0)) {
+            if sets
+                .iter()
+                .any(|s| s.b.iter().any(|b| b.is_nan() || *b < 0.0))
+            {
                 return ActiveSet::Failed("origin infeasible".into());
             }
             (vec![0.0; dim], Vec::with_capacity(dim))

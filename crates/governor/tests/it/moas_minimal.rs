@@ -1,7 +1,7 @@
 //! The redundancy-free Õ∞(i) against the screened sets they replace: the same sets, proven
 //! row by row with Clarabel (not the active-set LP the construction uses) and by membership.
 //!
-//! Bounded by default (Õ∞(0) and the tail set, 1e5 points over the three plants); `SAFELOOP_FULL=1` checks every set and
+//! Bounded by default (Õ∞(0), and the tail set at 10 ms; 1e5 points over the three plants); `SAFELOOP_FULL=1` checks every set and
 //! 1e5 points per set.
 
 use std::time::{Duration, Instant};
@@ -143,13 +143,13 @@ fn check_membership(label: &str, minimal: &MoasSet, screened: &MoasSet, points: 
     );
 }
 
-fn check_model(model: &LinearModel, exact: usize, points_total: usize) {
+fn check_model(model: &LinearModel, exact: usize, points_total: usize, picked: &[usize]) {
     let start = Instant::now();
     let (minimal, screened) = both(model, exact);
     let picked: Vec<usize> = if full() {
         (0..=exact).chain([usize::MAX]).collect()
     } else {
-        vec![0, usize::MAX]
+        picked.to_vec()
     };
     let per_set = if full() {
         100_000
@@ -191,7 +191,9 @@ fn check_model(model: &LinearModel, exact: usize, points_total: usize) {
             model.name
         );
     }
-    let limit = if full() { 600 } else { 20 };
+    // A bound, not the expected time (~15 s for the Segway at 10 ms on a quiet core): the
+    // other tests of the binary share the two cores.
+    let limit = if full() { 1200 } else { 90 };
     assert!(
         start.elapsed() < Duration::from_secs(limit),
         "{}: {:?}",
@@ -203,17 +205,17 @@ fn check_model(model: &LinearModel, exact: usize, points_total: usize) {
 #[test]
 fn minimal_segway_sets_equal_the_screened_ones() {
     let model = builtin::model("segway", Loop::PreStabilized, None).unwrap();
-    check_model(&model, 20, 40_000);
+    check_model(&model, 20, 40_000, &[0, usize::MAX]);
 }
 
 #[test]
 fn minimal_segway_sets_at_5ms_equal_the_screened_ones() {
     let model = builtin::model("segway", Loop::PreStabilized, Some(0.005)).unwrap();
-    check_model(&model, if full() { 20 } else { 4 }, 30_000);
+    check_model(&model, if full() { 20 } else { 4 }, 30_000, &[0]);
 }
 
 #[test]
 fn minimal_double_integrator_sets_equal_the_screened_ones() {
     let model = builtin::model("double-integrator", Loop::PreStabilized, None).unwrap();
-    check_model(&model, 20, 30_000);
+    check_model(&model, 20, 30_000, &[0, 1, 20, usize::MAX]);
 }
