@@ -7,7 +7,7 @@ use netem::channel::ChannelSpec;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use safeloop::sim::ControllerOptions;
+use safeloop::sim::{ControllerOptions, DesignCache};
 use safeloop::sim::{DisturbanceMode, Reference, SimConfig};
 
 fn random_channel(rng: &mut ChaCha8Rng) -> ChannelSpec {
@@ -72,11 +72,16 @@ fn case(k: u64) -> Case {
 #[test]
 fn ten_thousand_random_channel_runs_never_violate() {
     let runs = 10_000u64;
+    // Four designs in all (two plants, RR and AU, one option set): built once, not per run.
+    let cache = DesignCache::new();
     let results: Vec<(u64, u64, f64, u64)> = (0..runs)
         .into_par_iter()
         .map(|k| {
             let c = case(k);
-            let (_, stats, _) = c.cfg.run_one(c.cfg.seed, false).expect("run");
+            let (_, stats, _) = c
+                .cfg
+                .run_one_with(c.cfg.seed, false, &cache, None)
+                .expect("run");
             (
                 k,
                 stats.violations,
