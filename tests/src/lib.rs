@@ -122,6 +122,11 @@ impl<C, A> ClosedLoop<C, A> {
         self.x = DVector::from_vec(self.engine.true_state());
     }
 
+    /// Commands the actuator's admissibility monitor refused so far.
+    pub fn inadmissible(&self) -> u64 {
+        self.engine.actuator().inadmissible()
+    }
+
     /// The applied input of the last step.
     pub fn applied(&self) -> &[f64] {
         &self.last.u

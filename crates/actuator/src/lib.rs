@@ -4,9 +4,11 @@
 //! call [`SmartActuator::apply`] once per step with whatever packet arrived for that step.
 //! This crate must stay free of solvers (it runs on small plant-side boards).
 
+pub mod monitor;
 pub mod mpc;
 pub mod node;
 pub mod spec;
+pub use monitor::{Monitor, MonitorSet, MonitorSpec, StartStatus};
 pub use mpc::{MpcActuator, SequenceBuffer};
 pub use spec::ActuatorSpec;
 
@@ -18,13 +20,17 @@ pub enum ActuatorError {
     /// The initial input has the wrong dimension or a non-finite entry.
     #[error("actuator initial input: {0}")]
     InitialInput(String),
+    /// The admissibility monitor's set is malformed or missing.
+    #[error("actuator monitor: {0}")]
+    Monitor(String),
 }
 
 impl ActuatorError {
-    /// The process exit code this error calls for: 2, the initial input given is at fault.
+    /// The process exit code this error calls for: 2, the initial input or the monitor set
+    /// given is at fault.
     pub fn exit_code(&self) -> u8 {
         match self {
-            ActuatorError::InitialInput(_) => 2,
+            ActuatorError::InitialInput(_) | ActuatorError::Monitor(_) => 2,
         }
     }
 }
@@ -43,6 +49,15 @@ pub trait SmartActuator: Send {
     }
     /// Packets ignored because they named another step.
     fn rejected(&self) -> u64;
+    /// Commands refused by the admissibility monitor (always 0 without one).
+    fn inadmissible(&self) -> u64 {
+        0
+    }
+    /// Decides the input of step 0 from the measured x_0 (see [`StartStatus`]); without a
+    /// monitor the input the actuator was built with is kept.
+    fn start(&mut self, _x0: &[f64]) -> StartStatus {
+        StartStatus::Unchecked
+    }
     /// A copy in the current state, for a loop forked at a branch point; `None` when the
     /// actuator cannot be copied.
     fn fork(&self) -> Option<Box<dyn SmartActuator>> {
@@ -87,24 +102,84 @@ fn input_for_step<'a>(
     }
 }
 
+/// The monitor of an RG actuator and its count of refused commands.
+#[derive(Debug, Clone, Default)]
+struct Guard {
+    monitor: Option<Monitor>,
+    inadmissible: u64,
+}
+
+impl Guard {
+    fn new(monitor: Option<Monitor>, m: usize) -> Result<Self, ActuatorError> {
+        if let Some(mon) = &monitor
+            && mon.m() != m
+        {
+            return Err(ActuatorError::Monitor(format!(
+                "the set is for {} inputs, the actuator has {m}",
+                mon.m()
+            )));
+        }
+        Ok(Guard {
+            monitor,
+            inadmissible: 0,
+        })
+    }
+
+    /// Whether `u` may be applied at measured state `x` (counts a refusal).
+    fn allows(&mut self, x: &[f64], u: &[f64]) -> bool {
+        let ok = self.monitor.as_ref().is_none_or(|mon| mon.admits(x, u));
+        self.inadmissible += u64::from(!ok);
+        ok
+    }
+
+    /// Step 0: keeps `u` if admissible for x_0, else replaces it by an admissible input.
+    fn start(&self, x0: &[f64], u: &mut [f64]) -> StartStatus {
+        let Some(mon) = &self.monitor else {
+            return StartStatus::Unchecked;
+        };
+        match mon.start_input(x0, u) {
+            Some(v) if v.as_slice() == u => StartStatus::Admissible,
+            Some(v) => {
+                u.copy_from_slice(&v);
+                StartStatus::Adjusted
+            }
+            None => StartStatus::NoAdmissibleInput,
+        }
+    }
+}
+
 /// Zero-order hold (eq. 3.20): u_t = theta_t v_t + (1 - theta_t) u_{t-1}. Used by Reference Reset.
+/// With a monitor, v is applied only if (x_t, v) is admissible.
 #[derive(Debug, Clone)]
 pub struct ZeroOrderHold {
     u: Vec<f64>,
     rejected: u64,
+    guard: Guard,
 }
 
 impl ZeroOrderHold {
-    /// A hold that starts by applying `u0`.
+    /// A hold that starts by applying `u0`, without a monitor.
     pub fn new(u0: Vec<f64>) -> Result<Self, ActuatorError> {
+        Self::monitored(u0, None)
+    }
+
+    /// A hold that starts by applying `u0` and checks every command with `monitor`.
+    pub fn monitored(u0: Vec<f64>, monitor: Option<Monitor>) -> Result<Self, ActuatorError> {
         check_initial(&u0)?;
-        Ok(Self { u: u0, rejected: 0 })
+        let guard = Guard::new(monitor, u0.len())?;
+        Ok(Self {
+            u: u0,
+            rejected: 0,
+            guard,
+        })
     }
 }
 
 impl SmartActuator for ZeroOrderHold {
-    fn apply(&mut self, t: u64, uplink: Option<&Uplink>, _x: &[f64]) -> Vec<f64> {
-        if let Some(v) = input_for_step(t, uplink, self.u.len(), &mut self.rejected) {
+    fn apply(&mut self, t: u64, uplink: Option<&Uplink>, x: &[f64]) -> Vec<f64> {
+        if let Some(v) = input_for_step(t, uplink, self.u.len(), &mut self.rejected)
+            && self.guard.allows(x, v)
+        {
             self.u.copy_from_slice(v);
         }
         self.u.clone()
@@ -115,28 +190,51 @@ impl SmartActuator for ZeroOrderHold {
     fn rejected(&self) -> u64 {
         self.rejected
     }
+    fn inadmissible(&self) -> u64 {
+        self.guard.inadmissible
+    }
+    fn start(&mut self, x0: &[f64]) -> StartStatus {
+        self.guard.start(x0, &mut self.u)
+    }
 }
 
 /// Discrete integrator (eq. 3.21): u_t = u_{t-1} + theta_t v_t. Used by Additive Update.
+/// With a monitor, an increment is applied only if (x_t, u_{t-1} + v) is admissible; without
+/// one, an increment that would make u non-finite is still refused (counted as rejected).
 #[derive(Debug, Clone)]
 pub struct Integrator {
     u: Vec<f64>,
     rejected: u64,
+    guard: Guard,
 }
 
 impl Integrator {
-    /// An integrator that starts by applying `u0`.
+    /// An integrator that starts by applying `u0`, without a monitor.
     pub fn new(u0: Vec<f64>) -> Result<Self, ActuatorError> {
+        Self::monitored(u0, None)
+    }
+
+    /// An integrator that starts by applying `u0` and checks every increment with `monitor`.
+    pub fn monitored(u0: Vec<f64>, monitor: Option<Monitor>) -> Result<Self, ActuatorError> {
         check_initial(&u0)?;
-        Ok(Self { u: u0, rejected: 0 })
+        let guard = Guard::new(monitor, u0.len())?;
+        Ok(Self {
+            u: u0,
+            rejected: 0,
+            guard,
+        })
     }
 }
 
 impl SmartActuator for Integrator {
-    fn apply(&mut self, t: u64, uplink: Option<&Uplink>, _x: &[f64]) -> Vec<f64> {
+    fn apply(&mut self, t: u64, uplink: Option<&Uplink>, x: &[f64]) -> Vec<f64> {
         if let Some(v) = input_for_step(t, uplink, self.u.len(), &mut self.rejected) {
-            for (u, dv) in self.u.iter_mut().zip(v) {
-                *u += dv;
+            let next: Vec<f64> = self.u.iter().zip(v).map(|(u, dv)| u + dv).collect();
+            if next.iter().any(|v| !v.is_finite()) {
+                // Two increments of 1e308 overflow: nothing downstream can carry an inf.
+                self.rejected += 1;
+            } else if self.guard.allows(x, &next) {
+                self.u = next;
             }
         }
         self.u.clone()
@@ -146,6 +244,12 @@ impl SmartActuator for Integrator {
     }
     fn rejected(&self) -> u64 {
         self.rejected
+    }
+    fn inadmissible(&self) -> u64 {
+        self.guard.inadmissible
+    }
+    fn start(&mut self, x0: &[f64]) -> StartStatus {
+        self.guard.start(x0, &mut self.u)
     }
 }
 

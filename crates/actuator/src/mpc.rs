@@ -6,7 +6,7 @@
 
 use wire::{Command, Uplink};
 
-use crate::{ActuatorError, SmartActuator, check_initial};
+use crate::{ActuatorError, Monitor, SmartActuator, StartStatus, check_initial};
 
 /// A received sequence U_k: `inputs[i]` is for step `start + i`; the last entry of an MPC for
 /// Tracking sequence is the wrap v = ū - K x̄ instead.
@@ -70,12 +70,26 @@ pub struct MpcActuator {
     u: Vec<f64>,
     rejected: u64,
     discarded: u64,
+    monitor: Option<Monitor>,
+    inadmissible: u64,
 }
 
 impl MpcActuator {
     /// An actuator with terminal gain `k` (m rows of n, thesis sign u = ū + K (x - x̄)) that
     /// starts at step 0 in (x_0, u_0).
     pub fn new(k: Vec<Vec<f64>>, x0: &[f64], u0: Vec<f64>) -> Result<Self, ActuatorError> {
+        Self::monitored(k, x0, u0, None)
+    }
+
+    /// The same, checking every received sequence with `monitor` (its pairs are the terminal
+    /// set over (x, v), its rollout the nominal model): a sequence whose rollout from x_t leaves
+    /// the constraints or ends outside the terminal set is refused like a lost one.
+    pub fn monitored(
+        k: Vec<Vec<f64>>,
+        x0: &[f64],
+        u0: Vec<f64>,
+        monitor: Option<Monitor>,
+    ) -> Result<Self, ActuatorError> {
         check_initial(&u0)?;
         let n = x0.len();
         if n == 0 || x0.iter().any(|v| !v.is_finite()) {
@@ -89,6 +103,16 @@ impl MpcActuator {
         {
             return Err(ActuatorError::InitialInput(format!(
                 "gain K must be {} finite rows of {n}",
+                u0.len()
+            )));
+        }
+        if let Some(mon) = &monitor
+            && (mon.n() != n || mon.m() != u0.len())
+        {
+            return Err(ActuatorError::Monitor(format!(
+                "the set is for n = {}, m = {}, the actuator has n = {n}, m = {}",
+                mon.n(),
+                mon.m(),
                 u0.len()
             )));
         }
@@ -108,6 +132,8 @@ impl MpcActuator {
             u: u0,
             rejected: 0,
             discarded: 0,
+            monitor,
+            inadmissible: 0,
         })
     }
 
@@ -151,7 +177,19 @@ impl SmartActuator for MpcActuator {
         self.consistent = match arrived {
             Some((q, inputs)) => {
                 // Θ_t = Π_{k=q+1}^{t} θ_k: no miss after q.
-                if self.last_miss.is_none_or(|miss| miss <= q) {
+                let in_step = self.last_miss.is_none_or(|miss| miss <= q);
+                let admissible = !in_step
+                    || self
+                        .monitor
+                        .as_ref()
+                        .is_none_or(|mon| mon.admits_sequence(x, inputs));
+                if !admissible {
+                    // Refused like a lost packet, so that a later sequence that assumed this
+                    // one applied is discarded by the mismatch test.
+                    self.inadmissible += 1;
+                    self.last_miss = Some(t);
+                    false
+                } else if in_step {
                     self.buf = Buffer {
                         start: t,
                         inputs: inputs.to_vec(),
@@ -174,11 +212,15 @@ impl SmartActuator for MpcActuator {
             self.u.clone_from(&self.buf.inputs[age]);
         } else if x.len() == self.n && x.iter().all(|v| v.is_finite()) {
             let kx = mat_vec(&self.k, x);
-            self.u = self.buf.inputs[last]
+            let u: Vec<f64> = self.buf.inputs[last]
                 .iter()
                 .zip(&kx)
                 .map(|(v, kx)| v + kx)
                 .collect();
+            // A huge measurement can overflow v + K x: an inf never reaches the plant.
+            if u.iter().all(|v| v.is_finite()) {
+                self.u = u;
+            }
         }
         // Without a usable measurement the auxiliary law cannot run: hold the last input.
         self.u.clone()
@@ -191,6 +233,39 @@ impl SmartActuator for MpcActuator {
     }
     fn rejected(&self) -> u64 {
         self.rejected
+    }
+    fn inadmissible(&self) -> u64 {
+        self.inadmissible
+    }
+    /// The auxiliary law from x_0: its wrap v = u_0 - K x_0 if (x_0, v) is in the terminal
+    /// set, else an admissible v found by the monitor's 1-D search (u_0 = v + K x_0).
+    fn start(&mut self, x0: &[f64]) -> StartStatus {
+        let Some(mon) = &self.monitor else {
+            return StartStatus::Unchecked;
+        };
+        if x0.len() != self.n || x0.iter().any(|v| !v.is_finite()) {
+            return StartStatus::NoAdmissibleInput;
+        }
+        let kx0 = mat_vec(&self.k, x0);
+        let wrap: Vec<f64> = self.u.iter().zip(&kx0).map(|(u, kx)| u - kx).collect();
+        match mon.start_input(x0, &wrap) {
+            Some(v) if v == wrap => {
+                self.buf = Buffer {
+                    start: 0,
+                    inputs: vec![v],
+                };
+                StartStatus::Admissible
+            }
+            Some(v) => {
+                self.u = v.iter().zip(&kx0).map(|(v, kx)| v + kx).collect();
+                self.buf = Buffer {
+                    start: 0,
+                    inputs: vec![v],
+                };
+                StartStatus::Adjusted
+            }
+            None => StartStatus::NoAdmissibleInput,
+        }
     }
 }
 

@@ -7,7 +7,7 @@
 
 use wire::{Body, Downlink, Key, Packet, Receiver, Reject, RejectCounters, Role, Uplink};
 
-use crate::SmartActuator;
+use crate::{SmartActuator, StartStatus};
 
 /// What one step produced.
 #[derive(Debug, Clone, PartialEq)]
@@ -28,6 +28,7 @@ pub struct ActuatorNode {
     admit: Receiver,
     session: u64,
     last_t: Option<u64>,
+    start: StartStatus,
 }
 
 impl ActuatorNode {
@@ -38,6 +39,7 @@ impl ActuatorNode {
             admit: Receiver::new(key, session, Role::Actuator),
             session,
             last_t: None,
+            start: StartStatus::Unchecked,
         }
     }
 
@@ -48,6 +50,7 @@ impl ActuatorNode {
             admit: self.admit.clone(),
             session: self.session,
             last_t: self.last_t,
+            start: self.start,
         })
     }
 
@@ -81,11 +84,23 @@ impl ActuatorNode {
         self.actuator.rejected()
     }
 
-    /// Step 0 of the session, the known initial condition: the input applied is the one the
-    /// actuator was built with, no packet is applied, and the downlink (0, x_0, u_0, s_0) is
-    /// returned to send. Both the simulator and the actuator daemon start a session here.
+    /// Commands the admissibility monitor refused (the input was held instead).
+    pub fn inadmissible(&self) -> u64 {
+        self.actuator.inadmissible()
+    }
+
+    /// How step 0 was decided ([`StartStatus::NoAdmissibleInput`] calls for an error event).
+    pub fn start_status(&self) -> StartStatus {
+        self.start
+    }
+
+    /// Step 0 of the session, the known initial condition: no packet is applied; the input is
+    /// decided from the measured x_0 (with a monitor: the configured input if admissible for
+    /// x_0, else an admissible one, see [`StartStatus`]), and the downlink (0, x_0, u_0, s_0)
+    /// is returned to send. Both the simulator and the actuator daemon start a session here.
     pub fn start(&mut self, x0: &[f64]) -> Downlink {
         self.last_t = Some(0);
+        self.start = self.actuator.start(x0);
         Downlink {
             step: 0,
             x: x0.to_vec(),

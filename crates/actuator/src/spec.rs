@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::monitor::{self, MonitorSet, MonitorSpec};
 use crate::{ActuatorError, Integrator, MpcActuator, SequenceBuffer, SmartActuator, ZeroOrderHold};
 
 /// A smart actuator by kind, with the parameters its law needs (`kind = "zero-order-hold"`, ...).
@@ -9,14 +10,25 @@ use crate::{ActuatorError, Integrator, MpcActuator, SequenceBuffer, SmartActuato
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum ActuatorSpec {
     /// Zero-order hold (eq. 3.20), for Reference Reset and the event-based RG.
-    ZeroOrderHold {},
+    ZeroOrderHold {
+        /// The admissibility monitor (absent: none, and the daemon warns).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        monitor: Option<MonitorSpec>,
+    },
     /// Integrator (eq. 3.21), for Additive Update.
-    Integrator {},
+    Integrator {
+        /// The admissibility monitor (absent: none, and the daemon warns).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        monitor: Option<MonitorSpec>,
+    },
     /// MPC sequence buffer with mismatch detection and the auxiliary law (sec. 4.4).
     Mpc {
         /// Terminal gain K, one row per input (u = ū + K (x - x̄)); it must be the gain the
         /// remote MPC was designed with.
         gain: Vec<Vec<f64>>,
+        /// The admissibility monitor (absent: none, and the daemon warns).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        monitor: Option<MonitorSpec>,
     },
     /// The Networked MPC baseline's buffer: applies the sequence, holds its last entry.
     SequenceBuffer {},
@@ -26,19 +38,54 @@ impl ActuatorSpec {
     /// The kind as written in a configuration file.
     pub fn kind(&self) -> &'static str {
         match self {
-            ActuatorSpec::ZeroOrderHold {} => "zero-order-hold",
-            ActuatorSpec::Integrator {} => "integrator",
+            ActuatorSpec::ZeroOrderHold { .. } => "zero-order-hold",
+            ActuatorSpec::Integrator { .. } => "integrator",
             ActuatorSpec::Mpc { .. } => "mpc",
             ActuatorSpec::SequenceBuffer {} => "sequence-buffer",
         }
     }
 
-    /// The actuator, started at step 0 with measured state `x0` and applied input `u0`.
+    /// The `monitor` entry as written (`None` when absent or for a kind without one).
+    pub fn monitor(&self) -> Option<&MonitorSpec> {
+        match self {
+            ActuatorSpec::ZeroOrderHold { monitor }
+            | ActuatorSpec::Integrator { monitor }
+            | ActuatorSpec::Mpc { monitor, .. } => monitor.as_ref(),
+            ActuatorSpec::SequenceBuffer {} => None,
+        }
+    }
+
+    /// The same spec with its monitor set to `set` (`None`: off, written as `monitor = false`).
+    /// The sequence buffer of the Networked MPC baseline has no monitor and stays as it is.
+    pub fn with_monitor(mut self, set: Option<MonitorSet>) -> Self {
+        let entry = Some(match set {
+            Some(s) => MonitorSpec::Set(Box::new(s)),
+            None => MonitorSpec::Switch(false),
+        });
+        match &mut self {
+            ActuatorSpec::ZeroOrderHold { monitor }
+            | ActuatorSpec::Integrator { monitor }
+            | ActuatorSpec::Mpc { monitor, .. } => *monitor = entry,
+            ActuatorSpec::SequenceBuffer {} => {}
+        }
+        self
+    }
+
+    /// Whether the built actuator checks commands (a set is given and not switched off).
+    pub fn monitored(&self) -> bool {
+        matches!(self.monitor(), Some(MonitorSpec::Set(_)))
+    }
+
+    /// The actuator, started at step 0 with measured state `x0` and applied input `u0`
+    /// (with its monitor when the spec gives one).
     pub fn build(&self, x0: &[f64], u0: Vec<f64>) -> Result<Box<dyn SmartActuator>, ActuatorError> {
+        let mon = monitor::from_spec(self.monitor())?;
         Ok(match self {
-            ActuatorSpec::ZeroOrderHold {} => Box::new(ZeroOrderHold::new(u0)?),
-            ActuatorSpec::Integrator {} => Box::new(Integrator::new(u0)?),
-            ActuatorSpec::Mpc { gain } => Box::new(MpcActuator::new(gain.clone(), x0, u0)?),
+            ActuatorSpec::ZeroOrderHold { .. } => Box::new(ZeroOrderHold::monitored(u0, mon)?),
+            ActuatorSpec::Integrator { .. } => Box::new(Integrator::monitored(u0, mon)?),
+            ActuatorSpec::Mpc { gain, .. } => {
+                Box::new(MpcActuator::monitored(gain.clone(), x0, u0, mon)?)
+            }
             ActuatorSpec::SequenceBuffer {} => Box::new(SequenceBuffer::new(u0)?),
         })
     }
@@ -58,7 +105,8 @@ mod tests {
         assert_eq!(
             w.actuator,
             ActuatorSpec::Mpc {
-                gain: vec![vec![1.0, 2.0]]
+                gain: vec![vec![1.0, 2.0]],
+                monitor: None,
             }
         );
         let w: W = toml::from_str("[actuator]\nkind = \"zero-order-hold\"\n").unwrap();
@@ -73,16 +121,27 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(err.contains("magic"), "{err}");
+        let w: W = toml::from_str("[actuator]\nkind = \"integrator\"\nmonitor = false\n").unwrap();
+        assert_eq!(w.actuator.monitor(), Some(&MonitorSpec::Switch(false)));
+        assert!(!w.actuator.monitored());
+        assert!(
+            ActuatorSpec::ZeroOrderHold {
+                monitor: Some(MonitorSpec::Switch(true))
+            }
+            .build(&[0.0], vec![0.0])
+            .is_err()
+        );
     }
 
     #[test]
     fn built_actuators_start_at_u0_and_check_dimensions() {
-        let a = ActuatorSpec::Integrator {}
+        let a = ActuatorSpec::Integrator { monitor: None }
             .build(&[0.0, 0.0], vec![0.5])
             .unwrap();
         assert_eq!(a.current(), &[0.5]);
         let bad = ActuatorSpec::Mpc {
             gain: vec![vec![1.0]],
+            monitor: None,
         };
         assert!(bad.build(&[0.0, 0.0], vec![0.0]).is_err());
     }

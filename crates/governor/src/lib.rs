@@ -7,6 +7,7 @@
 
 pub mod lp;
 pub mod moas;
+pub mod monitor;
 pub mod mpc;
 pub mod naive;
 pub mod node;

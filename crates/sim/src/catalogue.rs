@@ -94,9 +94,9 @@ impl ControllerKind {
     fn fixed_actuator(self) -> Option<ActuatorSpec> {
         match self {
             ControllerKind::None | ControllerKind::RgEvent | ControllerKind::RgRr => {
-                Some(ActuatorSpec::ZeroOrderHold {})
+                Some(ActuatorSpec::ZeroOrderHold { monitor: None })
             }
-            ControllerKind::RgAu => Some(ActuatorSpec::Integrator {}),
+            ControllerKind::RgAu => Some(ActuatorSpec::Integrator { monitor: None }),
             ControllerKind::MpcTracking => None,
             ControllerKind::NetworkedMpc => Some(ActuatorSpec::SequenceBuffer {}),
         }
@@ -334,15 +334,33 @@ pub fn actuator_spec(
 ) -> Result<ActuatorSpec, CatalogueError> {
     opts.validate(kind)?;
     check_packet_size(kind, model, opts)?;
-    if let Some(spec) = kind.fixed_actuator() {
-        return Ok(spec);
+    let design_err = |source| CatalogueError::Design { kind, source };
+    // The admissibility monitor comes from the kind's own design; the baselines have none.
+    let spec = match kind.fixed_actuator() {
+        Some(spec) => spec,
+        None => {
+            let design = cache.mpc(model, opts, opts.terminal).map_err(design_err)?;
+            ActuatorSpec::Mpc {
+                gain: design.gain_rows(),
+                monitor: None,
+            }
+        }
+    };
+    if !opts.monitor {
+        return Ok(spec.with_monitor(None));
     }
-    let design = cache
-        .mpc(model, opts, opts.terminal)
-        .map_err(|source| CatalogueError::Design { kind, source })?;
-    Ok(ActuatorSpec::Mpc {
-        gain: design.gain_rows(),
-    })
+    let set = match kind {
+        ControllerKind::None | ControllerKind::NetworkedMpc => return Ok(spec),
+        ControllerKind::RgEvent | ControllerKind::RgRr | ControllerKind::RgAu => {
+            let design = cache.rg(model, opts).map_err(design_err)?;
+            governor::monitor::rg_set(&design)
+        }
+        ControllerKind::MpcTracking => {
+            let design = cache.mpc(model, opts, opts.terminal).map_err(design_err)?;
+            governor::monitor::mpc_set(&design).map_err(design_err)?
+        }
+    };
+    Ok(spec.with_monitor(Some(set)))
 }
 
 /// The remote controller of `kind`, started from the known initial condition `initial` (the

@@ -69,6 +69,9 @@ pub struct ControllerOptions {
     pub margin: f64,
     /// MPC stage weights; `None` = identity.
     pub weights: Option<MpcWeights>,
+    /// Build the actuator with its admissibility monitor (the RG kinds and the MPC for
+    /// Tracking; on by default).
+    pub monitor: bool,
 }
 
 impl Default for ControllerOptions {
@@ -84,6 +87,7 @@ impl Default for ControllerOptions {
             deadline: None,
             margin: 0.0,
             weights: None,
+            monitor: true,
         }
     }
 }

@@ -231,7 +231,7 @@ impl Engine {
             reference,
             reference_map,
             x0,
-            u0,
+            u0: _,
             steps,
             seed,
         } = parts;
@@ -260,7 +260,7 @@ impl Engine {
 
         let initial_downlink = actuator.start(&hello.x);
         let stepped = plant
-            .on_input(SIM_SESSION, 0, &u0)
+            .on_input(SIM_SESSION, 0, &initial_downlink.u)
             .map_err(|e| internal(format!("plant refused u_0: {e}")))?;
         let rec = &stepped.record;
         let r_final = reference.at_step(steps, period);
@@ -592,7 +592,11 @@ impl Engine {
     /// The statistics of the steps simulated so far.
     pub fn finish(self) -> RunStats {
         let rejected = self.actuator.actuator_rejected();
-        self.stats.finish(rejected)
+        let inadmissible = self.actuator.inadmissible();
+        RunStats {
+            inadmissible,
+            ..self.stats.finish(rejected)
+        }
     }
 }
 
@@ -631,6 +635,12 @@ impl<T: SmartActuator + Clone + 'static> SmartActuator for Forkable<T> {
     }
     fn rejected(&self) -> u64 {
         self.0.rejected()
+    }
+    fn inadmissible(&self) -> u64 {
+        self.0.inadmissible()
+    }
+    fn start(&mut self, x0: &[f64]) -> actuator::StartStatus {
+        self.0.start(x0)
     }
     fn fork(&self) -> Option<Box<dyn SmartActuator>> {
         Some(Box::new(self.clone()))

@@ -68,6 +68,8 @@ pub struct RunStats {
     pub fallen: bool,
     /// Uplink packets the actuator refused (wrong step, dimension, non-finite).
     pub rejected: u64,
+    /// Commands the actuator's admissibility monitor refused (0 for a correct controller).
+    pub inadmissible: u64,
 }
 
 pub use plant::violation::VIOLATION_TOLERANCE;
@@ -110,6 +112,7 @@ impl StatsAccumulator {
                 arrivals_down: 0,
                 fallen: false,
                 rejected: 0,
+                inadmissible: 0,
             },
             rule: ViolationRule::from_rhs(h_rhs),
             r_final,

@@ -1,6 +1,8 @@
 //! The integration tests of this crate, one binary: a module per subject.
 
+mod adversary;
 mod engine;
+mod monitor_set;
 mod mpc_closed_loop;
 mod mpc_networked;
 mod mpc_nonlinear;

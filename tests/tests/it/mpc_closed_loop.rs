@@ -11,7 +11,7 @@
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
-use actuator::MpcActuator;
+use actuator::{Monitor, MpcActuator, SmartActuator};
 use governor::Controller;
 use governor::mpc::{MpcDesign, MpcOptions, MpcTracking, Terminal};
 use governor::reference::{Reference, ReferenceMap};
@@ -93,7 +93,11 @@ impl Mpc {
             u: vec![0.0],
             s: vec![0.0],
         };
-        let act = MpcActuator::new(design.gain_rows(), &last.x, last.u.clone()).unwrap();
+        // With its admissibility monitor, which must refuse none of the sequences.
+        let monitor = Monitor::new(&governor::monitor::mpc_set(&design).unwrap()).unwrap();
+        let act =
+            MpcActuator::monitored(design.gain_rows(), &last.x, last.u.clone(), Some(monitor))
+                .unwrap();
         let ctrl = MpcTracking::new(design, &last).unwrap();
         let perfect = |link| ChannelSpec::Perfect.build(link, 0, model.period).unwrap();
         let parts = Parts {
@@ -180,6 +184,11 @@ impl Mpc {
             self.worst_excess <= 1e-9,
             "{label}: constraint violated by {:e}",
             self.worst_excess
+        );
+        assert_eq!(
+            self.act().inadmissible(),
+            0,
+            "{label}: the monitor refused a sequence"
         );
         let d = self.ctrl().diagnostics();
         assert_eq!(

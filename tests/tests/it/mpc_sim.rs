@@ -32,6 +32,9 @@ fn mpc_tracking_in_the_engine_is_safe_at_025_arrivals() {
     let batch = run_batch(&cfg, 4, &|| {}).unwrap();
     assert_eq!(batch.summary.violations, 0, "{:?}", batch.summary);
     assert_eq!(batch.summary.fallen, 0);
+    // The actuator's admissibility monitor (on by default) refused none of the sequences.
+    let refused: u64 = batch.runs.iter().map(|r| r.inadmissible).sum();
+    assert_eq!(refused, 0);
     // It moved toward the 1 m target.
     let last = batch.first.last().unwrap();
     assert!(last.tracked[0] > 0.2, "{:?}", last.tracked);

@@ -5,11 +5,12 @@
 //! vertex of W at every step. No pattern may produce a constraint violation, and when the
 //! blackout ends Prop. 3.1's certificate must hold: (A x + B u, u) ∈ Õ∞(0) for the reported
 //! (x, u), which by the MOAS (checked against its definition in governor's tests) covers the
-//! whole infinite future under a held input.
+//! whole infinite future under a held input. The actuators carry their admissibility monitor,
+//! which must refuse none of the governors' commands.
 
 use std::sync::Arc;
 
-use actuator::{Integrator, SmartActuator, ZeroOrderHold};
+use actuator::{Integrator, Monitor, SmartActuator, ZeroOrderHold};
 use governor::rg::{AdditiveUpdate, ReferenceReset, RgDesign, RgOptions};
 use governor::{Controller, MoasOptions};
 use nalgebra::DVector;
@@ -54,11 +55,22 @@ where
                 "{label}: i = {i}, pattern {pattern:0i$b}: violation {}",
                 lp.worst_excess
             );
+            // The actuator's monitor never refuses a correct governor's command.
+            assert_eq!(
+                lp.inadmissible(),
+                0,
+                "{label}: i = {i}, pattern {pattern:0i$b}: the monitor refused a command"
+            );
             worst = worst.max(lp.worst_excess);
             runs += 1;
         }
     }
     (runs, worst)
+}
+
+/// The actuator-side admissibility monitor of the design.
+fn monitor(design: &RgDesign) -> Monitor {
+    Monitor::new(&governor::monitor::rg_set(design)).unwrap()
 }
 
 /// States along a transient: the loop runs on a perfect channel for `pre[k]` steps first.
@@ -109,7 +121,7 @@ fn run_plant(name: &str, reference: f64, pre: &[usize]) {
     let rr = ClosedLoop::at_rest(
         model.clone(),
         ReferenceReset::new(d.clone(), &initial, opts.clone()).unwrap(),
-        ZeroOrderHold::new(initial.u.clone()).unwrap(),
+        ZeroOrderHold::monitored(initial.u.clone(), Some(monitor(&d))).unwrap(),
         r.clone(),
     );
     for (k, s) in starts(rr, pre).iter().enumerate() {
@@ -120,7 +132,7 @@ fn run_plant(name: &str, reference: f64, pre: &[usize]) {
     let au = ClosedLoop::at_rest(
         model.clone(),
         AdditiveUpdate::new(d.clone(), &initial, opts).unwrap(),
-        Integrator::new(initial.u.clone()).unwrap(),
+        Integrator::monitored(initial.u.clone(), Some(monitor(&d))).unwrap(),
         r,
     );
     for (k, s) in starts(au, pre).iter().enumerate() {

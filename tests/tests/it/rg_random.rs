@@ -1,7 +1,8 @@
 //! Reference Governor safety over random channels, in the real closed-loop engine
 //! (`safeloop::sim`, the code behind `safeloop sim`): >= 10,000 runs with Bernoulli arrival
 //! rates in 0.2..0.9 per link and Gilbert-Elliott bursts, disturbances uniform in W or at its
-//! vertices, references that drive the constraints active. Zero violations is the bar.
+//! vertices, references that drive the constraints active. Zero violations is the bar, and the
+//! actuators' admissibility monitor refuses none of the commands.
 
 use netem::channel::ChannelSpec;
 use rand::{Rng, SeedableRng};
@@ -72,7 +73,7 @@ fn case(k: u64) -> Case {
 #[test]
 fn ten_thousand_random_channel_runs_never_violate() {
     let runs = 10_000u64;
-    let results: Vec<(u64, u64, f64, u64)> = (0..runs)
+    let results: Vec<(u64, u64, f64, u64, u64)> = (0..runs)
         .into_par_iter()
         .map(|k| {
             let c = case(k);
@@ -82,6 +83,7 @@ fn ten_thousand_random_channel_runs_never_violate() {
                 stats.violations,
                 stats.max_violation,
                 stats.longest_blackout_down.max(stats.longest_blackout_up),
+                stats.inadmissible,
             )
         })
         .collect();
@@ -97,6 +99,14 @@ fn ten_thousand_random_channel_runs_never_violate() {
         violating.iter().take(10).collect::<Vec<_>>()
     );
     assert_eq!(results.len() as u64, runs);
+    // The actuators run their admissibility monitor (on by default): a correct governor's
+    // command is never refused.
+    let refused: Vec<_> = results.iter().filter(|r| r.4 > 0).collect();
+    assert!(
+        refused.is_empty(),
+        "the monitor refused commands in runs: {:?}",
+        refused.iter().take(10).collect::<Vec<_>>()
+    );
     // The sweep must reach long blackouts, or it proves little.
     assert!(longest >= 30, "longest blackout only {longest}");
 }

@@ -182,7 +182,7 @@ pub fn resolve(
     if config.plant.service.trim().is_empty() {
         return Err(field(p, "plant.service", "empty"));
     }
-    if let ActuatorSpec::Mpc { gain } = &config.actuator
+    if let ActuatorSpec::Mpc { gain, .. } = &config.actuator
         && gain.len() != t.u0.len()
     {
         return Err(field(
