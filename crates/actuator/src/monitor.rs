@@ -139,7 +139,8 @@ impl Rows {
             let c = row[n + i];
             let rest = b - dot(&row[..n], x) - dot(&row[n..], v) + c * v[i];
             if c.abs() < 1e-14 {
-                if !(rest >= 0.0) {
+                // NaN refuses too.
+                if rest.is_nan() || rest < 0.0 {
                     return None;
                 }
             } else if c > 0.0 {

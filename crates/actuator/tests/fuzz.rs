@@ -155,7 +155,7 @@ fn random_authenticated_packets_never_panic_and_keep_the_input_finite() {
     let mut round = 0u64;
     while fed < total {
         let law = (round % 4) as usize;
-        let monitor = (round / 4) % 2 == 0;
+        let monitor = (round / 4).is_multiple_of(2);
         let mut rng = ChaCha8Rng::seed_from_u64(round);
         round += 1;
         let x0 = [0.0, 0.0];

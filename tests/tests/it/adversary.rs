@@ -163,12 +163,20 @@ struct Outcome {
     violations: u64,
     fallen: bool,
     inadmissible: u64,
-    applied: u64,
+    /// Steps the adversary sent a packet for.
+    sent: u64,
 }
 
 /// Runs `kind`'s loop on the linear Segway for `steps` steps with its controller replaced by
 /// the adversary.
-fn attack(kind: &str, law: Law, scale: f64, monitor: bool, steps: u64) -> Outcome {
+fn attack(
+    kind: &str,
+    law: Law,
+    scale: f64,
+    monitor: bool,
+    steps: u64,
+    cache: &DesignCache,
+) -> Outcome {
     let mut cfg = SimConfig::new(
         "segway",
         kind.parse().unwrap(),
@@ -187,31 +195,31 @@ fn attack(kind: &str, law: Law, scale: f64, monitor: bool, steps: u64) -> Outcom
         monitor,
         ..ControllerOptions::default()
     };
-    let cache = DesignCache::new();
-    let (mut parts, _) = cfg.parts(7, &cache).unwrap();
+    let (mut parts, _) = cfg.parts(7, cache).unwrap();
     parts.controller = Box::new(Adversary::new(0xad5e + steps, law, scale));
     let mut engine = Engine::new(parts).unwrap();
-    let mut applied = 0;
+    let mut sent = 0;
     while let Some(rec) = engine.step().unwrap() {
-        applied += u64::from(!matches!(rec.sent, safeloop::sim::Sent::Nothing));
+        sent += u64::from(!matches!(rec.sent, safeloop::sim::Sent::Nothing));
     }
     let stats = engine.finish();
     Outcome {
         violations: stats.violations,
         fallen: stats.fallen,
         inadmissible: stats.inadmissible,
-        applied,
+        sent,
     }
 }
 
 fn check_law(kind: &str, law: Law, scale: f64) {
     let started = Instant::now();
     let n = steps();
-    let on = attack(kind, law, scale, true, n);
-    let off = attack(kind, law, scale, false, n);
+    let cache = DesignCache::new();
+    let on = attack(kind, law, scale, true, n, &cache);
+    let off = attack(kind, law, scale, false, n, &cache);
     println!(
         "{kind}: {n} adversarial steps ({} sent); monitor on: {} violations, {} refused; off: {} violations, fallen {} ({:.1} s)",
-        on.applied,
+        on.sent,
         on.violations,
         on.inadmissible,
         off.violations,

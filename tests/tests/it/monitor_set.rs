@@ -50,7 +50,7 @@ fn worst_excess(
     let hdv = &m.h * &m.d * v;
     let bv = &m.b * v;
     let mut xk = x.clone();
-    let mut sigma = DVector::zeros(m.q());
+    let mut sigma = DVector::<f64>::zeros(m.q());
     let mut best = (f64::NEG_INFINITY, 0, 0);
     for (k, gk) in g.iter().enumerate() {
         let y = &hc * &xk + &hdv;

@@ -22,6 +22,8 @@
 //!
 //! [actuator]
 //! kind = "zero-order-hold"             # zero-order-hold | integrator | mpc (with gain) | sequence-buffer
+//! # monitor = false                    # the admissibility monitor: `safeloop setup` writes its
+//! #                                    # set as [actuator.monitor]; false turns it off
 //!
 //! [plant]
 //! service = "safeloop/segway"          # the iceoryx2 service of safeloop-plant
@@ -40,7 +42,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use actuator::ActuatorSpec;
+use actuator::{ActuatorSpec, MonitorSpec, StartStatus};
 use serde::{Deserialize, Serialize};
 use wire::Key;
 
@@ -191,6 +193,33 @@ pub fn resolve(
             format!("{} rows, loop.u0 has {} inputs", gain.len(), t.u0.len()),
         ));
     }
+    // The monitor's set is checked now, not at the first tick: a broken one is a bad file.
+    match config.actuator.monitor() {
+        Some(MonitorSpec::Switch(true)) => {
+            return Err(field(
+                p,
+                "actuator.monitor",
+                "true needs the set (`safeloop setup` writes it as [actuator.monitor]); false turns the monitor off",
+            ));
+        }
+        Some(MonitorSpec::Set(set)) => {
+            if let Err(e) = actuator::Monitor::new(set) {
+                return Err(field(p, "actuator.monitor", e.to_string()));
+            }
+            if set.m != t.u0.len() {
+                return Err(field(
+                    p,
+                    "actuator.monitor",
+                    format!(
+                        "the set has m = {}, loop.u0 has {} inputs",
+                        set.m,
+                        t.u0.len()
+                    ),
+                ));
+            }
+        }
+        Some(MonitorSpec::Switch(false)) | None => {}
+    }
     let key = shell::load_key(origin, &config.network.key_file)?;
     let log = shell::log_path(origin, config.log.as_ref());
     let period = Duration::from_secs_f64(t.period_ms / 1000.0);
@@ -202,6 +231,32 @@ pub fn resolve(
         log,
         origin: origin.to_path_buf(),
     })
+}
+
+/// What the daemon reports about its monitor and step 0 (level, message): a warning when the
+/// actuator runs without a monitor it could have, an error when no admissible input exists
+/// for x_0 (the configured `loop.u0` is held, every command is still checked).
+pub fn start_notes(spec: &ActuatorSpec, status: StartStatus) -> Vec<(crate::log::Level, String)> {
+    use crate::log::Level;
+    let mut notes = Vec::new();
+    if spec.monitor().is_none() && !matches!(spec, ActuatorSpec::SequenceBuffer {}) {
+        notes.push((
+            Level::Warning,
+            "no admissibility monitor in [actuator]: safety depends on the controller (`safeloop setup` writes one; `monitor = false` says so on purpose)".to_string(),
+        ));
+    }
+    match status {
+        StartStatus::NoAdmissibleInput => notes.push((
+            Level::Error,
+            "step 0: no admissible input for the measured x_0; holding loop.u0 and refusing every inadmissible command".to_string(),
+        )),
+        StartStatus::Adjusted => notes.push((
+            Level::Warning,
+            "step 0: loop.u0 is not admissible for the measured x_0; started from an admissible input instead".to_string(),
+        )),
+        StartStatus::Admissible | StartStatus::Unchecked => {}
+    }
+    notes
 }
 
 /// Reads and checks a configuration file.

@@ -34,6 +34,8 @@ pub struct RunSummary {
     pub overflow: u64,
     /// Commands the smart actuator ignored (wrong dimension or kind).
     pub actuator_rejected: u64,
+    /// Commands the admissibility monitor refused (the input was held).
+    pub inadmissible: u64,
     /// Steps at which the plant did not answer (input held, no downlink).
     pub plant_timeouts: u64,
 }
@@ -382,6 +384,10 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     // it, as in the simulator.
     ticks.next();
     let s0 = node.start(&x0);
+    for (level, note) in super::start_notes(&cfg.actuator, node.start_status()) {
+        eprintln!("safeloop-actuator: {note}");
+        log.event(level, note);
+    }
     plant.send_input(&s0.u)?;
     log.write(
         "/actuator/session",
@@ -468,6 +474,7 @@ fn summarize(
         rejections,
         overflow,
         actuator_rejected: node.actuator_rejected(),
+        inadmissible: node.inadmissible(),
         plant_timeouts: counts.plant_timeouts,
     };
     log.write(
