@@ -304,3 +304,47 @@ pub fn main(config: &Path, overrides: Overrides) -> Result<(), ShellError> {
     let summary = run(resolved, stop)?;
     shell::print_summary(&summary)
 }
+
+#[cfg(test)]
+mod monitor_tests {
+    use super::*;
+    use crate::setup::{SetupOptions, write};
+
+    /// One `safeloop setup` (its RG design is the slow part), then the file edited three ways.
+    #[test]
+    fn setup_writes_the_monitor_false_turns_it_off_and_true_alone_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        write(&SetupOptions::default(), dir.path(), false).unwrap();
+        let path = dir.path().join("actuator.toml");
+        let r = load(&path).unwrap();
+        assert!(r.config.actuator.monitored(), "setup wrote no monitor");
+        let Some(MonitorSpec::Set(set)) = r.config.actuator.monitor() else {
+            unreachable!("monitored")
+        };
+        let x0 = vec![0.0; set.n];
+        let mut a = r.config.actuator.build(&x0, vec![0.0]).unwrap();
+        assert_eq!(a.start(&x0), StartStatus::Admissible);
+        assert!(start_notes(&r.config.actuator, StartStatus::Admissible).is_empty());
+
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut doc: toml::Table = toml::from_str(&text).unwrap();
+        let mut with = |monitor: Option<toml::Value>| {
+            let act = doc["actuator"].as_table_mut().unwrap();
+            match monitor {
+                Some(v) => act.insert("monitor".into(), v),
+                None => act.remove("monitor"),
+            };
+            std::fs::write(&path, toml::to_string(&doc).unwrap()).unwrap();
+            load(&path)
+        };
+        let off = with(Some(toml::Value::Boolean(false))).unwrap();
+        assert!(!off.config.actuator.monitored());
+        assert!(start_notes(&off.config.actuator, StartStatus::Unchecked).is_empty());
+        let e = crate::shell::render(&with(Some(toml::Value::Boolean(true))).err().unwrap());
+        assert!(e.contains("actuator.monitor"), "{e}");
+        // Absent: it runs, and says that safety depends on the controller.
+        let absent = with(None).unwrap();
+        let notes = start_notes(&absent.config.actuator, StartStatus::NoAdmissibleInput);
+        assert_eq!(notes.len(), 2, "{notes:?}");
+    }
+}
