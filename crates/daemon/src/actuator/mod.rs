@@ -308,14 +308,48 @@ pub fn main(config: &Path, overrides: Overrides) -> Result<(), ShellError> {
 #[cfg(test)]
 mod monitor_tests {
     use super::*;
-    use crate::setup::{SetupOptions, write};
 
-    /// One `safeloop setup` (its RG design is the slow part), then the file edited three ways.
+    /// The `[actuator]` section `safeloop setup` writes for rg-rr on the Segway at 5 ms (the
+    /// catalogue's spec), then the file edited three ways.
     #[test]
-    fn setup_writes_the_monitor_false_turns_it_off_and_true_alone_is_refused() {
+    fn the_catalogue_spec_carries_the_monitor_false_turns_it_off_and_true_alone_is_refused() {
         let dir = tempfile::tempdir().unwrap();
-        write(&SetupOptions::default(), dir.path(), false).unwrap();
+        let kind = sim::ControllerKind::RgRr;
+        let model = plant::builtin::model("segway", kind.plant_loop(), Some(0.005)).unwrap();
+        let spec = sim::catalogue::actuator_spec(
+            kind,
+            &model,
+            &sim::ControllerOptions::default(),
+            &sim::DesignCache::new(),
+        )
+        .unwrap();
+        let key = dir.path().join("k");
+        std::fs::write(&key, format!("{}\n", "ab".repeat(32))).unwrap();
+        std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o600))
+            .unwrap();
+        let config = ActuatorConfig {
+            network: Network {
+                listen: "127.0.0.1:1".parse().unwrap(),
+                controller: "127.0.0.1:2".parse().unwrap(),
+                key_file: "k".into(),
+                session: None,
+            },
+            timing: LoopSection {
+                period_ms: 5.0,
+                u0: vec![0.0],
+                steps: None,
+                miss_threshold: None,
+            },
+            actuator: spec,
+            plant: PlantSection {
+                service: "s".into(),
+                hello_timeout_ms: None,
+                state_timeout: None,
+            },
+            log: None,
+        };
         let path = dir.path().join("actuator.toml");
+        std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
         let r = load(&path).unwrap();
         assert!(r.config.actuator.monitored(), "setup wrote no monitor");
         let Some(MonitorSpec::Set(set)) = r.config.actuator.monitor() else {
