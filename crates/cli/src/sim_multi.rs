@@ -355,6 +355,8 @@ fn summarize(
                 arrivals_down: s.arrivals[1] / sys.n_sensors().max(1) as u64,
                 fallen: false,
                 rejected: 0,
+                // Every agent's actuator is a plain zero-order hold (no monitor yet).
+                inadmissible: 0,
             }
         })
         .collect();

@@ -99,9 +99,9 @@ impl ControllerKind {
     fn fixed_actuator(self) -> Option<ActuatorSpec> {
         match self {
             ControllerKind::None | ControllerKind::RgEvent | ControllerKind::RgRr => {
-                Some(ActuatorSpec::ZeroOrderHold {})
+                Some(ActuatorSpec::ZeroOrderHold { monitor: None })
             }
-            ControllerKind::RgAu => Some(ActuatorSpec::Integrator {}),
+            ControllerKind::RgAu => Some(ActuatorSpec::Integrator { monitor: None }),
             ControllerKind::MpcTracking => None,
             ControllerKind::NetworkedMpc => Some(ActuatorSpec::SequenceBuffer {}),
             ControllerKind::MpcTrackingRobust => None,
@@ -340,26 +340,45 @@ pub fn actuator_spec(
 ) -> Result<ActuatorSpec, CatalogueError> {
     opts.validate(kind)?;
     check_packet_size(kind, model, opts)?;
-    if let Some(spec) = kind.fixed_actuator() {
-        return Ok(spec);
+    let design_err = |source| CatalogueError::Design { kind, source };
+    // The admissibility monitor comes from the kind's own design; the baselines have none.
+    let spec = match kind.fixed_actuator() {
+        Some(spec) => spec,
+        None if kind == ControllerKind::MpcTrackingRobust => {
+            let d = cache.mpc_robust(model, opts).map_err(design_err)?;
+            ActuatorSpec::Tube {
+                gain: d.nominal.gain_rows(),
+                ancillary: d.ancillary_rows(),
+                a: d.a_rows(),
+                b: d.b_rows(),
+            }
+        }
+        None => {
+            let design = cache.mpc(model, opts, opts.terminal).map_err(design_err)?;
+            ActuatorSpec::Mpc {
+                gain: design.gain_rows(),
+                monitor: None,
+            }
+        }
+    };
+    if !opts.monitor {
+        return Ok(spec.with_monitor(None));
     }
-    if kind == ControllerKind::MpcTrackingRobust {
-        let d = cache
-            .mpc_robust(model, opts)
-            .map_err(|source| CatalogueError::Design { kind, source })?;
-        return Ok(ActuatorSpec::Tube {
-            gain: d.nominal.gain_rows(),
-            ancillary: d.ancillary_rows(),
-            a: d.a_rows(),
-            b: d.b_rows(),
-        });
-    }
-    let design = cache
-        .mpc(model, opts, opts.terminal)
-        .map_err(|source| CatalogueError::Design { kind, source })?;
-    Ok(ActuatorSpec::Mpc {
-        gain: design.gain_rows(),
-    })
+    let set = match kind {
+        // The tube actuator has no monitor yet (its nominal state z is its own).
+        ControllerKind::None | ControllerKind::NetworkedMpc | ControllerKind::MpcTrackingRobust => {
+            return Ok(spec);
+        }
+        ControllerKind::RgEvent | ControllerKind::RgRr | ControllerKind::RgAu => {
+            let design = cache.rg(model, opts).map_err(design_err)?;
+            governor::monitor::rg_set(&design)
+        }
+        ControllerKind::MpcTracking => {
+            let design = cache.mpc(model, opts, opts.terminal).map_err(design_err)?;
+            governor::monitor::mpc_set(&design).map_err(design_err)?
+        }
+    };
+    Ok(spec.with_monitor(Some(set)))
 }
 
 /// The remote controller of `kind`, started from the known initial condition `initial` (the

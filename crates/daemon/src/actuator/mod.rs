@@ -25,6 +25,8 @@
 //!
 //! [actuator]
 //! kind = "zero-order-hold"             # zero-order-hold | integrator | mpc (with gain) | sequence-buffer
+//! # monitor = false                    # the admissibility monitor: `safeloop setup` writes its
+//! #                                    # set as [actuator.monitor]; false turns it off
 //!
 //! [plant]
 //! service = "safeloop/segway"          # the iceoryx2 service of safeloop-plant
@@ -43,7 +45,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use actuator::ActuatorSpec;
+use actuator::{ActuatorSpec, MonitorSpec, StartStatus};
 use serde::{Deserialize, Serialize};
 use wire::Key;
 
@@ -193,7 +195,7 @@ pub fn resolve(
     if config.plant.service.trim().is_empty() {
         return Err(field(p, "plant.service", "empty"));
     }
-    if let ActuatorSpec::Mpc { gain } = &config.actuator
+    if let ActuatorSpec::Mpc { gain, .. } = &config.actuator
         && gain.len() != t.u0.len()
     {
         return Err(field(
@@ -201,6 +203,33 @@ pub fn resolve(
             "actuator.gain",
             format!("{} rows, loop.u0 has {} inputs", gain.len(), t.u0.len()),
         ));
+    }
+    // The monitor's set is checked now, not at the first tick: a broken one is a bad file.
+    match config.actuator.monitor() {
+        Some(MonitorSpec::Switch(true)) => {
+            return Err(field(
+                p,
+                "actuator.monitor",
+                "true needs the set (`safeloop setup` writes it as [actuator.monitor]); false turns the monitor off",
+            ));
+        }
+        Some(MonitorSpec::Set(set)) => {
+            if let Err(e) = actuator::Monitor::new(set) {
+                return Err(field(p, "actuator.monitor", e.to_string()));
+            }
+            if set.m != t.u0.len() {
+                return Err(field(
+                    p,
+                    "actuator.monitor",
+                    format!(
+                        "the set has m = {}, loop.u0 has {} inputs",
+                        set.m,
+                        t.u0.len()
+                    ),
+                ));
+            }
+        }
+        Some(MonitorSpec::Switch(false)) | None => {}
     }
     let design = match &t.design {
         Some(d) => crate::handshake::from_hex(d).map_err(|e| field(p, "loop.design", e))?,
@@ -219,6 +248,32 @@ pub fn resolve(
         log,
         origin: origin.to_path_buf(),
     })
+}
+
+/// What the daemon reports about its monitor and step 0 (level, message): a warning when the
+/// actuator runs without a monitor it could have, an error when no admissible input exists
+/// for x_0 (the configured `loop.u0` is held, every command is still checked).
+pub fn start_notes(spec: &ActuatorSpec, status: StartStatus) -> Vec<(crate::log::Level, String)> {
+    use crate::log::Level;
+    let mut notes = Vec::new();
+    if spec.monitor().is_none() && !matches!(spec, ActuatorSpec::SequenceBuffer {}) {
+        notes.push((
+            Level::Warning,
+            "no admissibility monitor in [actuator]: safety depends on the controller (`safeloop setup` writes one; `monitor = false` says so on purpose)".to_string(),
+        ));
+    }
+    match status {
+        StartStatus::NoAdmissibleInput => notes.push((
+            Level::Error,
+            "step 0: no admissible input for the measured x_0; holding loop.u0 and refusing every inadmissible command".to_string(),
+        )),
+        StartStatus::Adjusted => notes.push((
+            Level::Warning,
+            "step 0: loop.u0 is not admissible for the measured x_0; started from an admissible input instead".to_string(),
+        )),
+        StartStatus::Admissible | StartStatus::Unchecked => {}
+    }
+    notes
 }
 
 /// Reads and checks a configuration file.
@@ -265,4 +320,84 @@ pub fn main(config: &Path, overrides: Overrides) -> Result<(), ShellError> {
     let stop = shell::stop_on_signals()?;
     let summary = run(resolved, stop)?;
     shell::print_summary(&summary)
+}
+
+#[cfg(test)]
+mod monitor_tests {
+    use super::*;
+
+    /// The `[actuator]` section `safeloop setup` writes for rg-rr on the Segway at 5 ms (the
+    /// catalogue's spec), then the file edited three ways.
+    #[test]
+    fn the_catalogue_spec_carries_the_monitor_false_turns_it_off_and_true_alone_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let kind = sim::ControllerKind::RgRr;
+        let model = plant::builtin::model("segway", kind.plant_loop(), Some(0.005)).unwrap();
+        let spec = sim::catalogue::actuator_spec(
+            kind,
+            &model,
+            &sim::ControllerOptions::default(),
+            &sim::DesignCache::new(),
+        )
+        .unwrap();
+        let key = dir.path().join("k");
+        std::fs::write(&key, format!("{}\n", "ab".repeat(32))).unwrap();
+        std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o600))
+            .unwrap();
+        let config = ActuatorConfig {
+            network: Network {
+                listen: "127.0.0.1:1".parse().unwrap(),
+                controller: "127.0.0.1:2".parse().unwrap(),
+                key_file: "k".into(),
+                session: None,
+                loop_id: None,
+            },
+            timing: LoopSection {
+                period_ms: 5.0,
+                u0: vec![0.0],
+                steps: None,
+                miss_threshold: None,
+                design: None,
+            },
+            actuator: spec,
+            plant: PlantSection {
+                service: "s".into(),
+                hello_timeout_ms: None,
+                state_timeout: None,
+            },
+            log: None,
+        };
+        let path = dir.path().join("actuator.toml");
+        std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+        let r = load(&path).unwrap();
+        assert!(r.config.actuator.monitored(), "setup wrote no monitor");
+        let Some(MonitorSpec::Set(set)) = r.config.actuator.monitor() else {
+            unreachable!("monitored")
+        };
+        let x0 = vec![0.0; set.n];
+        let mut a = r.config.actuator.build(&x0, vec![0.0]).unwrap();
+        assert_eq!(a.start(&x0), StartStatus::Admissible);
+        assert!(start_notes(&r.config.actuator, StartStatus::Admissible).is_empty());
+
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut doc: toml::Table = toml::from_str(&text).unwrap();
+        let mut with = |monitor: Option<toml::Value>| {
+            let act = doc["actuator"].as_table_mut().unwrap();
+            match monitor {
+                Some(v) => act.insert("monitor".into(), v),
+                None => act.remove("monitor"),
+            };
+            std::fs::write(&path, toml::to_string(&doc).unwrap()).unwrap();
+            load(&path)
+        };
+        let off = with(Some(toml::Value::Boolean(false))).unwrap();
+        assert!(!off.config.actuator.monitored());
+        assert!(start_notes(&off.config.actuator, StartStatus::Unchecked).is_empty());
+        let e = crate::shell::render(&with(Some(toml::Value::Boolean(true))).err().unwrap());
+        assert!(e.contains("actuator.monitor"), "{e}");
+        // Absent: it runs, and says that safety depends on the controller.
+        let absent = with(None).unwrap();
+        let notes = start_notes(&absent.config.actuator, StartStatus::NoAdmissibleInput);
+        assert_eq!(notes.len(), 2, "{notes:?}");
+    }
 }

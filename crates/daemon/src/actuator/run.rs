@@ -40,6 +40,8 @@ pub struct RunSummary {
     pub overflow: u64,
     /// Commands the smart actuator ignored (wrong dimension or kind).
     pub actuator_rejected: u64,
+    /// Commands the admissibility monitor refused (the input was held).
+    pub inadmissible: u64,
     /// Steps at which the plant did not answer (input held, no downlink).
     pub plant_timeouts: u64,
 }
@@ -357,6 +359,8 @@ struct Counts {
     earlier: RejectCounters,
     /// Commands the smart actuators of earlier sessions ignored.
     earlier_rejected: u64,
+    /// Commands the monitors of earlier sessions refused.
+    earlier_inadmissible: u64,
 }
 
 /// One tick at step `t >= 1`: apply what arrived, hand u_t to the plant, send the downlink.
@@ -448,11 +452,18 @@ fn restart_session(
     let session = now_ns().max(lp.sockets.session().saturating_add(1));
     counts.earlier = counts.earlier.merged(&lp.node.counters());
     counts.earlier_rejected += lp.node.actuator_rejected();
+    counts.earlier_inadmissible += lp.node.inadmissible();
     *lp.node = new_node(r, x, session)?;
     lp.sockets.new_session(session);
     lp.ticks.ticker = Ticker::starting_at(r.period, Instant::now(), 0);
     lp.ticks.next();
     let s0 = lp.node.start(x);
+    // The restarted plant's x_0 is checked like the first session's: its u_0 is admissible
+    // for it, or the notes say why not.
+    for (level, note) in super::start_notes(&r.config.actuator, lp.node.start_status()) {
+        eprintln!("safeloop-actuator: {note}");
+        lp.log.event(level, note);
+    }
     lp.plant.send_input(&s0.u)?;
     lp.sockets.applying(1);
     lp.sockets.send_hello(0);
@@ -525,6 +536,10 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     // it, as in the simulator.
     ticks.next();
     let s0 = node.start(&x0);
+    for (level, note) in super::start_notes(&cfg.actuator, node.start_status()) {
+        eprintln!("safeloop-actuator: {note}");
+        log.event(level, note);
+    }
     plant.send_input(&s0.u)?;
     sockets.applying(1);
     sockets.send_hello(0);
@@ -622,6 +637,7 @@ fn summarize(
         rejections,
         overflow,
         actuator_rejected: node.actuator_rejected() + counts.earlier_rejected,
+        inadmissible: node.inadmissible() + counts.earlier_inadmissible,
         plant_timeouts: counts.plant_timeouts,
     };
     log.write(
