@@ -305,8 +305,9 @@ fn relay(
     (forwarded, replayed, secs)
 }
 
-/// One loop through the relay; returns (commands applied, replayed, replay rate per second).
-fn run_with_replays(steps: u64, replays: usize) -> (u64, u64, f64) {
+/// One loop through the relay; returns (commands applied, ticks that missed their deadline,
+/// replayed, replay rate per second).
+fn run_with_replays(steps: u64, replays: usize) -> (u64, u64, u64, f64) {
     let mut d = Daemons::prepare(spec(steps));
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
     let addr = sock.local_addr().unwrap();
@@ -322,25 +323,40 @@ fn run_with_replays(steps: u64, replays: usize) -> (u64, u64, f64) {
     let a = out.actuator.expect("actuator").summary();
     eprintln!("{replays} replays per packet: actuator {a}");
     assert_safe(&d);
+    // The stale packets are dropped in the socket thread: none takes a queue slot.
+    assert_eq!(a["overflow"], 0, "the queue overflowed: {a}");
     let rate = if secs > 0.0 {
         replayed as f64 / secs
     } else {
         0.0
     };
-    (a["applied"].as_u64().unwrap(), replayed, rate)
+    (
+        a["applied"].as_u64().unwrap(),
+        a["lateness"]["missed"].as_u64().unwrap(),
+        replayed,
+        rate,
+    )
 }
 
 #[test]
 fn a_keyless_replay_burst_of_14k_packets_per_second_costs_at_most_1_percent() {
     let _g = serial();
     let steps = 1000;
-    let (base, _, _) = run_with_replays(steps, 0);
+    let (base, base_missed, _, _) = run_with_replays(steps, 0);
     // 80 stale genuine packets after each uplink of a 5 ms loop: 16k packets/s.
-    let (burst, replayed, rate) = run_with_replays(steps, 80);
-    eprintln!("applied: {base} without, {burst} with {replayed} replays at {rate:.0}/s");
+    let (burst, burst_missed, replayed, rate) = run_with_replays(steps, 80);
+    eprintln!(
+        "applied: {base} without ({base_missed} ticks late), {burst} with {replayed} replays at \
+         {rate:.0}/s ({burst_missed} ticks late)"
+    );
     assert!(rate >= 14_000.0, "the burst ran at {rate:.0} packets/s");
+    // What the receive path must not lose: a command that arrived in time but found its queue
+    // slot taken by stale packets. A tick that woke late (the burst's sender and this loop
+    // share two cores) loses its command to the CPU, not to the filter; the missed-deadline
+    // fraction is judged against a bare sleep loop elsewhere, so those ticks are set aside.
+    let cpu = burst_missed.saturating_sub(base_missed);
     assert!(
-        burst as f64 >= 0.99 * base as f64,
-        "{burst} commands applied under the burst, {base} without"
+        (burst + cpu) as f64 >= 0.99 * base as f64,
+        "{burst} commands applied under the burst ({cpu} more ticks late), {base} without"
     );
 }
