@@ -63,10 +63,11 @@ pub struct SimArgs {
     /// An existing file is refused unless --force.
     #[arg(long, value_name = "MCAP")]
     pub log: Option<PathBuf>,
-    /// Overwrite an existing --log file.
-    #[arg(long, requires = "log")]
+    /// Overwrite an existing --log or --out file.
+    #[arg(long)]
     pub force: bool,
-    /// Write every step of the first run as CSV (columns: see the README).
+    /// Write every step of the first run as CSV (columns: see the README). An existing file
+    /// is refused unless --force.
     #[arg(long, value_name = "CSV")]
     pub out: Option<PathBuf>,
     /// Sampling period: 5ms, 0.005, 0.01s [default: the plant's own].
@@ -99,6 +100,10 @@ pub struct SimArgs {
     /// plants the linear model only approximates (e.g. 0.3 for segway-nonlinear) [default: 0].
     #[arg(long, visible_alias = "constraint-margin", value_parser = args::margin, allow_hyphen_values = true)]
     pub margin: Option<f64>,
+    /// Run the smart actuator without its admissibility monitor (for experiments: safety then
+    /// rests on the controller alone).
+    #[arg(long)]
+    pub no_monitor: bool,
 }
 
 fn required<T: Clone>(v: &Option<T>, flag: &str) -> Result<T, CmdError> {
@@ -190,6 +195,9 @@ pub fn config(a: &SimArgs) -> Result<(SimConfig, u64)> {
     if let Some(v) = a.margin {
         o.margin = v;
     }
+    if a.no_monitor {
+        o.monitor = false;
+    }
     Ok((cfg, runs))
 }
 
@@ -227,6 +235,9 @@ pub fn run(a: SimArgs) -> Result<()> {
         ProgressBar::hidden()
     };
     let mut sinks: Vec<Box<dyn sim::StepSink>> = Vec::new();
+    if a.log.is_some() && a.log == a.out {
+        return Err(CmdError::option("--out", "is the --log file: give them two paths").into());
+    }
     if let Some(path) = &a.log {
         let model = cfg.model()?;
         let spec = sim::catalogue::actuator_spec(
@@ -252,10 +263,16 @@ pub fn run(a: SimArgs) -> Result<()> {
     }
     if let Some(path) = &a.out {
         let model = cfg.model()?;
-        let csv = sim_csv::CsvSink::create(path, &model).map_err(|source| CmdError::Output {
-            option: "--out".into(),
-            path: path.clone(),
-            source,
+        let csv = sim_csv::CsvSink::create(path, &model, a.force).map_err(|source| {
+            if source.kind() == std::io::ErrorKind::AlreadyExists {
+                CmdError::Exists { path: path.clone() }
+            } else {
+                CmdError::Output {
+                    option: "--out".into(),
+                    path: path.clone(),
+                    source,
+                }
+            }
         })?;
         sinks.push(Box::new(csv));
     }

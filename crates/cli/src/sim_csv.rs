@@ -76,9 +76,16 @@ fn push_all(row: &mut Vec<String>, v: &[f64]) {
 }
 
 impl CsvSink {
-    /// Creates `path` and writes the header for `model`.
-    pub fn create(path: &Path, model: &LinearModel) -> std::io::Result<Self> {
-        let mut out = BufWriter::new(File::create(path)?);
+    /// Creates `path` and writes the header for `model`; an existing file is an
+    /// `AlreadyExists` error unless `overwrite` (nothing a user recorded is overwritten
+    /// silently).
+    pub fn create(path: &Path, model: &LinearModel, overwrite: bool) -> std::io::Result<Self> {
+        let file = if overwrite {
+            File::create(path)?
+        } else {
+            File::options().write(true).create_new(true).open(path)?
+        };
+        let mut out = BufWriter::new(file);
         writeln!(out, "{}", header(model).join(","))?;
         Ok(CsvSink {
             out,

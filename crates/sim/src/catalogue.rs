@@ -140,20 +140,7 @@ impl FromStr for ControllerKind {
 
 /// The known name closest to `s` by edit distance, when it is close enough to be a typo.
 fn suggest(s: &str) -> Option<&'static str> {
-    fn distance(a: &str, b: &str) -> usize {
-        let b: Vec<char> = b.chars().collect();
-        let mut row: Vec<usize> = (0..=b.len()).collect();
-        for (i, ca) in a.chars().enumerate() {
-            let mut prev = row[0];
-            row[0] = i + 1;
-            for (j, cb) in b.iter().enumerate() {
-                let cur = row[j + 1];
-                row[j + 1] = (prev + usize::from(ca != *cb)).min(row[j] + 1).min(cur + 1);
-                prev = cur;
-            }
-        }
-        row[b.len()]
-    }
+    use governor::reference::edit_distance as distance;
     ControllerKind::ALL
         .iter()
         .map(|k| (distance(s, k.name()), k.name()))

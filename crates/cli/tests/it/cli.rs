@@ -67,7 +67,10 @@ pub(crate) fn json(out: &Out) -> Value {
 pub(crate) fn tmp(name: &str) -> PathBuf {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("safeloop-cli");
     std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    // A file left by an earlier run of the tests: outputs are never overwritten silently.
+    let path = dir.join(name);
+    let _ = std::fs::remove_file(&path);
+    path
 }
 
 pub(crate) const NAIVE: &[&str] = &[

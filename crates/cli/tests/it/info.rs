@@ -168,3 +168,28 @@ fn replay_draws_a_plant_log_and_several_logs_of_one_run_together() {
     assert!(entries[1]["report"].is_null(), "{v}");
     assert!(std::fs::metadata(&both).unwrap().len() > 1000);
 }
+
+#[test]
+fn sim_out_refuses_an_existing_csv_unless_forced_and_never_the_log_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("run.csv");
+    std::fs::write(&csv, "recorded,by,hand\n").unwrap();
+    let csv_s = csv.to_str().unwrap();
+    let with = |extra: &[&str]| {
+        let mut a: Vec<&str> = SIM.to_vec();
+        a.extend(extra);
+        safeloop(&a)
+    };
+    let out = with(&["--out", csv_s]);
+    assert_eq!(out.code, 2, "{}", out.stderr);
+    assert!(out.stderr.contains("--force"), "{}", out.stderr);
+    assert_eq!(std::fs::read_to_string(&csv).unwrap(), "recorded,by,hand\n");
+    assert_eq!(with(&["--out", csv_s, "--force"]).code, 0);
+    assert!(std::fs::read_to_string(&csv).unwrap().starts_with("t,"));
+
+    let both = dir.path().join("both.mcap");
+    let both_s = both.to_str().unwrap();
+    let out = with(&["--log", both_s, "--out", both_s]);
+    assert_eq!(out.code, 2, "{}", out.stderr);
+    assert!(!both.exists(), "a refused run created {both_s}");
+}

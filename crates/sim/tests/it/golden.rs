@@ -158,6 +158,10 @@ fn first_runs_are_step_for_step_those_of_the_engine_before_the_redesign() {
         cfg.period = s.period;
         cfg.seed = s.seed;
         cfg.disturbance = s.disturbance;
+        // The engine before the redesign had no admissibility monitor. On the nonlinear
+        // Segway the monitor (a set of the linear model) refuses some of a correct governor's
+        // commands at the measured state, so the comparison runs without it.
+        cfg.options.monitor = false;
         let batch = run_batch(&cfg, 1, &|| {}).unwrap();
         let got = digest(&batch.first);
         if got != s.digest {
