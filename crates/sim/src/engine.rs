@@ -438,6 +438,13 @@ impl Engine {
         match packet {
             Some(p) => match self.controller.on_packet(now, p) {
                 Ok(Ok(_)) => {}
+                // A state past the receive limits (a plant that diverged, as under the naive
+                // design) is dropped and counted by the node, as in the daemon: a lost downlink.
+                Ok(Err(wire::Reject::Invalid(_))) => {
+                    if t > 1 {
+                        now += self.wait_ns;
+                    }
+                }
                 Ok(Err(reject)) => {
                     return Err(internal(format!("step {t}: downlink refused: {reject}")));
                 }
