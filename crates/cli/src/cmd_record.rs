@@ -47,9 +47,12 @@ pub struct RecordArgs {
     /// Recorded duration: 30, 30s, 500ms.
     #[arg(long, value_name = "TIME", default_value = "30", value_parser = crate::args::seconds, allow_hyphen_values = true)]
     pub duration: f64,
-    /// Output trace file.
+    /// Output trace file; an existing file is refused (before recording) unless --force.
     #[arg(long, value_name = "FILE.trace")]
     pub out: PathBuf,
+    /// Overwrite an existing --out file.
+    #[arg(long)]
+    pub force: bool,
     /// Pre-shared key file (32 raw bytes or 64 hex digits) [default: a fixed public key:
     /// a measurement needs no secrecy].
     #[arg(long, value_name = "FILE")]
@@ -111,6 +114,7 @@ fn key(path: &Option<PathBuf>) -> Result<Key> {
 
 /// Runs `safeloop trace record`: probes for `--duration`, then writes `--out`.
 pub fn run_record(args: RecordArgs) -> Result<()> {
+    crate::error::check_output_new("--out", &args.out, args.force)?;
     let mut cfg = RecorderConfig::new(args.bind, args.peer);
     cfg.period = args.period;
     cfg.duration = duration(args.duration)?;
@@ -125,8 +129,9 @@ pub fn run_record(args: RecordArgs) -> Result<()> {
     let (trace, summary) =
         recorder::record(&cfg, recorder::stop_on_sigint()).context("trace record")?;
     trace
-        .write(&args.out)
+        .validate()
         .with_context(|| format!("writing {}", args.out.display()))?;
+    crate::error::write_output("--out", &args.out, args.force, &trace.to_string())?;
     if args.json {
         let mut v = serde_json::to_value(&summary)?;
         if let Some(o) = v.as_object_mut() {

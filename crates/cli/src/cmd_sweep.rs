@@ -25,7 +25,7 @@ use clap::{Args, Parser, Subcommand};
 use rayon::prelude::*;
 
 use crate::cmd_sim::{self, SimArgs};
-use crate::error::{CmdError, check_output_dir};
+use crate::error::{CmdError, check_output_new, write_output};
 use crate::sweep_grid::{Cell, Grid, Line, Shard, parse_shard, shard_from};
 use crate::sweep_merge::MergeArgs;
 
@@ -46,9 +46,12 @@ pub struct SweepArgs {
     /// The number of shards when the index comes from JOB_COMPLETION_INDEX (Kubernetes).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     pub shards: Option<u64>,
-    /// Write the JSON lines here [default: stdout].
+    /// Write the JSON lines here [default: stdout]; an existing file is refused unless --force.
     #[arg(long, value_name = "JSONL")]
     pub out: Option<PathBuf>,
+    /// Overwrite an existing --out file.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `safeloop sweep merge`.
@@ -145,17 +148,10 @@ pub fn run_cells(grid: &Grid, scenario: &Path, shard: Option<Shard>) -> Result<V
         .collect()
 }
 
-fn write_lines(out: &Option<PathBuf>, lines: &[String]) -> Result<()> {
+fn write_lines(out: &Option<PathBuf>, force: bool, lines: &[String]) -> Result<()> {
     let text: String = lines.iter().map(|l| format!("{l}\n")).collect();
     match out {
-        Some(path) => std::fs::write(path, text).map_err(|source| {
-            CmdError::Output {
-                option: "--out".into(),
-                path: path.clone(),
-                source,
-            }
-            .into()
-        }),
+        Some(path) => Ok(write_output("--out", path, force, &text)?),
         None => {
             let mut o = std::io::stdout().lock();
             match o.write_all(text.as_bytes()).and_then(|()| o.flush()) {
@@ -175,12 +171,12 @@ pub fn run(a: SweepArgs) -> Result<()> {
         return Err(CmdError::option("GRID", "a grid file, or `merge`").into());
     };
     if let Some(out) = &a.out {
-        check_output_dir("--out", out)?;
+        check_output_new("--out", out, a.force)?;
     }
     let shard = shard_from(a.shard, a.shards, &|k| std::env::var(k).ok())?;
     let (grid, scenario) = load(grid_path)?;
     let lines = run_cells(&grid, &scenario, shard)?;
-    write_lines(&a.out, &lines)?;
+    write_lines(&a.out, a.force, &lines)?;
     if let Some(out) = &a.out {
         let which = shard.map_or("all cells".to_string(), |s| {
             format!("shard {}/{}", s.index, s.count)

@@ -106,6 +106,48 @@ pub fn check_output_dir(option: &str, path: &Path) -> Result<(), CmdError> {
     }
 }
 
+/// Refuses, before any work is done, an output file that exists unless `force`: a user's
+/// recording or sweep must not be lost to a second run with the same `--out`.
+pub fn check_output_new(option: &str, path: &Path, force: bool) -> Result<(), CmdError> {
+    check_output_dir(option, path)?;
+    if !force && std::fs::symlink_metadata(path).is_ok() {
+        return Err(CmdError::Exists {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(())
+}
+
+/// Writes `text` to `path`; without `force` the file is created only if it does not exist
+/// (`create_new`, so a file that appeared while the command ran is not overwritten either).
+pub fn write_output(option: &str, path: &Path, force: bool, text: &str) -> Result<(), CmdError> {
+    use std::io::Write as _;
+    let mut opts = std::fs::File::options();
+    opts.write(true);
+    if force {
+        opts.create(true).truncate(true);
+    } else {
+        opts.create_new(true);
+    }
+    let result = opts.open(path).and_then(|mut f| {
+        f.write_all(text.as_bytes())?;
+        f.sync_all()
+    });
+    result.map_err(|source| {
+        if source.kind() == std::io::ErrorKind::AlreadyExists {
+            CmdError::Exists {
+                path: path.to_path_buf(),
+            }
+        } else {
+            CmdError::Output {
+                option: option.to_string(),
+                path: path.to_path_buf(),
+                source,
+            }
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -210,5 +252,22 @@ mod tests {
             "{e:?}"
         );
         assert!(check_output_dir("--plot", Path::new("x.png")).is_ok());
+    }
+
+    #[test]
+    fn an_existing_output_is_kept_unless_forced() {
+        let dir = std::env::temp_dir().join(format!("safeloop-out-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("runs.jsonl");
+        write_output("--out", &p, false, "first\n").unwrap();
+        let e = write_output("--out", &p, false, "second\n").unwrap_err();
+        assert!(matches!(e, CmdError::Exists { .. }), "{e:?}");
+        assert_eq!(e.exit_code(), 2);
+        assert!(check_output_new("--out", &p, false).is_err());
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "first\n");
+        assert!(check_output_new("--out", &p, true).is_ok());
+        write_output("--out", &p, true, "second\n").unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "second\n");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -12,7 +12,7 @@ use serde::Serialize;
 use clap::Args;
 
 use crate::emit as emit_table;
-use crate::error::{CmdError, check_output_dir};
+use crate::error::{CmdError, check_output_dir, check_output_new, write_output};
 use crate::sweep_grid::Line;
 
 /// `safeloop sweep merge` arguments.
@@ -21,9 +21,12 @@ pub struct MergeArgs {
     /// The shards' JSONL files.
     #[arg(required = true, value_name = "JSONL")]
     pub inputs: Vec<PathBuf>,
-    /// Write the merged lines here.
+    /// Write the merged lines here; an existing file is refused unless --force.
     #[arg(long, value_name = "JSONL")]
     pub out: Option<PathBuf>,
+    /// Overwrite an existing --out file.
+    #[arg(long)]
+    pub force: bool,
     /// Draw violations and settling time per grid point.
     #[arg(long, value_name = "PNG")]
     pub plot: Option<PathBuf>,
@@ -236,19 +239,16 @@ pub fn plot(path: &Path, rows: &[PointRow]) -> Result<(), CmdError> {
 
 /// Runs `safeloop sweep merge`.
 pub fn run(a: MergeArgs) -> Result<()> {
-    for (flag, p) in [("--out", &a.out), ("--plot", &a.plot)] {
-        if let Some(p) = p {
-            check_output_dir(flag, p)?;
-        }
+    if let Some(p) = &a.out {
+        check_output_new("--out", p, a.force)?;
+    }
+    if let Some(p) = &a.plot {
+        check_output_dir("--plot", p)?;
     }
     let lines = join(&a.inputs)?;
     if let Some(out) = &a.out {
         let text: String = lines.iter().map(|(raw, _)| format!("{raw}\n")).collect();
-        std::fs::write(out, text).map_err(|source| CmdError::Output {
-            option: "--out".into(),
-            path: out.clone(),
-            source,
-        })?;
+        write_output("--out", out, a.force, &text)?;
         eprintln!("wrote {} ({} lines)", out.display(), lines.len());
     }
     let rows = table(&lines);

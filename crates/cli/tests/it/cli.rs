@@ -16,6 +16,54 @@ pub(crate) struct Out {
     pub(crate) stderr: String,
 }
 
+/// One bad invocation: the arguments, the exit code it must give and a part of its message.
+pub(crate) struct BadRun {
+    pub(crate) args: Vec<String>,
+    pub(crate) code: i32,
+    pub(crate) needle: &'static str,
+}
+
+/// A [`BadRun`] from borrowed arguments.
+pub(crate) fn bad_run(args: &[&str], code: i32, needle: &'static str) -> BadRun {
+    bad_run_owned(args.iter().map(|s| s.to_string()).collect(), code, needle)
+}
+
+/// A [`BadRun`] from owned arguments.
+pub(crate) fn bad_run_owned(args: Vec<String>, code: i32, needle: &'static str) -> BadRun {
+    BadRun { args, code, needle }
+}
+
+/// Runs each row: its exit code, its needle in stderr, and the message led by `error: `
+/// (clap's usage errors, exit 2, may be exempted with `usage_may_differ`). Returns each run's
+/// stderr for checks of the caller's own.
+pub(crate) fn check_bad_runs(rows: &[BadRun], usage_may_differ: bool) -> Vec<String> {
+    rows.iter()
+        .map(|r| {
+            let args: Vec<&str> = r.args.iter().map(String::as_str).collect();
+            let out = safeloop(&args);
+            assert_eq!(
+                out.code, r.code,
+                "{args:?}: exit {}, expected {}\n{}",
+                out.code, r.code, out.stderr
+            );
+            assert!(
+                out.stderr.contains(r.needle),
+                "{args:?}: stderr lacks `{}`:\n{}",
+                r.needle,
+                out.stderr
+            );
+            if !(usage_may_differ && r.code == 2 && out.stderr.contains("Usage")) {
+                assert!(
+                    out.stderr.starts_with("error: "),
+                    "{args:?}:\n{}",
+                    out.stderr
+                );
+            }
+            out.stderr
+        })
+        .collect()
+}
+
 pub(crate) fn safeloop(args: &[&str]) -> Out {
     let mut child = Command::new(env!("CARGO_BIN_EXE_safeloop"))
         .args(args)

@@ -6,20 +6,6 @@ use std::time::{Duration, Instant};
 
 use super::cli::*;
 
-struct Row {
-    args: Vec<String>,
-    code: i32,
-    needle: &'static str,
-}
-
-fn row(args: &[&str], code: i32, needle: &'static str) -> Row {
-    Row {
-        args: args.iter().map(|s| s.to_string()).collect(),
-        code,
-        needle,
-    }
-}
-
 /// `sim` on the double integrator for 0.1 s, each base flag left out when `extra` sets it.
 fn sim(extra: &[&str]) -> Vec<String> {
     let mut v = vec!["sim".to_string()];
@@ -79,7 +65,8 @@ fn bad_inputs_exit_2_and_failed_runs_exit_1_with_one_cause() {
     );
     let grid_unknown = file("grid-unknown.toml", "scenario = \"x.toml\"\nshards = 2\n");
     let not_jsonl = file("not.jsonl", "{\"cell\": 1}\n");
-    let o = |args: Vec<String>, code, needle| Row { args, code, needle };
+    let o = bad_run_owned;
+    let row = bad_run;
     let rows = [
         // One duration syntax, negative values reach the parser.
         o(
@@ -220,35 +207,14 @@ fn bad_inputs_exit_2_and_failed_runs_exit_1_with_one_cause() {
         ),
     ];
     assert!(rows.len() >= 30, "{}", rows.len());
-    for r in &rows {
-        let args: Vec<&str> = r.args.iter().map(String::as_str).collect();
-        let out = safeloop(&args);
-        assert_eq!(
-            out.code, r.code,
-            "{args:?}: exit {}\n{}",
-            out.code, out.stderr
-        );
+    let stderrs = check_bad_runs(&rows, false);
+    for (r, err) in rows.iter().zip(&stderrs) {
         assert!(
-            out.stderr.contains(r.needle),
-            "{args:?}: lacks `{}`:\n{}",
-            r.needle,
-            out.stderr
+            err.matches("os error").count() <= 1,
+            "{:?}: a cause twice:\n{err}",
+            r.args
         );
-        assert!(
-            out.stderr.starts_with("error: "),
-            "{args:?}:\n{}",
-            out.stderr
-        );
-        assert!(
-            out.stderr.matches("os error").count() <= 1,
-            "{args:?}: a cause twice:\n{}",
-            out.stderr
-        );
-        assert!(
-            !out.stderr.contains(" { "),
-            "{args:?}: a Debug dump:\n{}",
-            out.stderr
-        );
+        assert!(!err.contains(" { "), "{:?}: a Debug dump:\n{err}", r.args);
     }
     assert!(
         !tmp("consistency-setup-never").exists(),

@@ -6,21 +6,6 @@ use std::time::{Duration, Instant};
 
 use super::cli::*;
 
-/// One bad invocation: the arguments, the exit code it must give and a part of its message.
-struct BadCase {
-    args: Vec<String>,
-    code: i32,
-    needle: &'static str,
-}
-
-fn case(args: &[&str], code: i32, needle: &'static str) -> BadCase {
-    BadCase {
-        args: args.iter().map(|s| s.to_string()).collect(),
-        code,
-        needle,
-    }
-}
-
 #[test]
 fn exit_codes_per_error() {
     let malformed = write_trace("exit-codes-bad.trace", "0.01", &["0 1 1", "1 1 q"]);
@@ -71,7 +56,8 @@ fn exit_codes_per_error() {
         .map(|s| s.to_string())
         .collect()
     };
-    let owned = |args: Vec<String>, code: i32, needle: &'static str| BadCase { args, code, needle };
+    let owned = bad_run_owned;
+    let case = bad_run;
     let cases = [
         // sim: input at fault, 2.
         owned(
@@ -167,28 +153,7 @@ fn exit_codes_per_error() {
         ),
     ];
     assert!(cases.len() >= 15);
-    for c in &cases {
-        let args: Vec<&str> = c.args.iter().map(String::as_str).collect();
-        let out = safeloop(&args);
-        assert_eq!(
-            out.code, c.code,
-            "{args:?}: exit {}, expected {}\n{}",
-            out.code, c.code, out.stderr
-        );
-        assert!(
-            out.stderr.contains(c.needle),
-            "{args:?}: stderr lacks `{}`:\n{}",
-            c.needle,
-            out.stderr
-        );
-        if c.code != 2 || !out.stderr.contains("Usage") {
-            assert!(
-                out.stderr.starts_with("error: "),
-                "{args:?}:\n{}",
-                out.stderr
-            );
-        }
-    }
+    check_bad_runs(&cases, true);
     assert!(!Path::new(never).exists(), "a refused synth wrote {never}");
 }
 

@@ -170,6 +170,52 @@ fn four_shards_merged_equal_the_unsharded_run_byte_for_byte() {
     let out = safeloop(&["sweep", "merge", &shards[0], &shards[0]]);
     assert_eq!(out.code, 2, "{}", out.stderr);
     assert!(out.stderr.contains("appears twice"), "{}", out.stderr);
+
+    // An existing --out is kept: refused before the sweep runs, written again only with --force.
+    std::fs::write(&merged, "kept\n").unwrap();
+    let mut again: Vec<&str> = vec!["sweep", "merge"];
+    again.extend(shards.iter().map(String::as_str));
+    again.extend(["--out", merged.to_str().unwrap()]);
+    let out = safeloop(&again);
+    assert_eq!(out.code, 2, "{}", out.stderr);
+    assert!(out.stderr.contains("exists"), "{}", out.stderr);
+    assert_eq!(std::fs::read_to_string(&merged).unwrap(), "kept\n");
+    again.push("--force");
+    run_ok(&again);
+    assert_eq!(std::fs::read(&merged).unwrap(), whole);
+    let out = safeloop(&["sweep", grid, "--out", all.to_str().unwrap()]);
+    assert_eq!(out.code, 2, "{}", out.stderr);
+    assert!(out.stderr.contains("exists"), "{}", out.stderr);
+    assert_eq!(std::fs::read(&all).unwrap(), whole);
+}
+
+#[test]
+fn trace_record_refuses_an_existing_out_before_recording() {
+    let dir = tmp("record-exists");
+    std::fs::create_dir_all(&dir).unwrap();
+    let out_path = dir.join("mine.trace");
+    std::fs::write(&out_path, "recorded earlier\n").unwrap();
+    let t0 = std::time::Instant::now();
+    let out = safeloop(&[
+        "trace",
+        "record",
+        "--peer",
+        "127.0.0.1:9",
+        "--bind",
+        "127.0.0.1:0",
+        "--duration",
+        "30",
+        "--out",
+        out_path.to_str().unwrap(),
+    ]);
+    assert_eq!(out.code, 2, "{}", out.stderr);
+    assert!(out.stderr.contains("exists"), "{}", out.stderr);
+    // Refused before the 30 s recording, not after it.
+    assert!(t0.elapsed().as_secs() < 20, "took {:?}", t0.elapsed());
+    assert_eq!(
+        std::fs::read_to_string(&out_path).unwrap(),
+        "recorded earlier\n"
+    );
 }
 
 /// Parses the block-style YAML subset of a Kubernetes manifest (maps, `- ` sequences, flow
