@@ -31,6 +31,7 @@ pub mod plant_link;
 pub mod proxy;
 pub mod recorder;
 pub mod replay;
+pub mod service_lock;
 pub mod setup;
 pub mod shell;
 pub mod ticker;

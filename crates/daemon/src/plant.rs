@@ -331,6 +331,8 @@ fn on_event(
 /// Serves the actuator until `stop` is set, the link fails, or `steps` inputs were applied.
 /// Prints the ready line on stderr once the link is open; returns the statistics.
 pub fn serve(mut setup: Setup, steps: Option<u64>, stop: &AtomicBool) -> Result<Stats, ShellError> {
+    // Before the log: a second plant on a service must not touch anything of the first.
+    let _lock = crate::service_lock::acquire(&setup.service)?;
     let log = ShellLog::open(setup.log.as_deref(), &setup.meta)?;
     let mut link = match PlantLink::open(&setup.service) {
         Ok(l) => l,

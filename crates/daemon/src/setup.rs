@@ -356,17 +356,28 @@ fn write_file(path: &Path, text: &str, force: bool) -> Result<(), SetupError> {
     })
 }
 
-/// Writes a fresh key (`safeloop.key`, mode 0600) and the three [`files`] into `dir`, which
-/// is created; an existing file is overwritten only with `force`.
+/// Writes the three [`files`] and a fresh key (`safeloop.key`, mode 0600) into `dir`, which
+/// is created; an existing file is overwritten only with `force`. Nothing is written until
+/// the three configurations are built and none of the four files is in the way, and the key
+/// comes last: a refused setup never leaves a new key next to old configurations.
 pub fn write(args: &SetupOptions, dir: &Path, force: bool) -> Result<(), SetupError> {
     let files = files(args)?;
+    let key_path = dir.join("safeloop.key");
+    if !force
+        && let Some(taken) = files
+            .iter()
+            .map(|(name, _)| dir.join(name))
+            .chain([key_path.clone()])
+            .find(|p| p.exists())
+    {
+        return Err(SetupError::Exists(taken));
+    }
     std::fs::create_dir_all(dir).map_err(|source| SetupError::Write {
         path: dir.to_path_buf(),
         source,
     })?;
-    let key_path = dir.join("safeloop.key");
-    if key_path.exists() && !force {
-        return Err(SetupError::Exists(key_path));
+    for (name, text) in &files {
+        write_file(&dir.join(name), text, force)?;
     }
     let mut key = [0u8; 32];
     rand::rng().fill_bytes(&mut key);
@@ -391,8 +402,40 @@ pub fn write(args: &SetupOptions, dir: &Path, force: bool) -> Result<(), SetupEr
             .map_err(key_err)?;
     }
     writeln!(f, "{hex}").map_err(key_err)?;
-    for (name, text) in &files {
-        write_file(&dir.join(name), text, force)?;
-    }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_refused_setup_writes_no_key_and_a_full_one_writes_all_four() {
+        let dir = tempfile::tempdir().unwrap();
+        let old = "# an earlier loop's\n";
+        std::fs::write(dir.path().join("controller.toml"), old).unwrap();
+        let opts = SetupOptions::default();
+        let e = write(&opts, dir.path(), false).unwrap_err();
+        assert!(
+            matches!(&e, SetupError::Exists(p) if p.ends_with("controller.toml")),
+            "{e}"
+        );
+        for name in ["safeloop.key", "plant.toml", "actuator.toml"] {
+            assert!(!dir.path().join(name).exists(), "{name} was written");
+        }
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join("controller.toml")).unwrap(),
+            old
+        );
+        write(&opts, dir.path(), true).unwrap();
+        for name in [
+            "safeloop.key",
+            "plant.toml",
+            "actuator.toml",
+            "controller.toml",
+        ] {
+            assert!(dir.path().join(name).exists(), "{name} missing");
+        }
+        assert!(crate::actuator::load(&dir.path().join("actuator.toml")).is_ok());
+    }
 }

@@ -75,6 +75,27 @@ pub enum ShellError {
     /// The controller refused the actuator's session: the two configurations disagree.
     #[error("handshake refused")]
     Refused(#[source] governor::node::NodeError),
+    /// Another plant runs on this service (it holds the service's lock file).
+    #[error(
+        "service `{service}` is already served by another safeloop-plant (pid {pid}, lock {path}): one plant per service"
+    )]
+    ServiceBusy {
+        /// The service.
+        service: String,
+        /// The pid the holder wrote into the lock file.
+        pid: String,
+        /// The lock file.
+        path: String,
+    },
+    /// The service's lock file cannot be created or locked.
+    #[error("lock file {path}")]
+    Lock {
+        /// The lock file.
+        path: String,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 impl ShellError {
@@ -85,7 +106,8 @@ impl ShellError {
             ShellError::Config(_)
             | ShellError::Field { .. }
             | ShellError::Key { .. }
-            | ShellError::Refused(_) => 2,
+            | ShellError::Refused(_)
+            | ShellError::ServiceBusy { .. } => 2,
             // An invalid service name is written in the configuration (or on the command line).
             ShellError::PlantLink(LinkError::ServiceName { .. }) => 2,
             ShellError::Socket { .. }
@@ -93,7 +115,8 @@ impl ShellError {
             | ShellError::Log(_)
             | ShellError::Thread { .. }
             | ShellError::Signal(_)
-            | ShellError::Output(_) => 1,
+            | ShellError::Output(_)
+            | ShellError::Lock { .. } => 1,
         }
     }
 }

@@ -240,6 +240,18 @@ impl ControllerNode {
         self.session
     }
 
+    /// Forgets the current session (controller, epoch estimate, pending downlink), so that the
+    /// next verified downlink starts a new one even under the same id: the daemon calls it
+    /// when an actuator restarted under a fixed session id (its hello carries a newer epoch).
+    pub fn end_session(&mut self) {
+        self.session = None;
+        self.controller = None;
+        self.pending = None;
+        self.offsets.clear();
+        self.epoch = None;
+        self.started = false;
+    }
+
     /// The step computed next.
     pub fn next_step(&self) -> u64 {
         self.next

@@ -199,7 +199,9 @@ impl RejectCounters {
             + self.unverified
     }
 
-    fn count(&mut self, r: &Reject) {
+    /// Counts one rejection under its reason (for a filter outside [`Receiver`], e.g. the
+    /// controller daemon's receive thread).
+    pub fn count_rejection(&mut self, r: &Reject) {
         let c = match r {
             Reject::Malformed(_) => &mut self.malformed,
             Reject::BadTag => &mut self.bad_tag,
@@ -284,7 +286,7 @@ impl Receiver {
     /// Counts a rejection decided outside the receiver (e.g. a packet of another session that
     /// the caller chose not to adopt), so the counters stay complete.
     pub fn count_rejection(&mut self, e: &Reject) {
-        self.counters.count(e);
+        self.counters.count_rejection(e);
     }
 
     /// Switches to another session (e.g. the peer restarted) and forgets the last step.
@@ -334,7 +336,7 @@ impl Receiver {
                 self.last = Some(p.step());
                 self.counters.accepted += 1;
             }
-            Err(e) => self.counters.count(e),
+            Err(e) => self.counters.count_rejection(e),
         }
         r
     }
@@ -370,7 +372,7 @@ impl Receiver {
                 }
             });
         if let Err(e) = &r {
-            self.counters.count(e);
+            self.counters.count_rejection(e);
         }
         r
     }
@@ -395,7 +397,7 @@ impl Receiver {
             Ok(p)
         };
         if let Err(e) = &r {
-            self.counters.count(e);
+            self.counters.count_rejection(e);
         }
         r
     }
@@ -429,7 +431,7 @@ impl Receiver {
             other => Reject::Malformed(other),
         });
         if let Err(e) = &r {
-            self.counters.count(e);
+            self.counters.count_rejection(e);
         }
         r
     }

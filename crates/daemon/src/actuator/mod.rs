@@ -37,6 +37,7 @@
 //! path = "actuator.mcap"
 //! ```
 
+mod plant_side;
 mod run;
 
 pub use run::{RunSummary, run};

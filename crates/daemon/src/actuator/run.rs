@@ -13,9 +13,10 @@ use wire::{
     Body, Downlink, Hello, Key, Limits, Packet, Receiver, RejectCounters, Role, try_encode,
 };
 
+use super::plant_side::Plant;
 use super::{META_SPEC, Resolved};
 use crate::log::{ActuatorTick, Arrival, Level, Rejections, RunMeta, SessionStart, Timing, now_ns};
-use crate::plant_link::{ActuatorLink, LinkError};
+use crate::plant_link::ActuatorLink;
 use crate::shell::{ShellError, ShellLog, field};
 use crate::ticker::{LatenessStats, LatenessSummary, Tick, Ticker};
 
@@ -69,15 +70,18 @@ struct Sockets {
     /// A hello goes out every this many steps (about 100 ms), so a controller that starts
     /// late, or lost the first, learns the session soon.
     hello_every: u64,
+    /// The session's first step (its epoch), which every hello carries: 0, or with a fixed
+    /// `network.session` the wall clock in periods, so steps never repeat across restarts.
+    epoch: Arc<AtomicU64>,
 }
 
 impl Sockets {
-    /// Sends the hello of step `step` (period and design fingerprint; protocol v2).
-    fn send_hello(&self, step: u64) {
+    /// Sends a hello (the session's epoch step, period and design fingerprint; protocol v2).
+    fn send_hello(&self) {
         let pkt = Packet::new(
             self.session(),
             Body::Hello(Hello {
-                step,
+                step: self.epoch(),
                 period_ns: self.period_ns,
                 design: self.design,
             }),
@@ -91,11 +95,16 @@ impl Sockets {
         self.session.load(Ordering::Relaxed)
     }
 
-    /// A new session: the socket thread takes only its packets from now on, and what is queued
-    /// (of the old one) is dropped.
-    fn new_session(&self, session: u64) {
+    fn epoch(&self) -> u64 {
+        self.epoch.load(Ordering::Relaxed)
+    }
+
+    /// A new session starting at step `epoch`: the socket thread takes only its packets from
+    /// now on, and what is queued (of the old one) is dropped.
+    fn new_session(&self, session: u64, epoch: u64) {
         self.session.store(session, Ordering::Relaxed);
-        self.applying(0);
+        self.epoch.store(epoch, Ordering::Relaxed);
+        self.applying(epoch);
         let _ = self.drain();
     }
 
@@ -158,6 +167,7 @@ fn spawn_receiver(
     r: &Resolved,
     (sock, send): (UdpSocket, UdpSocket),
     session: u64,
+    epoch: u64,
 ) -> Result<Sockets, ShellError> {
     let limits = Limits {
         nx: None,
@@ -168,7 +178,7 @@ fn spawn_receiver(
     let queue = Arc::new(Mutex::new(VecDeque::with_capacity(QUEUE)));
     let shared_session = Arc::new(AtomicU64::new(session));
     let ss = shared_session.clone();
-    let applying = Arc::new(AtomicU64::new(0));
+    let applying = Arc::new(AtomicU64::new(epoch));
     let stop = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(Mutex::new(RejectCounters::default()));
     let overflow = Arc::new(AtomicU64::new(0));
@@ -225,6 +235,7 @@ fn spawn_receiver(
         period_ns: r.period.as_nanos() as u64,
         design: r.design,
         hello_every: (0.1 / r.period.as_secs_f64()).ceil().max(1.0) as u64,
+        epoch: Arc::new(AtomicU64::new(epoch)),
     })
 }
 
@@ -252,102 +263,6 @@ fn open_log(r: &Resolved, session: u64) -> Result<ShellLog, ShellError> {
     ShellLog::open(r.log.as_deref(), &meta)
 }
 
-/// The plant link as the tick loop sees it: lock-step, with a plant that may go away and
-/// come back.
-struct Plant {
-    link: ActuatorLink,
-    session: u64,
-    /// The plant counts its own steps (it only advances on inputs): input k -> state k + 1.
-    next: u64,
-    /// Consecutive steps without a state.
-    missing: u64,
-    /// About a second of silence before the plant counts as gone.
-    gone_after: u64,
-    state_timeout: Duration,
-    last_rehello: Instant,
-    /// The plant answered a HELLO after going silent: it restarted, at a state of its own.
-    restarted: bool,
-}
-
-impl Plant {
-    /// x_t, or `None` when the plant did not answer in time (the input stays held).
-    fn state(
-        &mut self,
-        t: u64,
-        node: &ActuatorNode,
-        log: &ShellLog,
-    ) -> Result<Option<Vec<f64>>, ShellError> {
-        // Once the plant counts as gone, only a HELLO now and then probes it: waiting on the
-        // link at every tick would spend each period on a dead peer.
-        let polled = if self.missing >= self.gone_after {
-            None
-        } else {
-            // After a miss, only look for the late answer: a dead peer must not cost a period.
-            let wait = if self.missing == 0 {
-                self.state_timeout
-            } else {
-                Duration::ZERO
-            };
-            self.link.wait_state(self.session, self.next, wait)?
-        };
-        if let Some(s) = polled {
-            if self.missing >= self.gone_after {
-                answers_again(t, log);
-            }
-            self.missing = 0;
-            return Ok(Some(s.x));
-        }
-        self.missing += 1;
-        if self.missing == 1 {
-            log.event(
-                Level::Warning,
-                format!(
-                    "step {t}: no state from the plant within {:?}: holding {:?}",
-                    self.state_timeout,
-                    node.current()
-                ),
-            );
-        }
-        if self.missing == self.gone_after {
-            log.event(
-                Level::Error,
-                format!(
-                    "step {t}: the plant has not answered for {} steps",
-                    self.gone_after
-                ),
-            );
-            eprintln!("safeloop-actuator: step {t}: the plant does not answer; holding the input");
-        }
-        // A plant that restarted waits for a HELLO: ask again now and then.
-        if self.missing < self.gone_after || self.last_rehello.elapsed() < Duration::from_secs(1) {
-            return Ok(None);
-        }
-        self.last_rehello = Instant::now();
-        match self.link.hello(self.session, self.state_timeout) {
-            Ok(x) => {
-                self.next = 0;
-                self.missing = 0;
-                self.restarted = true;
-                answers_again(t, log);
-                Ok(Some(x))
-            }
-            Err(LinkError::NoPlant { .. }) => Ok(None),
-            Err(e) => Err(e.into()),
-        }
-    }
-
-    fn send_input(&mut self, u: &[f64]) -> Result<(), ShellError> {
-        self.link.send_input(self.session, self.next, u)?;
-        self.next += 1;
-        Ok(())
-    }
-}
-
-fn answers_again(t: u64, log: &ShellLog) {
-    log.event(Level::Warning, format!("step {t}: the plant answers again"));
-    eprintln!("safeloop-actuator: step {t}: the plant answers again");
-}
-
 /// Counters of the tick loop.
 #[derive(Default)]
 struct Counts {
@@ -373,7 +288,8 @@ fn tick(
     log: &ShellLog,
     counts: &mut Counts,
 ) -> Result<Option<Vec<f64>>, ShellError> {
-    let t = tick.step;
+    // The ticker counts from the session's start; the wire's steps from its epoch.
+    let t = tick.step + sockets.epoch();
     let arrived = sockets.drain();
     let Some(x) = plant.state(t, node, log)? else {
         // No state: the input stays held, nothing is sent; the packets for t are lost.
@@ -417,8 +333,8 @@ fn tick(
         );
     }
     sockets.applying(t + 1);
-    if t.is_multiple_of(sockets.hello_every) {
-        sockets.send_hello(t);
+    if (t - sockets.epoch()).is_multiple_of(sockets.hello_every) {
+        sockets.send_hello();
     }
     sockets.send_downlink(out.downlink);
     Ok(None)
@@ -426,6 +342,21 @@ fn tick(
 
 /// A node for `session` around a fresh smart actuator for the plant's state `x0`.
 fn new_node(r: &Resolved, x0: &[f64], session: u64) -> Result<ActuatorNode, ShellError> {
+    // A set for another plant would check the wrong coordinates: refused before step 0.
+    if let Some(actuator::MonitorSpec::Set(set)) = r.config.actuator.monitor()
+        && set.n != x0.len()
+    {
+        return Err(field(
+            &r.origin,
+            "actuator.monitor",
+            format!(
+                "the set is for n = {} states, the plant on service `{}` reports {} states",
+                set.n,
+                r.config.plant.service,
+                x0.len()
+            ),
+        ));
+    }
     let actuator = r
         .config
         .actuator
@@ -450,14 +381,15 @@ fn restart_session(
     counts: &mut Counts,
 ) -> Result<(), ShellError> {
     let session = now_ns().max(lp.sockets.session().saturating_add(1));
+    let epoch = epoch_step(r);
     counts.earlier = counts.earlier.merged(&lp.node.counters());
     counts.earlier_rejected += lp.node.actuator_rejected();
     counts.earlier_inadmissible += lp.node.inadmissible();
     *lp.node = new_node(r, x, session)?;
-    lp.sockets.new_session(session);
+    lp.sockets.new_session(session, epoch);
     lp.ticks.ticker = Ticker::starting_at(r.period, Instant::now(), 0);
     lp.ticks.next();
-    let s0 = lp.node.start(x);
+    let s0 = start_at(lp.node, x, epoch);
     // The restarted plant's x_0 is checked like the first session's: its u_0 is admissible
     // for it, or the notes say why not.
     for (level, note) in super::start_notes(&r.config.actuator, lp.node.start_status()) {
@@ -465,8 +397,8 @@ fn restart_session(
         lp.log.event(level, note);
     }
     lp.plant.send_input(&s0.u)?;
-    lp.sockets.applying(1);
-    lp.sockets.send_hello(0);
+    lp.sockets.applying(epoch + 1);
+    lp.sockets.send_hello();
     let msg = format!("the plant restarted: new session {session:#x} from x = {x:?}");
     eprintln!("safeloop-actuator: WARN {msg}");
     lp.log.event(Level::Warning, msg);
@@ -482,6 +414,25 @@ fn restart_session(
     Ok(())
 }
 
+/// The first step of a new session: 0, or with a fixed `network.session` (tests) the wall
+/// clock in periods. A tick never runs ahead of real time, so an actuator restarted under the
+/// same fixed id counts on from past every step its earlier run used: its old uplinks are
+/// `late`, and the controller sees the newer epoch in the hello and starts a new session.
+fn epoch_step(r: &Resolved) -> u64 {
+    if r.config.network.session.is_some() {
+        now_ns() / (r.period.as_nanos() as u64).max(1)
+    } else {
+        0
+    }
+}
+
+/// Step `epoch` of a session, its known initial condition (the node counts from 0 inside).
+fn start_at(node: &mut ActuatorNode, x0: &[f64], epoch: u64) -> Downlink {
+    let mut s0 = node.start(x0);
+    s0.step = epoch;
+    s0
+}
+
 /// What the tick loop drives.
 struct LoopState<'a> {
     ticks: &'a mut Ticks,
@@ -495,11 +446,12 @@ struct LoopState<'a> {
 pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError> {
     let cfg = &r.config;
     let session = cfg.network.session.unwrap_or_else(now_ns);
+    let epoch = epoch_step(&r);
     let bound = bind(&r)?;
     let (link, x0) = connect_plant(&r, session)?;
     let mut node = new_node(&r, &x0, session)?;
     let log = open_log(&r, session)?;
-    let sockets = spawn_receiver(&r, bound, session)?;
+    let sockets = spawn_receiver(&r, bound, session, epoch)?;
     eprintln!(
         "safeloop-actuator: session {session:#x}, {} at {} ms, plant `{}` ({} states), listening on {}, downlink to {}",
         cfg.actuator.kind(),
@@ -513,6 +465,13 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
         Level::Info,
         format!("session {session:#x} started, x0 = {x0:?}"),
     );
+    if r.design == [0; 32] {
+        // Then the controller can check only the period: a controller built for another
+        // design would be taken. Loud, not refused: hand-written test configurations omit it.
+        let msg = "no `loop.design` in the configuration: the hello carries no design fingerprint, so the controller checks only the period (`safeloop setup` writes it)";
+        eprintln!("safeloop-actuator: WARN {msg}");
+        log.event(Level::Warning, msg);
+    }
 
     let period = r.period;
     let state_timeout = period.mul_f64(cfg.plant.state_timeout.unwrap_or(0.5));
@@ -535,14 +494,14 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     // Step 0: the known initial condition (x_0, u_0); no packet is applied. The node decides
     // it, as in the simulator.
     ticks.next();
-    let s0 = node.start(&x0);
+    let s0 = start_at(&mut node, &x0, epoch);
     for (level, note) in super::start_notes(&cfg.actuator, node.start_status()) {
         eprintln!("safeloop-actuator: {note}");
         log.event(level, note);
     }
     plant.send_input(&s0.u)?;
-    sockets.applying(1);
-    sockets.send_hello(0);
+    sockets.applying(epoch + 1);
+    sockets.send_hello();
     log.write(
         "/actuator/session",
         SessionStart {

@@ -27,6 +27,7 @@
 
 pub mod config;
 mod run;
+mod screen;
 
 pub use config::{ControllerSection, Design, META_PERIOD, META_SECTION, design};
 pub use run::{RunSummary, build_node, run};

@@ -1,10 +1,10 @@
 //! The controller daemon's run: its sockets, the loop that waits for downlinks and computes
 //! steps, and the summary printed at exit.
 
+use std::collections::HashMap;
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use governor::node::NodeError;
@@ -13,6 +13,7 @@ use serde::Serialize;
 use sim::DesignCache;
 use wire::{Body, Command, Key, Limits, Packet, RejectCounters, Uplink, try_encode};
 
+use super::screen::{Queue, Screen};
 use super::{META_PERIOD, META_SECTION, Resolved};
 use crate::log::{ControllerStep, Level, Rejections, RunMeta, SessionStart, Timing};
 use crate::shell::{ShellError, ShellLog};
@@ -42,18 +43,26 @@ pub struct RunSummary {
     pub overflow: u64,
     /// Steps whose controller found no admissible input (an empty packet was sent).
     pub infeasible: u64,
+    /// Hellos that did not match this controller while a session ran (replayed or from a
+    /// misconfigured actuator): counted and warned about, the session goes on.
+    pub mismatch: u64,
 }
 
-/// A datagram and the monotonic time it arrived at.
-type Arrived = (u64, Vec<u8>);
+/// A screened packet and the monotonic time it arrived at.
+type Arrived = (u64, Packet);
+
+/// Entries of the queue to the control thread: about 1.3 s of a 5 ms loop's downlinks and
+/// hellos, which the screen lets through at most once each.
+const QUEUE: usize = 256;
 
 /// The nanoseconds since the daemon started: the node's clock.
 type Mono = Arc<dyn Fn() -> u64 + Send + Sync>;
 
 /// The receive thread and what it shares with the control loop.
 struct Sockets {
-    rx: Receiver<Arrived>,
-    overflow: Arc<AtomicU64>,
+    queue: Arc<Queue<Arrived>>,
+    /// The receive thread's refusals.
+    screened: Arc<Mutex<RejectCounters>>,
     thread: std::thread::JoinHandle<()>,
     send: UdpSocket,
     actuator: SocketAddr,
@@ -69,8 +78,16 @@ fn bind(r: &Resolved) -> Result<UdpSocket, ShellError> {
     })
 }
 
+impl Sockets {
+    /// The receive thread's refusals so far.
+    fn screened(&self) -> RejectCounters {
+        self.screened.lock().map(|g| *g).unwrap_or_default()
+    }
+}
+
 /// Starts the receive thread on `sock`: blocking reads, each datagram stamped with its
-/// arrival time and queued.
+/// arrival time, authenticated and screened ([`Screen`]) before it is queued, so that junk
+/// and replays at any rate cost the control thread nothing and never take a slot.
 fn spawn_receiver(
     r: &Resolved,
     sock: UdpSocket,
@@ -82,9 +99,10 @@ fn spawn_receiver(
         addr: r.config.network.listen,
         source,
     })?;
-    let (tx, rx) = sync_channel::<Arrived>(1024);
-    let overflow = Arc::new(AtomicU64::new(0));
-    let o = overflow.clone();
+    let queue = Arc::new(Queue::new(QUEUE));
+    let screened = Arc::new(Mutex::new(RejectCounters::default()));
+    let (q, c) = (queue.clone(), screened.clone());
+    let mut screen = Screen::new(r.key.clone(), limits(r));
     // Only for noticing `stop`: the kernel's coarse timeout does not matter here.
     let _ = sock.set_read_timeout(Some(Duration::from_millis(100)));
     let thread = std::thread::Builder::new()
@@ -96,12 +114,15 @@ fn spawn_receiver(
                 let Ok((n, _src)) = sock.recv_from(&mut buf) else {
                     continue;
                 };
-                match tx.try_send((mono(), buf[..n].to_vec())) {
-                    Ok(()) => {}
-                    Err(TrySendError::Full(_)) => {
-                        o.fetch_add(1, Ordering::Relaxed);
+                let at = mono();
+                let r = screen.screen(at, &buf[..n]);
+                match r {
+                    Ok(p) => q.push((at, p)),
+                    Err(_) => {
+                        if let Ok(mut g) = c.lock() {
+                            *g = screen.counters();
+                        }
                     }
-                    Err(TrySendError::Disconnected(_)) => break,
                 }
             }
         })
@@ -110,17 +131,32 @@ fn spawn_receiver(
             source,
         })?;
     Ok(Sockets {
-        rx,
-        overflow,
+        queue,
+        screened,
         thread,
         send,
         actuator: r.config.network.actuator,
     })
 }
 
+/// The limits received numbers are checked against: the design's dimensions.
+fn limits(r: &Resolved) -> Limits {
+    Limits {
+        nx: Some(r.design.model.n()),
+        nu: Some(r.design.model.m()),
+        ..Limits::default()
+    }
+}
+
 /// The node of a resolved configuration: its timing, the per-session controller factory, the
 /// mapped reference, the handshake (period, design fingerprint) and the receive limits.
 pub fn build_node(r: &Resolved) -> ControllerNode {
+    build_node_from(r, Arc::new(AtomicU64::new(0)))
+}
+
+/// [`build_node`] with the reference's time measured from the step in `epoch` (the current
+/// session's first step, which its hello carries: 0 unless the session id is fixed).
+fn build_node_from(r: &Resolved, epoch: Arc<AtomicU64>) -> ControllerNode {
     let cfg = &r.config;
     let period_ns = (cfg.timing.period_ms * 1e6).round() as u64;
     let mut timing = NodeTiming::new(period_ns);
@@ -149,7 +185,7 @@ pub fn build_node(r: &Resolved) -> ControllerNode {
     );
     let mut cache: Option<(Vec<f64>, Vec<f64>)> = None;
     let reference_fn = Box::new(move |t: u64| {
-        let out = reference.at_step(t, period_s);
+        let out = reference.at_step(t.saturating_sub(epoch.load(Ordering::Relaxed)), period_s);
         if let Some((raw, mapped)) = &cache
             && *raw == out
         {
@@ -183,14 +219,14 @@ pub fn build_node(r: &Resolved) -> ControllerNode {
     let design = sim::catalogue::actuator_spec(kind, &r.design.model, &r.design.options, &designs)
         .map(|spec| crate::handshake::fingerprint(&r.design, &spec))
         .unwrap_or([0; 32]);
-    let limits = Limits {
-        nx: Some(r.design.model.n()),
-        nu: Some(r.design.model.m()),
-        ..Limits::default()
-    };
+    if design == [0; 32] {
+        eprintln!(
+            "safeloop-controller: WARN no design fingerprint for `{kind}` (its actuator law cannot be built): only the period is checked"
+        );
+    }
     ControllerNode::new(r.key.clone(), timing, factory, reference_fn)
         .with_handshake(design)
-        .with_limits(limits)
+        .with_limits(limits(r))
 }
 
 fn open_log(r: &Resolved) -> Result<ShellLog, ShellError> {
@@ -219,15 +255,64 @@ struct Loop<'a> {
     lateness: LatenessStats,
     solve_us: Vec<f64>,
     last_arrival: u64,
+    /// The epoch step of each session a hello announced (the screen drops older epochs).
+    epochs: HashMap<u64, u64>,
+    /// The current session's epoch step, read by the reference.
+    epoch: Arc<AtomicU64>,
+    /// When the current session's last downlink was taken.
+    last_taken: Option<u64>,
+    /// The session last warned about for a hello without a design fingerprint.
+    warned_unchecked: Option<u64>,
 }
 
 impl Loop<'_> {
-    /// Hands a datagram to the node; a new session is logged, a controller that cannot start
-    /// from its packet (e.g. an infeasible initial state for the MPC) too.
-    fn on_datagram(&mut self, at: u64, datagram: &[u8]) -> Result<(), NodeError> {
+    /// A hello's epoch step: an actuator restarted under the same (fixed) session id counts
+    /// its steps on from a newer epoch, so the running session ends and the next downlink
+    /// starts a new one. Warns once per session about a hello without a design fingerprint.
+    fn on_hello(&mut self, session: u64, h: &wire::Hello) {
+        if h.design == [0; 32] && self.warned_unchecked != Some(session) {
+            self.warned_unchecked = Some(session);
+            let msg = format!(
+                "session {session:#x}: the actuator sends no design fingerprint (no `loop.design` in its configuration): the design check is off, only the period is checked"
+            );
+            eprintln!("safeloop-controller: WARN {msg}");
+            self.log.event(Level::Warning, msg);
+        }
+        let known = self.epochs.get(&session).copied();
+        if known.is_some_and(|e| h.step <= e) {
+            return;
+        }
+        if self.epochs.len() >= 64 {
+            self.epochs.clear();
+        }
+        self.epochs.insert(session, h.step);
+        if known.is_some() && self.node.session() == Some(session) {
+            let msg = format!(
+                "session {session:#x}: the actuator restarted under the same session id (epoch step {} after {}): a new session",
+                h.step,
+                known.unwrap_or(0)
+            );
+            eprintln!("safeloop-controller: WARN {msg}");
+            self.log.event(Level::Warning, msg);
+            self.node.end_session();
+            self.last_taken = None;
+        }
+    }
+
+    /// Hands a screened packet to the node; a new session is logged, a controller that cannot
+    /// start from its packet (e.g. an infeasible initial state for the MPC) too.
+    fn on_packet(&mut self, at: u64, packet: Packet) -> Result<(), NodeError> {
         self.last_arrival = at;
-        match self.node.on_datagram(at, datagram) {
+        if let Body::Hello(h) = &packet.body {
+            self.on_hello(packet.session, h);
+        }
+        match self.node.on_packet(at, packet) {
             Ok(Ok(Accepted::NewSession { session, initial })) => {
+                self.last_taken = Some(at);
+                self.epoch.store(
+                    self.epochs.get(&session).copied().unwrap_or(0),
+                    Ordering::Relaxed,
+                );
                 self.summary.sessions += 1;
                 self.log.event(
                     Level::Info,
@@ -236,10 +321,23 @@ impl Loop<'_> {
                 self.log
                     .write("/controller/session", SessionStart { session, initial });
             }
-            Ok(Ok(Accepted::Downlink(_) | Accepted::Hello(_))) | Ok(Err(_)) => {}
+            Ok(Ok(Accepted::Downlink(_))) => self.last_taken = Some(at),
+            Ok(Ok(Accepted::Hello(_))) | Ok(Err(_)) => {}
+            Err(NodeError::Mismatch { .. })
+                if self.node.session().is_some()
+                    && self
+                        .last_taken
+                        .is_some_and(|t| at.saturating_sub(t) <= SESSION_ALIVE_NS) =>
+            {
+                // A session is running: a mismatching hello is a replay (of a hello recorded
+                // before a configuration changed) or another actuator, and must not stop the
+                // loop that works; it is counted and warned about (rate-limited).
+                self.summary.mismatch += 1;
+            }
             Err(e @ NodeError::Mismatch { .. }) => {
-                // Two configurations that disagree: no command of this controller is safe for
-                // that actuator, so it stops (exit 2) and the actuator holds its input.
+                // Two configurations that disagree at session start: no command of this
+                // controller is safe for that actuator, so it stops (exit 2) and the actuator
+                // holds its input.
                 eprintln!("safeloop-controller: ERROR refusing the session: {e}");
                 self.log
                     .event(Level::Error, format!("refusing the session: {e}"));
@@ -322,10 +420,15 @@ impl Loop<'_> {
     }
 }
 
+/// A session whose last downlink is older than this is no longer running: a mismatching
+/// hello then refuses the session instead of being only counted.
+const SESSION_ALIVE_NS: u64 = 1_000_000_000;
+
 /// Waits for downlinks and computes steps until `stop` is set, or a hello refused the session.
 fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) -> Result<(), NodeError> {
     let mut last_periodic = (lp.mono)();
     let mut last_rejections = RejectCounters::default();
+    let mut last_mismatch = 0;
     while !stop.load(Ordering::Relaxed) {
         let now = (lp.mono)();
         let wait_ns = match lp.node.compute_at_ns() {
@@ -336,24 +439,33 @@ fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) -> Result<
         if wait_ns > 0 {
             // A channel, not SO_RCVTIMEO: the kernel rounds socket timeouts up to whole jiffies
             // (4 ms at HZ = 250), which would miss most wait deadlines of a 5 ms loop.
-            match sockets.rx.recv_timeout(Duration::from_nanos(wait_ns)) {
-                Ok((at, datagram)) => lp.on_datagram(at, &datagram)?,
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => break,
+            if let Some((at, packet)) = sockets.queue.pop_timeout(Duration::from_nanos(wait_ns)) {
+                lp.on_packet(at, packet)?;
             }
         }
         lp.compute_due(sockets);
         let now = (lp.mono)();
         if now - last_periodic > 500_000_000 {
             last_periodic = now;
-            let c = lp.node.counters();
+            let c = lp.node.counters().merged(&sockets.screened());
             crate::handshake::warn_refusals("safeloop-controller", &last_rejections, &c, lp.log);
             if c != last_rejections {
                 lp.log.write(
                     "/controller/rejections",
-                    Rejections::from_counters(&c, sockets.overflow.load(Ordering::Relaxed)),
+                    Rejections::from_counters(&c, sockets.queue.overflow()),
                 );
                 last_rejections = c;
+            }
+            let m = lp.summary.mismatch;
+            if m > last_mismatch {
+                let msg = format!(
+                    "{} hellos that do not match this controller refused while session {:#x} runs ({m} so far): replayed, or another actuator's",
+                    m - last_mismatch,
+                    lp.node.session().unwrap_or(0)
+                );
+                eprintln!("safeloop-controller: WARN {msg}");
+                lp.log.event(Level::Warning, msg);
+                last_mismatch = m;
             }
         }
     }
@@ -361,7 +473,7 @@ fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) -> Result<
 }
 
 /// The summary of a finished loop, also logged with the final counters and timing.
-fn finish(lp: Loop<'_>, overflow: u64) -> RunSummary {
+fn finish(lp: Loop<'_>, overflow: u64, screened: RejectCounters) -> RunSummary {
     let mut summary = lp.summary;
     let round = |v: f64| (v * 100.0).round() / 100.0;
     summary.solve_us = sim::Quantiles::of(&lp.solve_us).map(|q| sim::Quantiles {
@@ -369,7 +481,7 @@ fn finish(lp: Loop<'_>, overflow: u64) -> RunSummary {
         p99: round(q.p99),
         max: round(q.max),
     });
-    summary.rejections = lp.node.counters();
+    summary.rejections = lp.node.counters().merged(&screened);
     summary.overflow = overflow;
     summary.infeasible = lp
         .node
@@ -402,7 +514,8 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     let cfg = &r.config;
     let period_ns = (cfg.timing.period_ms * 1e6).round() as u64;
     let sock = bind(&r)?;
-    let node = build_node(&r);
+    let epoch = Arc::new(AtomicU64::new(0));
+    let node = build_node_from(&r, epoch.clone());
     let log = open_log(&r)?;
     let actuator = cfg.network.actuator;
     log.event(
@@ -425,11 +538,16 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
         lateness: LatenessStats::new(Duration::from_nanos(period_ns / 2)),
         solve_us: Vec::new(),
         last_arrival: 0,
+        epochs: HashMap::new(),
+        epoch,
+        last_taken: None,
+        warned_unchecked: None,
     };
     let refused = tick_loop(&mut lp, &sockets, &stop);
     stop.store(true, Ordering::Relaxed);
+    let screened = sockets.screened();
     let _ = sockets.thread.join();
-    let summary = finish(lp, sockets.overflow.load(Ordering::Relaxed));
+    let summary = finish(lp, sockets.queue.overflow(), screened);
     log.finish()?;
     refused.map_err(ShellError::Refused)?;
     Ok(summary)

@@ -181,7 +181,8 @@ impl Watched {
     }
 }
 
-fn spawn(cmd: &mut Command) -> Watched {
+/// Starts `cmd` with its stdout and stderr captured.
+pub fn spawn(cmd: &mut Command) -> Watched {
     let mut child = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -367,11 +368,17 @@ impl Daemons {
 
     /// Starts the actuator (it refuses to start without the plant, which is already up).
     pub fn start_actuator(&mut self) {
+        let target = self.actuator_target();
+        self.start_actuator_to(&target);
+    }
+
+    /// Starts the actuator, sending its downlinks to `target`.
+    pub fn start_actuator_to(&mut self, target: &str) {
         self.actuator = Some(spawn(
             Command::new(bin("safeloop-actuator"))
                 .arg("--config")
                 .arg(self.dir.join("actuator.toml"))
-                .args(["--controller", &self.actuator_target()])
+                .args(["--controller", target])
                 .args(["--steps", &self.spec.steps.to_string()]),
         ));
     }

@@ -412,10 +412,13 @@ fn the_daemons_keep_a_1ms_period_next_to_the_bare_sleep_baseline() {
     );
     eprintln!("controller {c}");
     assert_eq!(a["steps"], 10_000);
-    // Four processes on two shared cores against one sleeping thread: the margin grows with
-    // the machine's own load, measured by the baseline.
+    // Four processes on two shared cores against one sleeping thread, measured during the same
+    // run: a tick waits on up to three wake-ups (its own, the plant's answer, its log thread)
+    // where the bare loop waits on one, so under load it misses up to three times as often.
+    // The cap keeps it able to fail on a loaded machine: a loop missing a third of its ticks
+    // is broken whatever the baseline.
     assert!(
-        frac <= 1.5 * baseline.missed_fraction + 0.02,
+        frac <= (3.0 * baseline.missed_fraction + 0.02).min(0.33),
         "{frac} vs {}",
         baseline.missed_fraction
     );

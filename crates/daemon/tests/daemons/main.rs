@@ -10,6 +10,7 @@ mod attacks;
 mod bins;
 mod config;
 mod fuzz;
+mod harden;
 mod harness;
 mod keys;
 mod log;
