@@ -37,6 +37,7 @@
 //! path = "actuator.mcap"
 //! ```
 
+mod jump;
 mod plant_side;
 mod run;
 

@@ -13,6 +13,7 @@ use wire::{
     Body, Downlink, Hello, Key, Limits, Packet, Receiver, RejectCounters, Role, try_encode,
 };
 
+use super::jump::JumpWatch;
 use super::plant_side::Plant;
 use super::{META_SPEC, Resolved};
 use crate::log::{ActuatorTick, Arrival, Level, Rejections, RunMeta, SessionStart, Timing, now_ns};
@@ -45,6 +46,8 @@ pub struct RunSummary {
     pub inadmissible: u64,
     /// Steps at which the plant did not answer (input held, no downlink).
     pub plant_timeouts: u64,
+    /// Sessions started because the plant's state jumped (see `docs/protocol.md`).
+    pub state_jumps: u64,
 }
 
 const QUEUE: usize = 64;
@@ -276,10 +279,15 @@ struct Counts {
     earlier_rejected: u64,
     /// Commands the monitors of earlier sessions refused.
     earlier_inadmissible: u64,
+    /// Watches the measured states for a jump.
+    jump: JumpWatch,
+    /// Sessions started because the state jumped.
+    jumps: u64,
 }
 
 /// One tick at step `t >= 1`: apply what arrived, hand u_t to the plant, send the downlink.
-/// Returns the plant's state when the plant restarted instead: a new session starts from it.
+/// Returns the plant's state, and why, when the plant restarted or its state jumped
+/// ([`JumpWatch`]) instead: a new session starts from it.
 fn tick(
     tick: &Tick,
     node: &mut ActuatorNode,
@@ -287,13 +295,14 @@ fn tick(
     sockets: &Sockets,
     log: &ShellLog,
     counts: &mut Counts,
-) -> Result<Option<Vec<f64>>, ShellError> {
+) -> Result<Option<(Vec<f64>, &'static str)>, ShellError> {
     // The ticker counts from the session's start; the wire's steps from its epoch.
     let t = tick.step + sockets.epoch();
     let arrived = sockets.drain();
     let Some(x) = plant.state(t, node, log)? else {
         // No state: the input stays held, nothing is sent; the packets for t are lost.
         counts.plant_timeouts += 1;
+        counts.jump.forget();
         sockets.applying(t + 1);
         log.write(
             "/link/uplink",
@@ -305,9 +314,17 @@ fn tick(
         return Ok(None);
     };
     if std::mem::take(&mut plant.restarted) {
-        return Ok(Some(x));
+        return Ok(Some((x, "the plant restarted")));
+    }
+    if counts.jump.jumped(&x, node.current()) {
+        counts.jumps += 1;
+        return Ok(Some((
+            x,
+            "a state jump (the measured state with the held input left the monitor's set, which no disturbance in W can do)",
+        )));
     }
     let out = node.tick(t, arrived, &x);
+    counts.jump.applied(&x, &out.u);
     plant.send_input(&out.u)?;
     counts.applied += u64::from(out.uplink.is_some());
     if log.is_open() {
@@ -376,7 +393,7 @@ fn new_node(r: &Resolved, x0: &[f64], session: u64) -> Result<ActuatorNode, Shel
 /// The held input of the old session is not applied to a plant that no longer is where it was.
 fn restart_session(
     r: &Resolved,
-    x: &[f64],
+    (x, why): (&[f64], &str),
     lp: &mut LoopState<'_>,
     counts: &mut Counts,
 ) -> Result<(), ShellError> {
@@ -399,7 +416,8 @@ fn restart_session(
     lp.plant.send_input(&s0.u)?;
     lp.sockets.applying(epoch + 1);
     lp.sockets.send_hello();
-    let msg = format!("the plant restarted: new session {session:#x} from x = {x:?}");
+    counts.jump.applied(x, &s0.u);
+    let msg = format!("{why}: new session {session:#x} from x = {x:?}");
     eprintln!("safeloop-actuator: WARN {msg}");
     lp.log.event(Level::Warning, msg);
     lp.log.write(
@@ -547,6 +565,7 @@ fn tick_loop(
     let limit = r.config.timing.steps;
     let mut counts = Counts {
         sessions: 1,
+        jump: JumpWatch::new(&r.config.actuator),
         ..Counts::default()
     };
     let mut last_counters = RejectCounters::default();
@@ -555,8 +574,8 @@ fn tick_loop(
     while !stop.load(Ordering::Relaxed) && limit.is_none_or(|l| counts.steps < l) {
         let next = lp.ticks.next();
         counts.steps += 1;
-        if let Some(x) = tick(&next, lp.node, lp.plant, sockets, log, &mut counts)? {
-            restart_session(r, &x, lp, &mut counts)?;
+        if let Some((x, why)) = tick(&next, lp.node, lp.plant, sockets, log, &mut counts)? {
+            restart_session(r, (&x, why), lp, &mut counts)?;
         }
         if last_periodic.elapsed() >= Duration::from_millis(500) {
             last_periodic = Instant::now();
@@ -598,6 +617,7 @@ fn summarize(
         actuator_rejected: node.actuator_rejected() + counts.earlier_rejected,
         inadmissible: node.inadmissible() + counts.earlier_inadmissible,
         plant_timeouts: counts.plant_timeouts,
+        state_jumps: counts.jumps,
     };
     log.write(
         "/actuator/rejections",

@@ -1,0 +1,67 @@
+//! A state jump the plant reports: for the RG actuators (zero-order hold, integrator) with a
+//! monitor, the pair (measured x_t, held input) left the monitor's set M although the pair of
+//! the step before was in it. M is robustly invariant under holding the input for every
+//! disturbance in W, so that cannot happen while the plant follows its model: the plant moved
+//! by more than the model and W explain (pushed, re-placed, reset by its driver). The actuator
+//! then starts a new session from the measured state, as after a plant restart.
+
+use std::time::{Duration, Instant};
+
+use actuator::{ActuatorSpec, Monitor};
+
+/// At most one new session per this long: a model that does not match the plant (the monitor
+/// is built on the design model) must not make every step a session start.
+const AT_MOST_EVERY: Duration = Duration::from_secs(1);
+
+/// Watches the measured states for jumps.
+#[derive(Default)]
+pub(super) struct JumpWatch {
+    monitor: Option<Monitor>,
+    /// Whether the last step's (x, u) was in M.
+    inside: bool,
+    last: Option<Instant>,
+}
+
+impl JumpWatch {
+    /// A watch for `spec`: only the RG actuators with a monitor set have one.
+    pub(super) fn new(spec: &ActuatorSpec) -> Self {
+        let monitor = match spec {
+            ActuatorSpec::ZeroOrderHold { .. } | ActuatorSpec::Integrator { .. } => {
+                actuator::monitor::from_spec(spec.monitor()).ok().flatten()
+            }
+            _ => None,
+        };
+        JumpWatch {
+            monitor,
+            inside: false,
+            last: None,
+        }
+    }
+
+    /// Step t's measured state `x` with the input `held` since t-1: whether it jumped.
+    pub(super) fn jumped(&mut self, x: &[f64], held: &[f64]) -> bool {
+        let Some(m) = &self.monitor else {
+            return false;
+        };
+        let jump = self.inside
+            && !m.admits(x, held)
+            && self.last.is_none_or(|l| l.elapsed() >= AT_MOST_EVERY);
+        if jump {
+            self.last = Some(Instant::now());
+            self.inside = false;
+        }
+        jump
+    }
+
+    /// The input `u` applied at the measured state `x`: the pair the next step is judged from.
+    pub(super) fn applied(&mut self, x: &[f64], u: &[f64]) {
+        if let Some(m) = &self.monitor {
+            self.inside = m.admits(x, u);
+        }
+    }
+
+    /// No state this step (or a new session): nothing to compare the next one with.
+    pub(super) fn forget(&mut self) {
+        self.inside = false;
+    }
+}
