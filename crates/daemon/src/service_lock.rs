@@ -22,9 +22,12 @@ pub fn lock_dir() -> PathBuf {
     std::env::temp_dir().join(format!("safeloop-{user}"))
 }
 
-/// The lock file of `service`: its name in hex, so that any service name is one file name.
+/// The lock file of `service`: named by the SHA-256 of the name, so that any service name
+/// (a long one, one with slashes) is one short file name.
 pub fn lock_path(service: &str) -> PathBuf {
-    let hex: String = service.bytes().map(|b| format!("{b:02x}")).collect();
+    use sha2::{Digest as _, Sha256};
+    let digest = Sha256::digest(service.as_bytes());
+    let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
     lock_dir().join(format!("plant-{hex}.lock"))
 }
 

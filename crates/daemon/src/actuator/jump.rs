@@ -19,6 +19,8 @@ pub(super) struct JumpWatch {
     monitor: Option<Monitor>,
     /// Whether the last step's (x, u) was in M.
     inside: bool,
+    /// Whether this step's (x, held input) is in M.
+    now: bool,
     last: Option<Instant>,
 }
 
@@ -34,6 +36,7 @@ impl JumpWatch {
         JumpWatch {
             monitor,
             inside: false,
+            now: false,
             last: None,
         }
     }
@@ -43,9 +46,9 @@ impl JumpWatch {
         let Some(m) = &self.monitor else {
             return false;
         };
-        let jump = self.inside
-            && !m.admits(x, held)
-            && self.last.is_none_or(|l| l.elapsed() >= AT_MOST_EVERY);
+        self.now = m.admits(x, held);
+        let jump =
+            self.inside && !self.now && self.last.is_none_or(|l| l.elapsed() >= AT_MOST_EVERY);
         if jump {
             self.last = Some(Instant::now());
             self.inside = false;
@@ -53,11 +56,16 @@ impl JumpWatch {
         jump
     }
 
-    /// The input `u` applied at the measured state `x`: the pair the next step is judged from.
-    pub(super) fn applied(&mut self, x: &[f64], u: &[f64]) {
-        if let Some(m) = &self.monitor {
-            self.inside = m.admits(x, u);
-        }
+    /// This step's input was applied: the pair the next step is judged from is in M if the
+    /// held one was, or if the input `changed` (the actuator's own monitor admitted it at
+    /// this x), so one set check per tick suffices.
+    pub(super) fn applied(&mut self, changed: bool) {
+        self.inside = self.monitor.is_some() && (changed || self.now);
+    }
+
+    /// A session started at `x` with input `u`.
+    pub(super) fn started(&mut self, x: &[f64], u: &[f64]) {
+        self.inside = self.monitor.as_ref().is_some_and(|m| m.admits(x, u));
     }
 
     /// No state this step (or a new session): nothing to compare the next one with.

@@ -14,6 +14,7 @@
 //! key_file = "safeloop.key"            # mode 0600, relative to this file
 //! loop_id = 1                          # packets are tagged with this loop's key (HKDF of the key)
 //! # session = 1                        # tests only; default: the start time in ns (grows across restarts)
+//!                                      # (fixed: steps count from the wall clock in periods)
 //!
 //! [loop]
 //! period_ms = 5.0

@@ -323,8 +323,9 @@ fn tick(
             "a state jump (the measured state with the held input left the monitor's set, which no disturbance in W can do)",
         )));
     }
+    let held = node.current().to_vec();
     let out = node.tick(t, arrived, &x);
-    counts.jump.applied(&x, &out.u);
+    counts.jump.applied(out.u != held);
     plant.send_input(&out.u)?;
     counts.applied += u64::from(out.uplink.is_some());
     if log.is_open() {
@@ -416,7 +417,7 @@ fn restart_session(
     lp.plant.send_input(&s0.u)?;
     lp.sockets.applying(epoch + 1);
     lp.sockets.send_hello();
-    counts.jump.applied(x, &s0.u);
+    counts.jump.started(x, &s0.u);
     let msg = format!("{why}: new session {session:#x} from x = {x:?}");
     eprintln!("safeloop-actuator: WARN {msg}");
     lp.log.event(Level::Warning, msg);
