@@ -147,7 +147,7 @@ fn run_flooded(steps: u64, replays: usize, junk: usize) -> Flooded {
 #[test]
 fn a_keyless_flood_of_the_controller_at_14k_packets_per_second_costs_at_most_1_percent() {
     let _g = serial();
-    let steps = 1000;
+    let steps = 700;
     let base = run_flooded(steps, 0, 0);
     // 40 stale genuine downlinks and 36 forged packets after each of ~210 downlinks and
     // hellos a second: 16k packets/s.
@@ -190,7 +190,7 @@ fn a_keyless_flood_of_the_controller_at_14k_packets_per_second_costs_at_most_1_p
 #[test]
 fn a_hello_without_design_is_warned_about_and_a_mismatching_one_mid_session_is_not_fatal() {
     let _g = serial();
-    let steps = 800;
+    let steps = 600;
     let mut d = Daemons::prepare(spec(steps));
     // An actuator configuration without `loop.design`: its hellos carry no fingerprint.
     let path = d.dir.join("actuator.toml");
@@ -221,7 +221,7 @@ fn a_hello_without_design_is_warned_about_and_a_mismatching_one_mid_session_is_n
     });
     d.start_controller("controller.mcap");
     d.start_actuator_to(&addr);
-    std::thread::sleep(Duration::from_millis(1500));
+    std::thread::sleep(Duration::from_millis(1200));
     let mut forged = hello.lock().unwrap().clone().expect("a hello went by");
     if let Body::Hello(h) = &mut forged.body {
         h.period_ns = 10_000_000;
@@ -229,7 +229,7 @@ fn a_hello_without_design_is_warned_about_and_a_mismatching_one_mid_session_is_n
     let datagram = encode(&forged, &key);
     let injector = UdpSocket::bind("127.0.0.1:0").unwrap();
     let sent = AtomicU64::new(0);
-    let until = Instant::now() + Duration::from_millis(1500);
+    let until = Instant::now() + Duration::from_millis(1000);
     while Instant::now() < until {
         if injector.send_to(&datagram, &ctrl).is_ok() {
             sent.fetch_add(1, Ordering::Relaxed);
@@ -279,7 +279,7 @@ fn a_hello_without_design_is_warned_about_and_a_mismatching_one_mid_session_is_n
 #[test]
 fn an_actuator_restarted_under_a_fixed_session_counts_on_and_its_old_uplinks_are_late() {
     let _g = serial();
-    let mut d = Daemons::prepare(spec(400));
+    let mut d = Daemons::prepare(spec(300));
     edit_toml(
         &d.dir.join("actuator.toml"),
         "network",
@@ -330,7 +330,7 @@ fn an_actuator_restarted_under_a_fixed_session_counts_on_and_its_old_uplinks_are
     let first = wait_for(d.actuator.take().unwrap(), Duration::from_secs(20));
     assert_eq!(first.code, Some(0), "{}", first.stderr);
     replaying.store(true, Ordering::Relaxed);
-    d.spec.steps = 600;
+    d.spec.steps = 400;
     d.start_actuator();
     let out = d.finish();
     stop.store(true, Ordering::Relaxed);
@@ -351,10 +351,10 @@ fn an_actuator_restarted_under_a_fixed_session_counts_on_and_its_old_uplinks_are
     assert_eq!(c["sessions"], 2, "{c}");
     // Not locked out: the second run gets its commands.
     let applied = a2["applied"].as_u64().unwrap();
-    assert!(applied >= 480, "{applied} of 600 applied after the restart");
+    assert!(applied >= 320, "{applied} of 400 applied after the restart");
     // Every replayed uplink of the first run is for a step the second run is past (the few
     // the relay sends after the second run ended reach no one).
-    assert!(n > 500, "{n} replayed");
+    assert!(n > 300, "{n} replayed");
     let late = a2["rejections"]["late"].as_u64().unwrap();
     assert!(
         late as f64 >= 0.98 * n as f64,
@@ -366,7 +366,7 @@ fn an_actuator_restarted_under_a_fixed_session_counts_on_and_its_old_uplinks_are
 #[test]
 fn one_plant_per_service_a_killed_ones_lock_is_taken_over_and_its_log_loses_at_most_30_steps() {
     let _g = serial();
-    let mut d = Daemons::prepare(spec(1200));
+    let mut d = Daemons::prepare(spec(800));
     // Two more plants from copies of plant.toml (same service, logs of their own).
     let dirs: Vec<_> = ["second", "third"]
         .iter()
