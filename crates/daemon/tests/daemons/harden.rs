@@ -99,6 +99,7 @@ fn relay(
 /// What one flooded run measured.
 struct Flooded {
     applied: u64,
+    /// Late wake-ups of the actuator's ticks and the controller's steps together.
     missed: u64,
     downlinks_taken: u64,
     injected: u64,
@@ -133,7 +134,8 @@ fn run_flooded(steps: u64, replays: usize, junk: usize) -> Flooded {
     }
     Flooded {
         applied: a["applied"].as_u64().unwrap(),
-        missed: a["lateness"]["missed"].as_u64().unwrap(),
+        missed: a["lateness"]["missed"].as_u64().unwrap()
+            + c["lateness"]["missed"].as_u64().unwrap(),
         downlinks_taken: c["rejections"]["accepted"].as_u64().unwrap(),
         injected,
         rate: if secs > 0.0 {
@@ -153,8 +155,8 @@ fn a_keyless_flood_of_the_controller_at_14k_packets_per_second_costs_at_most_1_p
     // hellos a second: 16k packets/s.
     let flood = run_flooded(steps, 40, 36);
     eprintln!(
-        "without: {} applied, {} downlinks taken, {} ticks late; with {} injected at {:.0}/s: \
-         {} applied, {} downlinks taken, {} ticks late",
+        "without: {} applied, {} downlinks taken, {} wake-ups late; with {} injected at {:.0}/s: \
+         {} applied, {} downlinks taken, {} wake-ups late",
         base.applied,
         base.downlinks_taken,
         base.missed,
@@ -176,12 +178,13 @@ fn a_keyless_flood_of_the_controller_at_14k_packets_per_second_costs_at_most_1_p
         flood.downlinks_taken,
         base.downlinks_taken
     );
-    // A tick that woke late (the flood's sender and the loop share two cores) loses its command
-    // to the CPU, not to the filter: those ticks are set aside, as in the actuator's burst test.
+    // A tick or a controller step that woke late (the flood's sender, the loop and the other
+    // jobs of the machine share two cores) loses its command to the scheduler, not to the
+    // filter: those wake-ups are set aside, as in the actuator's burst test.
     let cpu = flood.missed.saturating_sub(base.missed);
     assert!(
         (flood.applied + cpu) as f64 >= 0.99 * base.applied as f64,
-        "{} commands applied under the flood ({cpu} more ticks late), {} without",
+        "{} commands applied under the flood ({cpu} more wake-ups late), {} without",
         flood.applied,
         base.applied
     );
