@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, anyhow};
 use clap::{Subcommand, ValueEnum};
 use netem::TraceFile;
-use netem::stats::{BlackoutStats, LinkStats, TraceStats, iid_ccdf};
+use netem::stats::{BlackoutStats, JointStats, LinkStats, TraceStats, iid_ccdf};
 use netem::synth::{self, Preset};
 
 /// `safeloop trace` subcommands.
@@ -15,8 +15,9 @@ pub enum TraceCmd {
     Record(crate::cmd_record::RecordArgs),
     /// Answer a `trace record` on the other host.
     Echo(crate::cmd_record::EchoArgs),
-    /// Blackout statistics of a trace file, per link: loss rate, blackouts > 2, > 10,
-    /// > 100 packets, longest, histogram.
+    /// Blackout statistics of a trace file, per link (loss rate, blackouts longer than 2,
+    /// 10 and 100 packets, longest, histogram) and both links together (the fraction of
+    /// lost downlink steps with a working uplink, runs with both or one link down).
     Stats {
         /// The trace file (format: traces/README.md).
         path: PathBuf,
@@ -45,6 +46,11 @@ pub enum TraceCmd {
         /// Sampling period in seconds [default: 0.005].
         #[arg(long, value_name = "SECONDS")]
         period: Option<f64>,
+        /// Link correlation rho in [0, 1]: the share of the bad-state time the two links
+        /// have in common (1 = one medium state for both, 0 = independent links; the
+        /// per-link loss rate is the same for every rho).
+        #[arg(long, value_name = "RHO", default_value_t = 1.0)]
+        rho: f64,
     },
 }
 
@@ -81,7 +87,8 @@ pub fn run(cmd: TraceCmd) -> Result<()> {
             out,
             duration,
             period,
-        } => synth(preset.into(), seed, &out, duration, period),
+            rho,
+        } => synth(preset.into(), seed, &out, duration, period, rho),
     }
 }
 
@@ -124,9 +131,10 @@ fn synth(
     out: &Path,
     duration: Option<f64>,
     period: Option<f64>,
+    rho: f64,
 ) -> Result<()> {
     let seed = seed.unwrap_or(preset.bundled_seed());
-    let trace = synth::synth_preset(preset, seed, duration, period)?;
+    let trace = synth::synth_preset_rho(preset, seed, duration, period, rho)?;
     trace.write(out)?;
     let stats = TraceStats::of(&trace);
     println!(
@@ -142,6 +150,12 @@ fn synth(
         println!(
             "  {:<9} loss {:.3}, blackouts > 2: {}, > 10: {}, > 100: {}, longest {}",
             l.link, s.loss_rate, s.longer_than_2, s.longer_than_10, s.longer_than_100, s.longest
+        );
+    }
+    if let Some(j) = &stats.joint {
+        println!(
+            "  joint     lost downlink steps with a working uplink {:.3}, both down: {} runs, longest {}",
+            j.fraction_downlink_lost_uplink_ok, j.both_down.count, j.both_down.max_length
         );
     }
     Ok(())
@@ -184,7 +198,41 @@ fn render_text(path: &Path, trace: &TraceFile, stats: &TraceStats) -> String {
         let _ = writeln!(o, "{link}");
         render_link(&mut o, s, stats.period);
     }
+    if let Some(j) = &stats.joint {
+        render_joint(&mut o, j, stats.period);
+    }
     o
+}
+
+fn render_joint(o: &mut String, j: &JointStats, period: f64) {
+    use std::fmt::Write;
+    let _ = writeln!(o);
+    let _ = writeln!(o, "uplink and downlink together");
+    let _ = writeln!(
+        o,
+        "  lost downlink steps with a working uplink  {:.4}  ({} of {})",
+        j.fraction_downlink_lost_uplink_ok, j.downlink_lost_uplink_ok, j.downlink_losses
+    );
+    let _ = writeln!(
+        o,
+        "  {:<15} {:>6} {:>8} {:>11} {:>8}",
+        "runs", "count", "steps", "mean len", "longest"
+    );
+    for (name, r) in [
+        ("both down", &j.both_down),
+        ("downlink only", &j.downlink_only),
+        ("uplink only", &j.uplink_only),
+    ] {
+        let _ = writeln!(
+            o,
+            "  {name:<15} {:>6} {:>8} {:>11.2} {:>8}  ({})",
+            r.count,
+            r.steps,
+            r.mean_length,
+            r.max_length,
+            fmt_duration(r.max_length as f64 * period)
+        );
+    }
 }
 
 fn render_link(o: &mut String, s: &BlackoutStats, period: f64) {

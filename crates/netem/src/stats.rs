@@ -4,6 +4,11 @@
 //! the losses since the last arrival; a blackout of length L is bo reaching L before
 //! an arrival resets it). Runs cut by the start or the end of the sequence are
 //! counted with the length observed.
+//!
+//! [`JointStats`] looks at both links together: a loop with a Reference Reset
+//! actuator (thesis 3.4) gains only on the steps where the downlink is lost while the
+//! uplink still delivers, so their fraction, and the runs where both links are down,
+//! say more about a trace than the two per-link tails.
 
 use serde::{Deserialize, Serialize};
 
@@ -182,6 +187,84 @@ pub struct TraceStats {
     pub provenance: String,
     /// One entry per link, in file order.
     pub links: Vec<LinkStats>,
+    /// Both links together, when the trace has an `uplink` and a `downlink` column.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint: Option<JointStats>,
+}
+
+/// Maximal runs of consecutive steps in one joint state of the two links.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RunStats {
+    /// Number of runs.
+    pub count: usize,
+    /// Steps in such runs, summed.
+    pub steps: usize,
+    /// Mean run length in steps (0 when there is none).
+    pub mean_length: f64,
+    /// Longest run in steps (0 when there is none).
+    pub max_length: usize,
+}
+
+impl RunStats {
+    /// Runs of `true` in `flags`, cut runs counted with the length observed.
+    pub fn of_runs(flags: impl IntoIterator<Item = bool>) -> Self {
+        let lengths = blackout_lengths(&flags.into_iter().map(|f| !f).collect::<Vec<_>>());
+        let steps: usize = lengths.iter().sum();
+        RunStats {
+            count: lengths.len(),
+            steps,
+            mean_length: if lengths.is_empty() {
+                0.0
+            } else {
+                steps as f64 / lengths.len() as f64
+            },
+            max_length: lengths.iter().copied().max().unwrap_or(0),
+        }
+    }
+}
+
+/// The two links of a loop together, step by step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct JointStats {
+    /// Steps whose downlink packet was lost.
+    pub downlink_losses: usize,
+    /// Of those, steps whose uplink packet arrived.
+    pub downlink_lost_uplink_ok: usize,
+    /// downlink_lost_uplink_ok / downlink_losses (0 when the downlink loses nothing):
+    /// the steps where a Reference Reset actuator can still act on a new command.
+    pub fraction_downlink_lost_uplink_ok: f64,
+    /// Runs of steps with both links down (joint blackouts).
+    pub both_down: RunStats,
+    /// Runs of steps with the downlink down and the uplink up.
+    pub downlink_only: RunStats,
+    /// Runs of steps with the uplink down and the downlink up.
+    pub uplink_only: RunStats,
+}
+
+impl JointStats {
+    /// Statistics of `uplink` and `downlink` arrival flags (`true` = arrived), over
+    /// the common length.
+    pub fn from_arrivals(uplink: &[bool], downlink: &[bool]) -> Self {
+        let pairs: Vec<(bool, bool)> = uplink
+            .iter()
+            .copied()
+            .zip(downlink.iter().copied())
+            .collect();
+        let downlink_losses = pairs.iter().filter(|(_, d)| !d).count();
+        let downlink_lost_uplink_ok = pairs.iter().filter(|(u, d)| *u && !d).count();
+        JointStats {
+            downlink_losses,
+            downlink_lost_uplink_ok,
+            fraction_downlink_lost_uplink_ok: if downlink_losses == 0 {
+                0.0
+            } else {
+                downlink_lost_uplink_ok as f64 / downlink_losses as f64
+            },
+            both_down: RunStats::of_runs(pairs.iter().map(|(u, d)| !u && !d)),
+            downlink_only: RunStats::of_runs(pairs.iter().map(|(u, d)| *u && !d)),
+            uplink_only: RunStats::of_runs(pairs.iter().map(|(u, d)| !u && *d)),
+        }
+    }
 }
 
 impl TraceStats {
@@ -195,26 +278,32 @@ impl TraceStats {
     pub fn of_window(trace: &TraceFile, from: usize, to: usize) -> Self {
         let to = to.min(trace.steps());
         let from = from.min(to);
+        let column = |i: usize| -> Vec<bool> {
+            trace.rows[from..to]
+                .iter()
+                .map(|r| r.arrivals.get(i).copied().unwrap_or(false))
+                .collect()
+        };
         let links = trace
             .links
             .iter()
             .enumerate()
-            .map(|(i, name)| {
-                let column: Vec<bool> = trace.rows[from..to]
-                    .iter()
-                    .map(|r| r.arrivals.get(i).copied().unwrap_or(false))
-                    .collect();
-                LinkStats {
-                    link: name.clone(),
-                    stats: BlackoutStats::from_arrivals(&column),
-                }
+            .map(|(i, name)| LinkStats {
+                link: name.clone(),
+                stats: BlackoutStats::from_arrivals(&column(i)),
             })
             .collect();
+        let index = |name: &str| trace.links.iter().position(|l| l == name);
+        let joint = match (index("uplink"), index("downlink")) {
+            (Some(u), Some(d)) => Some(JointStats::from_arrivals(&column(u), &column(d))),
+            _ => None,
+        };
         TraceStats {
             period: trace.period,
             steps: to - from,
             provenance: trace.provenance.clone(),
             links,
+            joint,
         }
     }
 }

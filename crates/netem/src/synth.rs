@@ -14,8 +14,20 @@
 //!   (thesis sec. 2, Fig. 2.2), with a probability that decreases from D = 1 on;
 //! - parameters come from [`SynthSegment`]s that take over at given times (a trace
 //!   can be good, then bad); a bad sojourn drawn in one segment runs to its end;
-//! - [`Outage`]s force every link to lose every packet for a given time,
-//!   independently of the chain (the "unexpected" blackout of thesis Fig. 1.1).
+//! - [`Outage`]s force every link (or one) to lose every packet for a given time,
+//!   independently of the chain (the "unexpected" blackout of thesis Fig. 1.1);
+//! - per-link component, [`SynthModel::correlation`] = rho in [0, 1]: besides the
+//!   shared medium chain, each link has its own chain with the same laws, and a link is
+//!   in the bad state when the shared chain or its own is. The good-to-bad rates are
+//!   split so that the stationary good fraction g = 1 / (1 + p E) of the single chain
+//!   (p = 1 / good-mean steps, E = mean bad sojourn in steps) is kept on every link:
+//!   the shared chain gets `1 + p_s E = (1 + p E)^rho`, each link `1 + p_l E =
+//!   (1 + p E)^(1 - rho)`, and g_s g_l = g since the chains are independent. So the
+//!   per-link loss rate does not depend on rho; rho = 1 is the shared model (the link
+//!   chains never leave the good state, every output is the one of the shared model)
+//!   and rho = 0 makes the links independent copies of it. In between, a link's bad
+//!   episodes are the union of two independent streams, so a shared episode and an own
+//!   one can overlap into a longer one: the burst-length law is exact at rho = 0 and 1.
 //!
 //! Times are in seconds, so a model describes the same physical channel at any
 //! period; the presets are calibrated at T = 5 ms against thesis sec. 1.1.1.
@@ -39,6 +51,10 @@ pub const MAX_STEPS: u64 = 50_000_000;
 /// ChaCha stream of the shared channel state (the links use [`Link::stream`]).
 const STATE_STREAM: u64 = 0x6e65_7465_6d5f_7374; // "netem_st"
 
+/// XORed into [`Link::stream`] for the link's own channel state: a stream distinct
+/// from every other one, so the shared chain and the arrival draws are untouched.
+const LINK_STATE_XOR: u64 = 0x0000_0000_0000_ff00;
+
 /// Channel parameters from `start_s` on.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SynthSegment {
@@ -59,13 +75,32 @@ pub struct SynthSegment {
     pub bad_max_s: f64,
 }
 
-/// A forced loss of every packet on every link.
+impl SynthSegment {
+    /// Mean bad sojourn in steps at `period`: E[D] = sum over d >= 1 of P(D >= d),
+    /// from the truncated Lomax law the generator draws from.
+    pub fn mean_bad_steps(&self, period: f64) -> f64 {
+        let tail = |x: f64| (1.0 + x / self.bad_scale_s).powf(-self.bad_alpha);
+        let at_cap = tail(self.bad_max_s);
+        let max_steps = (self.bad_max_s / period + 1e-9).floor().max(1.0) as u64;
+        // D >= d + 1 iff X >= d T (d < max_steps), for the truncated law.
+        let mut mean = 1.0;
+        for d in 1..max_steps {
+            let x = d as f64 * period;
+            mean += ((tail(x) - at_cap) / (1.0 - at_cap)).max(0.0);
+        }
+        mean
+    }
+}
+
+/// A forced loss of every packet on every link, or on one.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Outage {
     /// Start time in seconds.
     pub start_s: f64,
     /// Duration in seconds.
     pub duration_s: f64,
+    /// The link it hits; `None` = every link.
+    pub link: Option<Link>,
 }
 
 /// A complete synthetic channel.
@@ -75,6 +110,9 @@ pub struct SynthModel {
     pub segments: Vec<SynthSegment>,
     /// Forced outages.
     pub outages: Vec<Outage>,
+    /// rho in [0, 1]: the share of the bad-state time the links have in common (1 =
+    /// one medium state for both links, 0 = independent per-link states).
+    pub correlation: f64,
 }
 
 impl SynthModel {
@@ -82,6 +120,12 @@ impl SynthModel {
     pub fn validate(&self) -> Result<(), NetemError> {
         if self.segments.is_empty() {
             return Err(NetemError::param("synthetic model", "no segment"));
+        }
+        if !(0.0..=1.0).contains(&self.correlation) {
+            return Err(NetemError::param(
+                "link correlation (rho)",
+                format!("{} not in [0, 1]", self.correlation),
+            ));
         }
         let mut prev = f64::NEG_INFINITY;
         for (i, s) in self.segments.iter().enumerate() {
@@ -155,7 +199,7 @@ impl SynthModel {
         }
         let to_steps = |s: f64| (s / period - 1e-9).ceil().max(0.0) as u64;
         let starts: Vec<u64> = self.segments.iter().map(|s| to_steps(s.start_s)).collect();
-        let outages: Vec<(u64, u64)> = self
+        let outages: Vec<(u64, u64, Option<Link>)> = self
             .outages
             .iter()
             .map(|o| {
@@ -163,61 +207,98 @@ impl SynthModel {
                 (
                     a,
                     a.saturating_add((o.duration_s / period).round().max(1.0) as u64),
+                    o.link,
                 )
             })
+            .collect();
+        let rates: Vec<(f64, f64)> = self
+            .segments
+            .iter()
+            .map(|s| self.entry_rates(s, period))
             .collect();
 
         let mut state_rng = ChaCha8Rng::seed_from_u64(seed);
         state_rng.set_stream(STATE_STREAM);
-        let mut link_rngs: Vec<ChaCha8Rng> = links
+        let seeded = |stream: u64| {
+            let mut r = ChaCha8Rng::seed_from_u64(seed);
+            r.set_stream(stream);
+            r
+        };
+        let mut link_rngs: Vec<ChaCha8Rng> = links.iter().map(|l| seeded(l.stream())).collect();
+        let mut own_rngs: Vec<ChaCha8Rng> = links
             .iter()
-            .map(|l| {
-                let mut r = ChaCha8Rng::seed_from_u64(seed);
-                r.set_stream(l.stream());
-                r
-            })
+            .map(|l| seeded(l.stream() ^ LINK_STATE_XOR))
             .collect();
         let capacity = usize::try_from(steps).unwrap_or(0);
         let mut out: Vec<Vec<bool>> = links.iter().map(|_| Vec::with_capacity(capacity)).collect();
 
         let mut seg = 0usize;
-        let mut bad_left = 0u64; // remaining bad steps, 0 = good state
+        let mut bad_left = 0u64; // remaining bad steps of the shared chain, 0 = good
+        let mut own_left: Vec<u64> = vec![0; links.len()]; // the same per link
         for n in 0..steps {
             while starts.get(seg + 1).is_some_and(|s| *s <= n) {
                 seg += 1;
             }
-            let Some(p) = self.segments.get(seg) else {
+            let (Some(p), Some(&(shared_rate, own_rate))) =
+                (self.segments.get(seg), rates.get(seg))
+            else {
                 break;
             };
-            let arrival_p = if bad_left > 0 {
-                p.bad_arrival
-            } else {
-                p.good_arrival
-            };
-            let forced = outages.iter().any(|(a, b)| (*a..*b).contains(&n));
-            for (col, rng) in out.iter_mut().zip(link_rngs.iter_mut()) {
+            for (i, ((col, rng), link)) in out
+                .iter_mut()
+                .zip(link_rngs.iter_mut())
+                .zip(links)
+                .enumerate()
+            {
+                let bad = bad_left > 0 || own_left.get(i).is_some_and(|l| *l > 0);
+                let arrival_p = if bad { p.bad_arrival } else { p.good_arrival };
+                let forced = outages
+                    .iter()
+                    .any(|(a, b, l)| (*a..*b).contains(&n) && l.is_none_or(|l| l == *link));
                 // Draw even when forced, so an outage does not shift later draws.
                 let arrived = rng.random::<f64>() < arrival_p;
                 col.push(arrived && !forced);
             }
-            if bad_left > 0 {
-                bad_left -= 1;
-            } else {
-                let good_mean_steps = (p.good_mean_s / period).max(1.0);
-                if state_rng.random::<f64>() < 1.0 / good_mean_steps {
-                    // Inverse CDF of the Lomax law truncated to [0, bad_max_s]: a
-                    // plain cap would pile the tail mass up at exactly the cap.
-                    let u = state_rng.random::<f64>();
-                    let tail = (1.0 + p.bad_max_s / p.bad_scale_s).powf(-p.bad_alpha);
-                    let x =
-                        p.bad_scale_s * ((1.0 - u * (1.0 - tail)).powf(-1.0 / p.bad_alpha) - 1.0);
-                    let max_steps = (p.bad_max_s / period + 1e-9).floor().max(1.0);
-                    let d = (1.0 + (x.max(0.0) / period + 1e-9).floor()).min(max_steps);
-                    bad_left = d as u64;
+            step_chain(&mut bad_left, &mut state_rng, shared_rate, p, period);
+            if own_rate > 0.0 {
+                for (left, rng) in own_left.iter_mut().zip(own_rngs.iter_mut()) {
+                    step_chain(left, rng, own_rate, p, period);
                 }
             }
         }
         Ok(out)
+    }
+
+    /// Good-to-bad probabilities per good step of the shared chain and of each link's
+    /// own chain in segment `s` (the split of the module doc; exactly the single
+    /// chain's rate and 0 at rho = 1, so the shared model's draws are unchanged).
+    fn entry_rates(&self, s: &SynthSegment, period: f64) -> (f64, f64) {
+        let p = 1.0 / (s.good_mean_s / period).max(1.0);
+        let rho = self.correlation;
+        if rho >= 1.0 {
+            return (p, 0.0);
+        }
+        let e = s.mean_bad_steps(period);
+        let odds = 1.0 + p * e;
+        let split = |share: f64| ((odds.powf(share) - 1.0) / e).clamp(0.0, 1.0);
+        (split(rho), split(1.0 - rho))
+    }
+}
+
+/// One step of a good/bad chain after the step's arrivals: a bad sojourn counts down;
+/// in the good state, with probability `rate`, a bad sojourn of D steps is drawn.
+fn step_chain(bad_left: &mut u64, rng: &mut ChaCha8Rng, rate: f64, p: &SynthSegment, period: f64) {
+    if *bad_left > 0 {
+        *bad_left -= 1;
+    } else if rng.random::<f64>() < rate {
+        // Inverse CDF of the Lomax law truncated to [0, bad_max_s]: a plain cap
+        // would pile the tail mass up at exactly the cap.
+        let u = rng.random::<f64>();
+        let tail = (1.0 + p.bad_max_s / p.bad_scale_s).powf(-p.bad_alpha);
+        let x = p.bad_scale_s * ((1.0 - u * (1.0 - tail)).powf(-1.0 / p.bad_alpha) - 1.0);
+        let max_steps = (p.bad_max_s / period + 1e-9).floor().max(1.0);
+        let d = (1.0 + (x.max(0.0) / period + 1e-9).floor()).min(max_steps);
+        *bad_left = d as u64;
     }
 }
 
@@ -278,13 +359,16 @@ impl Preset {
             Preset::Good => SynthModel {
                 segments: vec![good_segment(0.0)],
                 outages: vec![],
+                correlation: 1.0,
             },
             Preset::GoodWithOutage => SynthModel {
                 segments: vec![good_segment(0.0)],
                 outages: vec![Outage {
                     start_s: 20.0,
                     duration_s: 0.6,
+                    link: None,
                 }],
+                correlation: 1.0,
             },
             Preset::Bad => SynthModel {
                 segments: vec![
@@ -301,6 +385,7 @@ impl Preset {
                     good_segment(20.0),
                 ],
                 outages: vec![],
+                correlation: 1.0,
             },
         }
     }
@@ -328,34 +413,118 @@ impl FromStr for Preset {
     }
 }
 
-/// The command that regenerates a preset trace (recorded as its provenance).
-pub fn synth_command(preset: Preset, seed: u64, duration_s: f64, period: f64) -> String {
-    format!(
+/// The command that regenerates a preset trace (recorded as its provenance); `--rho`
+/// appears only when it is not the default 1, so older provenance lines still hold.
+pub fn synth_command(
+    preset: Preset,
+    seed: u64,
+    duration_s: f64,
+    period: f64,
+    correlation: f64,
+) -> String {
+    let mut cmd = format!(
         "safeloop trace synth --preset {preset} --seed {seed} --duration {duration_s} --period {period}"
-    )
+    );
+    if correlation != 1.0 {
+        cmd.push_str(&format!(" --rho {correlation}"));
+    }
+    cmd
 }
 
-/// A two-link (uplink, downlink) trace of `preset`; `None` takes the preset's
-/// default duration and [`DEFAULT_PERIOD`]. Deterministic in all arguments.
+/// A two-link (uplink, downlink) trace of `preset` with the shared model (rho = 1);
+/// `None` takes the preset's default duration and [`DEFAULT_PERIOD`].
 pub fn synth_preset(
     preset: Preset,
     seed: u64,
     duration_s: Option<f64>,
     period: Option<f64>,
 ) -> Result<TraceFile, NetemError> {
+    synth_preset_rho(preset, seed, duration_s, period, 1.0)
+}
+
+/// [`synth_preset`] with link correlation `correlation` (rho in [0, 1]).
+/// Deterministic in all arguments.
+pub fn synth_preset_rho(
+    preset: Preset,
+    seed: u64,
+    duration_s: Option<f64>,
+    period: Option<f64>,
+    correlation: f64,
+) -> Result<TraceFile, NetemError> {
     let duration_s = duration_s.unwrap_or(preset.default_duration_s());
     let period = period.unwrap_or(DEFAULT_PERIOD);
-    let model = preset.model();
+    let model = SynthModel {
+        correlation,
+        ..preset.model()
+    };
     let mut trace = synthesize(&model, duration_s, period, seed)?;
     trace.provenance = format!(
         "synthetic: {}",
-        synth_command(preset, seed, duration_s, period)
+        synth_command(preset, seed, duration_s, period, correlation)
     );
     trace.comments.insert(
         0,
         format!("SYNTHETIC trace, preset `{preset}`: not a recording; see traces/README.md"),
     );
     Ok(trace)
+}
+
+/// A trace file bundled in `traces/`, with what regenerates it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bundled {
+    /// File name in `traces/`.
+    pub file: &'static str,
+    /// The preset it was made from.
+    pub preset: Preset,
+    /// Its seed.
+    pub seed: u64,
+    /// Its link correlation rho.
+    pub correlation: f64,
+}
+
+/// Link correlation of the bundled per-link traces: a choice (the thesis gives no
+/// joint statistics of its two links), half of the bad-state time shared.
+pub const PERLINK_CORRELATION: f64 = 0.5;
+
+/// Every bundled trace: the three shared-model presets, then the per-link ones.
+pub const BUNDLED: [Bundled; 5] = [
+    Bundled {
+        file: "good.trace",
+        preset: Preset::Good,
+        seed: 261,
+        correlation: 1.0,
+    },
+    Bundled {
+        file: "good-with-outage.trace",
+        preset: Preset::GoodWithOutage,
+        seed: 261,
+        correlation: 1.0,
+    },
+    Bundled {
+        file: "bad.trace",
+        preset: Preset::Bad,
+        seed: 118,
+        correlation: 1.0,
+    },
+    Bundled {
+        file: "good-perlink.trace",
+        preset: Preset::Good,
+        seed: 615,
+        correlation: PERLINK_CORRELATION,
+    },
+    Bundled {
+        file: "bad-perlink.trace",
+        preset: Preset::Bad,
+        seed: 740,
+        correlation: PERLINK_CORRELATION,
+    },
+];
+
+impl Bundled {
+    /// The trace this entry's command generates.
+    pub fn generate(&self) -> Result<TraceFile, NetemError> {
+        synth_preset_rho(self.preset, self.seed, None, None, self.correlation)
+    }
 }
 
 /// A two-link (uplink, downlink) trace of any model, with a generic provenance.
@@ -418,9 +587,16 @@ fn describe(model: &SynthModel) -> Vec<String> {
             s.start_s, s.good_arrival, s.bad_arrival, s.good_mean_s, s.bad_scale_s, s.bad_alpha, s.bad_max_s
         ));
     }
-    for o in &model.outages {
+    if model.correlation != 1.0 {
         out.push(format!(
-            "outage at {} s for {} s = every packet of every link lost",
+            "per-link chains (same laws), link correlation rho = {}: a link is bad when the shared chain or its own is",
+            model.correlation
+        ));
+    }
+    for o in &model.outages {
+        let whom = o.link.map_or("every link".to_string(), |l| l.to_string());
+        out.push(format!(
+            "outage at {} s for {} s = every packet of {whom} lost",
             o.start_s, o.duration_s
         ));
     }

@@ -12,3 +12,4 @@ mod replay;
 mod scenario;
 mod signals;
 mod sweep;
+mod trace_stats;

@@ -6,6 +6,7 @@ mod channel_rates;
 mod common;
 mod determinism;
 mod exit_codes;
+mod perlink;
 mod spec_roundtrip;
 mod stats;
 mod trace_format;
