@@ -75,6 +75,7 @@ struct Run {
     fraction: f64,
     settle: [Option<f64>; 2],
     violations: [u64; 2],
+    excess: [f64; 2],
 }
 
 const KINDS: [ControllerKind; 2] = [ControllerKind::RgRr, ControllerKind::RgEvent];
@@ -121,6 +122,7 @@ fn main() -> Result<()> {
                 fraction,
                 settle: [None; 2],
                 violations: [0; 2],
+                excess: [0.0; 2],
             };
             for (i, kind) in KINDS.into_iter().enumerate() {
                 let mut cfg = SimConfig::new(&args.plant, kind, reference.clone(), spec.clone());
@@ -129,6 +131,7 @@ fn main() -> Result<()> {
                 let (_, stats, _) = cfg.run_one_with(1, false, &cache, None)?;
                 run.settle[i] = stats.settling_time_s;
                 run.violations[i] = stats.violations;
+                run.excess[i] = stats.max_violation;
             }
             eprintln!(
                 "rho {rho} seed {seed}: fraction {:.3}, rr {:?} s, event {:?} s",
@@ -140,20 +143,22 @@ fn main() -> Result<()> {
     print!("{}", table(&args, &runs));
     if let Some(csv) = &args.csv {
         let mut text = String::from(
-            "rho,seed,fraction_downlink_lost_uplink_ok,settling_rr_s,settling_event_s,violations_rr,violations_event\n",
+            "rho,seed,fraction_downlink_lost_uplink_ok,settling_rr_s,settling_event_s,violations_rr,violations_event,max_excess_rr,max_excess_event\n",
         );
         let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v}"));
         for r in &runs {
             let _ = writeln!(
                 text,
-                "{},{},{},{},{},{},{}",
+                "{},{},{},{},{},{},{},{},{}",
                 r.rho,
                 r.seed,
                 r.fraction,
                 opt(r.settle[0]),
                 opt(r.settle[1]),
                 r.violations[0],
-                r.violations[1]
+                r.violations[1],
+                r.excess[0],
+                r.excess[1]
             );
         }
         std::fs::write(csv, text).with_context(|| format!("{}", csv.display()))?;
@@ -192,16 +197,17 @@ fn table(args: &Args, runs: &[Run]) -> String {
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "| rho | lost downlink steps with a working uplink | rg-rr settling [s] | rg-event settling [s] | ratio rr/event | seeds rr faster | runs violated rr / event |"
+        "| rho | lost downlink steps with a working uplink | rg-rr settling [s] | rg-event settling [s] | ratio rr/event | seeds rr faster | runs violated rr / event | max excess rr / event |"
     );
-    let _ = writeln!(o, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(o, "|---|---|---|---|---|---|---|---|");
     let f = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |v| format!("{v:.d$}"));
     for (row, &rho) in rows(args, runs).iter().zip(&args.rhos) {
         let at: Vec<&Run> = runs.iter().filter(|r| r.rho == rho).collect();
         let violated = |i: usize| at.iter().filter(|r| r.violations[i] > 0).count();
+        let excess = |i: usize| at.iter().map(|r| r.excess[i]).fold(0.0, f64::max);
         let _ = writeln!(
             o,
-            "| {} | {} | {} | {} | {} | {} of {} | {} / {} |",
+            "| {} | {} | {} | {} | {} | {} of {} | {} / {} | {:.4} / {:.4} |",
             f(row[0], 2),
             f(row[1], 3),
             f(row[2], 2),
@@ -210,7 +216,9 @@ fn table(args: &Args, runs: &[Run]) -> String {
             f(row[5], 0),
             at.len(),
             violated(0),
-            violated(1)
+            violated(1),
+            excess(0),
+            excess(1)
         );
     }
     o

@@ -76,7 +76,7 @@ pub struct SynthSegment {
 }
 
 impl SynthSegment {
-    /// Mean bad sojourn in steps at `period`: E[D] = sum over d >= 1 of P(D >= d),
+    /// Mean bad sojourn in steps at `period`: E(D) = sum over d >= 1 of P(D >= d),
     /// from the truncated Lomax law the generator draws from.
     pub fn mean_bad_steps(&self, period: f64) -> f64 {
         let tail = |x: f64| (1.0 + x / self.bad_scale_s).powf(-self.bad_alpha);

@@ -102,3 +102,57 @@ fn trace_stats_json_has_no_joint_without_both_links() {
     assert!(v.get("joint").is_none(), "{v}");
     assert_eq!(v["links"][0]["stats"]["losses"].as_u64(), Some(1));
 }
+
+/// Settling times of `rg-rr` and `rg-event` for the 1 m step at 5 s (when the `bad`
+/// preset's bad stretch starts), at 5 ms on the linear Segway, over trace file `path`.
+fn rr_and_event(path: &std::path::Path) -> [f64; 2] {
+    use safeloop::sim::{ControllerKind, DesignCache, SimConfig};
+    // One design for every run of these tests: only the trace changes.
+    static CACHE: std::sync::LazyLock<DesignCache> = std::sync::LazyLock::new(DesignCache::new);
+    let cache = &*CACHE;
+    let spec: netem::ChannelSpec = format!("trace:{}", path.display()).parse().unwrap();
+    [ControllerKind::RgRr, ControllerKind::RgEvent].map(|kind| {
+        let mut cfg = SimConfig::new("segway", kind, "step:1@5".parse().unwrap(), spec.clone());
+        cfg.period = Some(0.005);
+        cfg.duration = 25.0;
+        let (_, stats, _) = cfg.run_one_with(1, false, cache, None).expect("run");
+        assert_eq!(stats.violations, 0, "{kind:?} on {}", path.display());
+        stats.settling_time_s.expect("settles")
+    })
+}
+
+/// Thesis 3.8's direction on the bundled traces: Reference Reset settles well before the
+/// event-based RG where the links fail partly apart (`bad-perlink.trace`), and with it
+/// where they fail together (`bad.trace`, one shared state).
+#[test]
+fn rr_beats_event_rg_on_the_perlink_trace_only() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../traces");
+    let [rr, event] = rr_and_event(&dir.join("bad-perlink.trace"));
+    assert!(
+        rr < 0.8 * event,
+        "bad-perlink: rg-rr {rr} s vs rg-event {event} s"
+    );
+    let [rr, event] = rr_and_event(&dir.join("bad.trace"));
+    assert!(
+        (rr / event - 1.0).abs() < 0.02,
+        "bad: rg-rr {rr} s vs rg-event {event} s"
+    );
+}
+
+/// The gain follows the link correlation: on the trace generated at rho = 0 (independent
+/// links) RR is faster, at rho = 1 (shared state, same seed) within 5 % of the event RG.
+#[test]
+fn rr_gain_grows_as_the_links_decorrelate() {
+    let ratio = |rho: f64, seed: u64| {
+        let t = netem::synth::synth_preset_rho(netem::synth::Preset::Bad, seed, None, None, rho)
+            .expect("synth");
+        let path = tmp(&format!("bad-rho{rho}-seed{seed}.trace"));
+        t.write(&path).expect("write");
+        let [rr, event] = rr_and_event(&path);
+        rr / event
+    };
+    let independent = ratio(0.0, 1);
+    assert!(independent < 0.9, "rho 0: ratio {independent}");
+    let shared = ratio(1.0, 1);
+    assert!((shared - 1.0).abs() < 0.05, "rho 1: ratio {shared}");
+}
