@@ -51,7 +51,7 @@ fn bad_window(t: &TraceFile) -> TraceStats {
 /// bottom "loss probability in the period from 5 s to 20 s is 0.7 and 5 blackouts
 /// longer than 100 packets". Same tolerances as the bundled traces' test.
 #[test]
-fn every_link_matches_the_thesis_at_rho_0_and_1() {
+fn every_link_matches_the_thesis_at_rho_0_half_and_1() {
     let start = Instant::now();
     // rho = 0.5 too: overlapping episodes shift the medians, within the tolerances.
     for rho in [0.0, 0.5, 1.0] {
