@@ -143,3 +143,39 @@ pub fn certificate_holds(design: &RgDesign, last: &Downlink) -> bool {
     let z = DVector::from_iterator(m.n() + m.m(), x_hat.iter().chain(u.iter()).copied());
     design.moas.set(0).poly.contains(&z, 1e-9)
 }
+
+/// A closed loop the exhaustive-pattern driver [`every_pattern_pair`] steps with imposed
+/// arrival flags (the MPC harnesses of `mpc_closed_loop.rs` and `mpc_robust.rs`).
+pub trait PatternLoop: Clone + Send {
+    /// One step: the downlink of the previous step reached the controller if `gamma_prev`,
+    /// the uplink packet arrives if `theta`.
+    fn step(&mut self, gamma_prev: bool, theta: bool);
+    /// Largest constraint excess max(H y - h) seen so far.
+    fn worst_excess(&self) -> f64;
+}
+
+/// Every pair of downlink x uplink arrival patterns of length `len`, each on its own copy of
+/// `start`, followed by `after(loop, pattern)` (the tail and the test's checks), in parallel;
+/// returns the worst excess over all of them. Bit j of the pattern is γ at step j (the
+/// downlink of the step before reached the controller), bit `len + j` is θ (the uplink).
+pub fn every_pattern_pair<L: PatternLoop>(
+    start: L,
+    len: u32,
+    after: impl Fn(&mut L, u32) + Sync,
+) -> f64 {
+    use rayon::prelude::*;
+    assert!(len <= 15, "2^(2 len) patterns: len {len} is too long");
+    // A loop is Send but not Sync: each worker forks its own copy under the lock.
+    let start = std::sync::Mutex::new(start);
+    (0u32..(1 << (2 * len)))
+        .into_par_iter()
+        .map(|pat| {
+            let mut lp = start.lock().unwrap_or_else(|e| e.into_inner()).clone();
+            for j in 0..len {
+                lp.step(pat & (1 << j) != 0, pat & (1 << (len + j)) != 0);
+            }
+            after(&mut lp, pat);
+            lp.worst_excess()
+        })
+        .reduce(|| f64::NEG_INFINITY, f64::max)
+}

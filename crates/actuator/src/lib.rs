@@ -55,6 +55,11 @@ pub trait SmartActuator: Send {
     fn inadmissible(&self) -> u64 {
         0
     }
+    /// `n` ticks ran without a measured state (a plant-state timeout): the plant got no new
+    /// input, so plan entries meant for those ticks never ran. Call it before the next
+    /// `apply`; the MPC and tube actuators then re-check what is left of their plan at that
+    /// step's x (a gap in `apply`'s steps does the same). The RG laws ignore it.
+    fn on_skipped(&mut self, _n: u64) {}
     /// Decides the input of step 0 from the measured x_0 (see [`StartStatus`]); without a
     /// monitor the input the actuator was built with is kept.
     fn start(&mut self, _x0: &[f64]) -> StartStatus {

@@ -57,6 +57,10 @@ pub struct MonitorSet {
     pub rollout: Option<Rollout>,
     /// Slack added to every right-hand side: the rounding a correct design's commands carry.
     pub tolerance: f64,
+    /// For the tube actuator: rows over the deviation e = x - z (n entries each) that every
+    /// e in the tube's F∞ meets, `H (C + D K_a) e <= τ` (the directions the tightening used).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deviation: Option<PairRows>,
 }
 
 /// The `monitor` entry of an actuator spec: `false` turns the monitor off (experiments), a
@@ -179,6 +183,8 @@ pub struct Monitor {
     pairs: Rows,
     /// (A, B, stage rows) for sequences.
     rollout: Option<(Vec<f64>, Vec<f64>, Rows)>,
+    /// Rows over e = x - z (tube actuator).
+    deviation: Option<Rows>,
 }
 
 impl Monitor {
@@ -200,11 +206,16 @@ impl Monitor {
                 Rows::new("monitor.rollout.stage", &r.stage, n + m, set.tolerance)?,
             )),
         };
+        let deviation = match &set.deviation {
+            None => None,
+            Some(d) => Some(Rows::new("monitor.deviation", d, n, set.tolerance)?),
+        };
         Ok(Monitor {
             n,
             m,
             pairs,
             rollout,
+            deviation,
         })
     }
 
@@ -216,6 +227,20 @@ impl Monitor {
     /// Input dimension m.
     pub fn m(&self) -> usize {
         self.m
+    }
+
+    /// Whether the set has deviation rows (a tube actuator's set).
+    pub fn has_deviation(&self) -> bool {
+        self.deviation.is_some()
+    }
+
+    /// Whether the deviation e = x - z meets every deviation row (true when the set has none;
+    /// false on NaN or a wrong dimension).
+    pub fn admits_deviation(&self, e: &[f64]) -> bool {
+        let Some(rows) = &self.deviation else {
+            return true;
+        };
+        e.len() == self.n && e.iter().all(|v| v.is_finite()) && rows.holds(e, &[])
     }
 
     /// Whether (x, v) is an admissible pair: right dimensions, finite, every row holds.
@@ -329,6 +354,7 @@ mod tests {
             },
             rollout: None,
             tolerance: 0.0,
+            deviation: None,
         }
     }
 
@@ -383,6 +409,28 @@ mod tests {
         assert!(!mon.admits_sequence(&[0.0], &seq(&[0.9, 1.0])));
         assert!(!mon.admits_sequence(&[0.0], &[]));
         assert!(!mon.admits_sequence(&[0.0], &seq(&[1e308, 0.0])));
+    }
+
+    #[test]
+    fn deviation_rows_bound_x_minus_z_and_refuse_nan() {
+        let mut s = set();
+        assert!(Monitor::new(&s).unwrap().admits_deviation(&[5.0]));
+        s.deviation = Some(PairRows {
+            rows: vec![vec![1.0], vec![-1.0]],
+            rhs: vec![0.1, 0.2],
+        });
+        let mon = Monitor::new(&s).unwrap();
+        assert!(mon.has_deviation());
+        assert!(mon.admits_deviation(&[0.1]) && mon.admits_deviation(&[-0.2]));
+        assert!(!mon.admits_deviation(&[0.11]) && !mon.admits_deviation(&[-0.21]));
+        assert!(!mon.admits_deviation(&[f64::NAN]) && !mon.admits_deviation(&[0.0, 0.0]));
+        s.deviation.as_mut().unwrap().rows[1] = vec![1.0, 2.0];
+        assert!(
+            Monitor::new(&s)
+                .unwrap_err()
+                .to_string()
+                .contains("deviation")
+        );
     }
 
     #[test]

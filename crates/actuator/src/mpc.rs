@@ -72,6 +72,33 @@ pub struct MpcActuator {
     discarded: u64,
     monitor: Option<Monitor>,
     inadmissible: u64,
+    /// Ticks ran without a measured state since the last step: the plan is re-checked at the
+    /// next one.
+    recheck: bool,
+    /// The plan failed its re-check and the auxiliary law was not admissible either: the input
+    /// is held until a sequence is accepted.
+    holding: bool,
+    /// Steps reported skipped through [`SmartActuator::on_skipped`].
+    skipped: u64,
+    /// Re-checks after skipped steps whose plan was refused.
+    fallbacks: u64,
+    /// Sequences built on a downlink before this step are stale (see `recheck_at`).
+    stale_before: Option<u64>,
+    /// The outcome of the latest re-check.
+    last_resume: Resume,
+}
+
+/// What the actuator does with its plan after skipped ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Resume {
+    /// No re-check was due (or no monitor: the plan goes on unchecked).
+    Unchecked,
+    /// The rest of the plan still passes the monitor from the measured state.
+    Plan,
+    /// The rest of the plan failed; the auxiliary law with the plan's wrap is admissible.
+    Auxiliary,
+    /// Neither passed: the current input is held until a sequence is accepted.
+    Hold,
 }
 
 impl MpcActuator {
@@ -134,7 +161,69 @@ impl MpcActuator {
             discarded: 0,
             monitor,
             inadmissible: 0,
+            recheck: false,
+            holding: false,
+            skipped: 0,
+            fallbacks: 0,
+            stale_before: None,
+            last_resume: Resume::Unchecked,
         })
+    }
+
+    /// Steps reported skipped (plant-state timeouts) so far.
+    pub fn skipped(&self) -> u64 {
+        self.skipped
+    }
+    /// Re-checks after skipped steps whose plan the monitor refused (auxiliary law or hold).
+    pub fn fallbacks(&self) -> u64 {
+        self.fallbacks
+    }
+    /// The outcome of the latest re-check after skipped ticks.
+    pub fn last_resume(&self) -> Resume {
+        self.last_resume
+    }
+    /// Whether the input is held because neither the plan nor the auxiliary law passed.
+    pub fn holding(&self) -> bool {
+        self.holding
+    }
+    /// The plan is re-checked at step `t`'s measured state (as after skipped ticks), and a
+    /// sequence built on a downlink before `t` is discarded: the tube actuator calls it when
+    /// it moves its nominal state, which every such sequence was planned from.
+    pub fn recheck_at(&mut self, t: u64) {
+        self.recheck = true;
+        self.stale_before = Some(self.stale_before.map_or(t, |s| s.max(t)));
+    }
+    /// The monitor the actuator checks sequences with.
+    pub(crate) fn monitor(&self) -> Option<&Monitor> {
+        self.monitor.as_ref()
+    }
+
+    /// Re-checks the rest of the plan from `x` at step `t` (the monitor's rollout of the
+    /// entries not yet applied, then the wrap): keeps it, falls back to the auxiliary law, or
+    /// holds. Every fallback counts as a miss at `t`, so a sequence built on an earlier
+    /// downlink (which assumed the plan ran) is discarded by the mismatch test.
+    fn resume(&mut self, t: u64, x: &[f64]) -> Resume {
+        let Some(mon) = &self.monitor else {
+            return Resume::Unchecked;
+        };
+        let age = usize::try_from(t.saturating_sub(self.buf.start)).unwrap_or(usize::MAX);
+        let last = self.buf.inputs.len() - 1;
+        let rest = &self.buf.inputs[age.min(last)..];
+        if !self.holding && mon.admits_sequence(x, rest) {
+            return Resume::Plan;
+        }
+        self.fallbacks += 1;
+        self.last_miss = Some(t);
+        let wrap = self.buf.inputs[last].clone();
+        if mon.admits(x, &wrap) {
+            // The plan's wrap alone: the auxiliary law from now on, s_t unchanged.
+            self.buf.inputs = vec![wrap];
+            self.holding = false;
+            Resume::Auxiliary
+        } else {
+            self.holding = true;
+            Resume::Hold
+        }
     }
 
     /// Θ_t of the latest step: the received sequence was accepted.
@@ -168,8 +257,13 @@ impl SmartActuator for MpcActuator {
             return self.u.clone();
         }
         if t > self.last_t + 1 {
-            // Steps never applied had no packet either.
+            // Steps never applied had no packet either, and their plan entries never reached
+            // the plant: what is left of the plan is checked again at this step's x.
             self.last_miss = Some(t - 1);
+            self.recheck = true;
+        }
+        if let Some(stale) = self.stale_before.take() {
+            self.last_miss = Some(self.last_miss.map_or(stale, |m| m.max(stale)));
         }
         self.last_t = t;
         let m = self.u.len();
@@ -195,6 +289,9 @@ impl SmartActuator for MpcActuator {
                         inputs: inputs.to_vec(),
                     };
                     self.s = t;
+                    // Checked at this step's x: nothing older is left to re-check.
+                    self.recheck = false;
+                    self.holding = false;
                     true
                 } else {
                     self.discarded += 1;
@@ -206,9 +303,17 @@ impl SmartActuator for MpcActuator {
                 false
             }
         };
+        if std::mem::take(&mut self.recheck) {
+            self.last_resume = self.resume(t, x);
+        } else if self.holding {
+            // Still no admissible plan: Θ stays 0 for sequences built before now.
+            self.last_miss = Some(t);
+        }
         let age = usize::try_from(t - self.buf.start).unwrap_or(usize::MAX);
         let last = self.buf.inputs.len() - 1;
-        if age < last {
+        if self.holding {
+            // Neither the plan nor the auxiliary law passed the monitor: hold.
+        } else if age < last {
             self.u.clone_from(&self.buf.inputs[age]);
         } else if x.len() == self.n && x.iter().all(|v| v.is_finite()) {
             let kx = mat_vec(&self.k, x);
@@ -236,6 +341,15 @@ impl SmartActuator for MpcActuator {
     }
     fn inadmissible(&self) -> u64 {
         self.inadmissible
+    }
+    /// Marks the plan for a re-check at the next measured state: the entries not yet applied
+    /// are rolled out from it by the monitor; on failure the auxiliary law takes over if the
+    /// pair (x, wrap) is in the terminal set, else the input is held until a sequence passes.
+    fn on_skipped(&mut self, n: u64) {
+        self.skipped = self.skipped.saturating_add(n);
+        if n > 0 {
+            self.recheck = true;
+        }
     }
     /// The auxiliary law from x_0: its wrap v = u_0 - K x_0 if (x_0, v) is in the terminal
     /// set, else an admissible v found by the monitor's 1-D search (u_0 = v + K x_0).
@@ -388,6 +502,85 @@ mod tests {
         // A bad measurement holds the input instead of producing NaN.
         assert_eq!(a.apply(4, None, &[f64::NAN]), vec![1.0]);
         assert!(MpcActuator::new(vec![vec![1.0, 2.0]], &[0.0], vec![0.0]).is_err());
+    }
+
+    /// x+ = x + u, stage |x| <= 1 and |u| <= 1, terminal pairs |x| <= 1 and |v| <= 0.2.
+    fn monitor() -> Monitor {
+        use crate::monitor::{MonitorSet, PairRows, Rollout};
+        let boxed = |a: f64, b: f64| PairRows {
+            rows: vec![
+                vec![1.0, 0.0],
+                vec![-1.0, 0.0],
+                vec![0.0, 1.0],
+                vec![0.0, -1.0],
+            ],
+            rhs: vec![a, a, b, b],
+        };
+        Monitor::new(&MonitorSet {
+            n: 1,
+            m: 1,
+            pairs: boxed(1.0, 0.2),
+            rollout: Some(Rollout {
+                a: vec![vec![1.0]],
+                b: vec![vec![1.0]],
+                stage: boxed(1.0, 1.0),
+            }),
+            tolerance: 0.0,
+            deviation: None,
+        })
+        .unwrap()
+    }
+
+    /// Accepts [0.2, 0.2, 0.2, 0.2, wrap 0.1] at step 1 from x = 0 (rollout 0.2 .. 0.8).
+    fn started() -> MpcActuator {
+        let mut a =
+            MpcActuator::monitored(vec![vec![0.0]], &[0.0], vec![0.0], Some(monitor())).unwrap();
+        let u = a.apply(1, Some(&seq(1, 0, &[0.2, 0.2, 0.2, 0.2, 0.1])), &[0.0]);
+        assert_eq!(u, vec![0.2]);
+        assert!(a.consistent());
+        a
+    }
+
+    #[test]
+    fn after_skipped_ticks_the_rest_of_the_plan_is_checked_at_the_measured_state() {
+        // Step 2 skipped; the plant is at 0.4 at step 3: 0.4 + 0.2 + 0.2 = 0.8, the plan holds.
+        let mut a = started();
+        a.on_skipped(1);
+        assert_eq!(a.apply(3, None, &[0.4]), vec![0.2]);
+        assert_eq!(
+            (a.last_resume(), a.skipped(), a.fallbacks()),
+            (Resume::Plan, 1, 0)
+        );
+        // At 0.9 the rest [0.2, 0.2] reaches 1.3: refused; (0.9, wrap 0.1) is terminal, so the
+        // auxiliary law 0.1 + 0 x runs; no on_skipped call: the gap in the steps is enough.
+        let mut a = started();
+        assert_eq!(a.apply(3, None, &[0.9]), vec![0.1]);
+        assert_eq!((a.last_resume(), a.fallbacks()), (Resume::Auxiliary, 1));
+        assert!(a.expired());
+        // At 1.05 neither: the input 0.2 applied at step 1 is held, also at the next step ...
+        let mut a = started();
+        assert_eq!(a.apply(3, None, &[1.05]), vec![0.2]);
+        assert_eq!(a.last_resume(), Resume::Hold);
+        assert!(a.holding());
+        assert_eq!(a.apply(4, None, &[1.05]), vec![0.2]);
+        // ... a sequence built on the downlink of step 2 is stale (it assumed the plan ran) ...
+        assert_eq!(
+            a.apply(5, Some(&seq(5, 2, &[-0.1, 0.0])), &[1.0]),
+            vec![0.2]
+        );
+        assert!(!a.consistent() && a.holding());
+        // ... one built on the step before, checked from x, ends the hold.
+        assert_eq!(
+            a.apply(6, Some(&seq(6, 5, &[-0.1, 0.0])), &[0.95]),
+            vec![-0.1]
+        );
+        assert!(a.consistent() && !a.holding());
+        // Without a monitor nothing is checked: the plan's entry for step 3 is applied.
+        let mut b = MpcActuator::new(vec![vec![0.0]], &[0.0], vec![0.0]).unwrap();
+        b.apply(1, Some(&seq(1, 0, &[0.2, 0.2, 0.2, 0.2, 0.1])), &[0.0]);
+        b.on_skipped(1);
+        assert_eq!(b.apply(3, None, &[1.05]), vec![0.2]);
+        assert_eq!(b.last_resume(), Resume::Unchecked);
     }
 
     #[test]

@@ -109,6 +109,11 @@ impl ActuatorNode {
         }
     }
 
+    /// `n` ticks ran without a measured state: see [`SmartActuator::on_skipped`].
+    pub fn on_skipped(&mut self, n: u64) {
+        self.actuator.on_skipped(n);
+    }
+
     /// Step `t`: the packets that arrived since the previous step (authenticated, this
     /// session), the measured state `x`. Steps must increase; a step is never applied twice.
     pub fn tick(&mut self, t: u64, arrived: Vec<Packet>, x: &[f64]) -> TickOutput {

@@ -46,6 +46,10 @@ pub enum ActuatorSpec {
         a: Vec<Vec<f64>>,
         /// Nominal B (n rows of m).
         b: Vec<Vec<f64>>,
+        /// The admissibility monitor: the tightened design's set with its deviation rows
+        /// (absent: none, and the daemon warns).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        monitor: Option<MonitorSpec>,
     },
 }
 
@@ -66,14 +70,14 @@ impl ActuatorSpec {
         match self {
             ActuatorSpec::ZeroOrderHold { monitor }
             | ActuatorSpec::Integrator { monitor }
-            | ActuatorSpec::Mpc { monitor, .. } => monitor.as_ref(),
-            ActuatorSpec::SequenceBuffer {} | ActuatorSpec::Tube { .. } => None,
+            | ActuatorSpec::Mpc { monitor, .. }
+            | ActuatorSpec::Tube { monitor, .. } => monitor.as_ref(),
+            ActuatorSpec::SequenceBuffer {} => None,
         }
     }
 
     /// The same spec with its monitor set to `set` (`None`: off, written as `monitor = false`).
-    /// The sequence buffer of the Networked MPC baseline and the tube actuator have no monitor
-    /// and stay as they are.
+    /// The sequence buffer of the Networked MPC baseline has no monitor and stays as it is.
     pub fn with_monitor(mut self, set: Option<MonitorSet>) -> Self {
         let entry = Some(match set {
             Some(s) => MonitorSpec::Set(Box::new(s)),
@@ -82,8 +86,9 @@ impl ActuatorSpec {
         match &mut self {
             ActuatorSpec::ZeroOrderHold { monitor }
             | ActuatorSpec::Integrator { monitor }
-            | ActuatorSpec::Mpc { monitor, .. } => *monitor = entry,
-            ActuatorSpec::SequenceBuffer {} | ActuatorSpec::Tube { .. } => {}
+            | ActuatorSpec::Mpc { monitor, .. }
+            | ActuatorSpec::Tube { monitor, .. } => *monitor = entry,
+            ActuatorSpec::SequenceBuffer {} => {}
         }
         self
     }
@@ -109,13 +114,15 @@ impl ActuatorSpec {
                 ancillary,
                 a,
                 b,
-            } => Box::new(TubeActuator::new(
+                ..
+            } => Box::new(TubeActuator::monitored(
                 gain.clone(),
                 ancillary.clone(),
                 a.clone(),
                 b.clone(),
                 x0,
                 u0,
+                mon,
             )?),
         })
     }

@@ -51,6 +51,7 @@ fn set(rollout: bool) -> MonitorSet {
             stage: boxed(2, 1, 1.0),
         }),
         tolerance: 1e-9,
+        deviation: None,
     }
 }
 

@@ -105,6 +105,7 @@ pub fn rg_set(design: &RgDesign) -> MonitorSet {
         pairs,
         rollout: None,
         tolerance: RG_TOLERANCE,
+        deviation: None,
     }
 }
 
@@ -145,6 +146,7 @@ pub fn mpc_set(design: &MpcDesign) -> Result<MonitorSet, GovernorError> {
             },
         }),
         tolerance: MPC_TOLERANCE,
+        deviation: None,
     })
 }
 

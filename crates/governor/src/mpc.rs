@@ -255,6 +255,17 @@ impl MpcDesign {
     /// Errors: a horizon of 0, bad weights, a non-stabilizable (A, B) (the Riccati equation has
     /// no stabilizing solution), no steady state, or a terminal set that cannot be built.
     pub fn new(model: &LinearModel, opts: &MpcOptions) -> Result<Arc<Self>, GovernorError> {
+        Self::with_terminal(model, opts, None)
+    }
+
+    /// The same, with the tracking terminal set of [`Terminal::Moas`] given (a disk cache's
+    /// copy of an earlier build of this design) instead of built; `None` builds it. Rows of
+    /// the wrong shape or not finite are refused with [`GovernorError::Invalid`].
+    pub fn with_terminal(
+        model: &LinearModel,
+        opts: &MpcOptions,
+        terminal: Option<TerminalRows>,
+    ) -> Result<Arc<Self>, GovernorError> {
         model.validate()?;
         if opts.horizon == 0 {
             return Err(invalid(
@@ -329,9 +340,27 @@ impl MpcDesign {
             .h_rhs
             .map(|h| h * (1.0 - opts.margin) - BACKOFF * h.abs().max(1.0));
         let model = &model;
-        let terminal_rows = match opts.terminal {
-            Terminal::Moas => Some(tracking_moas(model, &k, opts.epsilon)?),
-            Terminal::SteadyState | Terminal::None => None,
+        let terminal_rows = match (opts.terminal, terminal) {
+            (Terminal::Moas, Some(rows)) => {
+                let r = rows.b.len();
+                if rows.g_x.shape() != (r, n)
+                    || rows.g_v.shape() != (r, m)
+                    || r == 0
+                    || rows
+                        .g_x
+                        .iter()
+                        .chain(&rows.g_v)
+                        .chain(&rows.b)
+                        .any(|v| !v.is_finite())
+                {
+                    return Err(invalid(format!(
+                        "given terminal rows do not fit the design (n = {n}, m = {m})"
+                    )));
+                }
+                Some(rows)
+            }
+            (Terminal::Moas, None) => Some(tracking_moas(model, &k, opts.epsilon)?),
+            (Terminal::SteadyState | Terminal::None, _) => None,
         };
         Ok(Arc::new(Self {
             model: model.clone(),

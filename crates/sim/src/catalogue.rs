@@ -338,6 +338,7 @@ pub fn actuator_spec(
                 ancillary: d.ancillary_rows(),
                 a: d.a_rows(),
                 b: d.b_rows(),
+                monitor: None,
             }
         }
         None => {
@@ -352,9 +353,10 @@ pub fn actuator_spec(
         return Ok(spec.with_monitor(None));
     }
     let set = match kind {
-        // The tube actuator has no monitor yet (its nominal state z is its own).
-        ControllerKind::None | ControllerKind::NetworkedMpc | ControllerKind::MpcTrackingRobust => {
-            return Ok(spec);
+        ControllerKind::None | ControllerKind::NetworkedMpc => return Ok(spec),
+        ControllerKind::MpcTrackingRobust => {
+            let d = cache.mpc_robust(model, opts).map_err(design_err)?;
+            d.monitor_set().map_err(design_err)?
         }
         ControllerKind::RgEvent | ControllerKind::RgRr | ControllerKind::RgAu => {
             let design = cache.rg(model, opts).map_err(design_err)?;

@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 
 use governor::mpc::robust::RobustDesign;
@@ -139,8 +139,10 @@ pub struct DesignCache {
     rg: Mutex<HashMap<Fingerprint, Arc<RgDesign>>>,
     mpc: Mutex<HashMap<Fingerprint, Arc<MpcDesign>>>,
     robust: Mutex<HashMap<Fingerprint, Arc<RobustDesign>>>,
-    /// Directory of the disk layer (the MOAS families), `None` = memory only.
+    /// Directory of the disk layer (MOAS families, MPC terminal sets), `None` = memory only.
     disk: Option<PathBuf>,
+    /// Why the directory was refused (decided once, on first use; `None`: fit).
+    refused: OnceLock<Option<String>>,
 }
 
 fn cached<T>(
@@ -165,8 +167,10 @@ impl DesignCache {
         Self::default()
     }
 
-    /// An empty cache that also keeps the MOAS families in `dir` (created on first write), so
-    /// that another process (a daemon restarted) does not build them again.
+    /// An empty cache that also keeps the MOAS families and the MPC terminal sets in `dir`
+    /// (created with mode 0700 on first write), so that another process (a daemon restarted)
+    /// does not build them again. A directory that is a symlink, owned by another user or
+    /// writable by group or others is refused with a warning on stderr (see [`disk`]).
     pub fn with_disk(dir: impl Into<PathBuf>) -> Self {
         Self {
             disk: Some(dir.into()),
@@ -206,6 +210,47 @@ impl DesignCache {
         self.disk.as_deref()
     }
 
+    /// Why the disk layer's directory was refused, once a design has asked for it.
+    pub fn disk_refused(&self) -> Option<&str> {
+        self.refused.get().and_then(|r| r.as_deref())
+    }
+
+    /// The file of a design of `kind` in the disk layer, if there is one and its directory is
+    /// fit (checked once; a refusal is printed once).
+    fn disk_file(&self, kind: &str, key: &Fingerprint) -> Option<PathBuf> {
+        let dir = self.disk.as_ref()?;
+        let refused = self.refused.get_or_init(|| {
+            let why = disk::check_dir(dir).err();
+            if let Some(why) = &why {
+                eprintln!(
+                    "safeloop: warning: design cache {} refused ({why}); designs are built in memory only",
+                    dir.display()
+                );
+            }
+            why
+        });
+        refused.is_none().then(|| disk::path(dir, kind, key))
+    }
+
+    /// A terminal set stored for `key` that fits an n-state, m-input design.
+    fn stored_terminal(
+        &self,
+        kind: &str,
+        key: &Fingerprint,
+        n: usize,
+        m: usize,
+    ) -> Option<governor::mpc::TerminalRows> {
+        let file = self.disk_file(kind, key)?;
+        disk::decode_terminal(&disk::load_payload(&file, key)?, n, m)
+    }
+
+    /// Stores a design's terminal set (the disk layer only saves time: errors are skipped).
+    fn store_terminal(&self, kind: &str, key: &Fingerprint, design: &MpcDesign) {
+        if let (Some(file), Some(rows)) = (self.disk_file(kind, key), &design.terminal_rows) {
+            let _ = disk::store_payload(&file, key, &disk::encode_terminal(rows));
+        }
+    }
+
     /// The MOAS family of `model` (pre-stabilized) for the RG kinds.
     pub fn rg(
         &self,
@@ -218,7 +263,7 @@ impl DesignCache {
             &[opts.epsilon.to_bits(), opts.exact_blackouts as u64],
         );
         cached(&self.rg, key, || {
-            let file = self.disk.as_ref().map(|d| disk::path(d, "rg", &key));
+            let file = self.disk_file("rg", &key);
             if let Some(moas) = file.as_ref().and_then(|f| disk::load(f, &key, model)) {
                 // A family that passed every check but does not fit is rebuilt, not trusted.
                 if let Ok(design) = RgDesign::from_moas(model.clone(), moas) {
@@ -281,7 +326,17 @@ impl DesignCache {
                 r,
                 ..MpcOptions::default()
             };
-            MpcDesign::new(model, &mpc)
+            let (n, m) = (model.n(), model.m());
+            if terminal == Terminal::Moas
+                && let Some(rows) = self.stored_terminal("mpc", &key, n, m)
+                // Rows that passed every check but do not fit are rebuilt, not trusted.
+                && let Ok(d) = MpcDesign::with_terminal(model, &mpc, Some(rows))
+            {
+                return Ok(d);
+            }
+            let design = MpcDesign::new(model, &mpc)?;
+            self.store_terminal("mpc", &key, &design);
+            Ok(design)
         })
     }
 }
@@ -320,253 +375,21 @@ impl DesignCache {
                 r: opts.weights.as_ref().map(|w| diag(&w.r)),
                 ..MpcOptions::default()
             };
-            RobustDesign::new(model, &mpc)
+            let (n, m) = (model.n(), model.m());
+            if opts.terminal == Terminal::Moas
+                && let Some(rows) = self.stored_terminal("mpc-robust", &key, n, m)
+                && let Ok(d) = RobustDesign::with_terminal(model, &mpc, Some(rows))
+            {
+                return Ok(d);
+            }
+            let design = RobustDesign::new(model, &mpc)?;
+            self.store_terminal("mpc-robust", &key, &design.nominal);
+            Ok(design)
         })
     }
 }
 
-/// The disk layer: one file per fingerprint, `<kind>-<hex>.bin`, holding
-///
-/// ```text
-/// "safeloop-design\n" | format version u32 | fingerprint [32] | payload length u64 | payload
-///   | SHA-256 of everything before it [32]
-/// ```
-///
-/// (little-endian). A file is used only if every part checks out (magic, version, fingerprint,
-/// length, checksum, then the dimensions of every set against the model); anything else is
-/// rebuilt and replaced. Files are written to a temporary name and renamed, so a reader never
-/// sees half a file.
-pub mod disk {
-    use std::io::Write;
-    use std::path::{Path, PathBuf};
-
-    use governor::moas::{Moas, MoasSet, RowOrigin};
-    use governor::polytope::Polytope;
-    use nalgebra::{DMatrix, DVector};
-    use plant::LinearModel;
-    use sha2::{Digest, Sha256};
-
-    use super::Fingerprint;
-
-    const MAGIC: &[u8; 16] = b"safeloop-design\n";
-    /// Format version of the payload; bump it when the layout or the construction changes.
-    pub const VERSION: u32 = 1;
-
-    /// The file of a design of `kind` with fingerprint `key` under `dir`.
-    pub fn path(dir: &Path, kind: &str, key: &Fingerprint) -> PathBuf {
-        let hex: String = key.iter().map(|b| format!("{b:02x}")).collect();
-        dir.join(format!("{kind}-{hex}.bin"))
-    }
-
-    struct Writer(Vec<u8>);
-
-    impl Writer {
-        fn u64(&mut self, v: u64) {
-            self.0.extend_from_slice(&v.to_le_bytes());
-        }
-        fn f64s<'a>(&mut self, v: impl IntoIterator<Item = &'a f64>) {
-            for x in v {
-                self.0.extend_from_slice(&x.to_le_bytes());
-            }
-        }
-    }
-
-    struct Reader<'a>(&'a [u8]);
-
-    impl Reader<'_> {
-        fn take(&mut self, n: usize) -> Option<&[u8]> {
-            if self.0.len() < n {
-                return None;
-            }
-            let (head, rest) = self.0.split_at(n);
-            self.0 = rest;
-            Some(head)
-        }
-        fn u64(&mut self) -> Option<u64> {
-            Some(u64::from_le_bytes(self.take(8)?.try_into().ok()?))
-        }
-        fn len(&mut self, limit: usize) -> Option<usize> {
-            usize::try_from(self.u64()?).ok().filter(|v| *v <= limit)
-        }
-        fn f64(&mut self) -> Option<f64> {
-            let v = f64::from_le_bytes(self.take(8)?.try_into().ok()?);
-            v.is_finite().then_some(v)
-        }
-        fn f64s(&mut self, n: usize) -> Option<Vec<f64>> {
-            (0..n).map(|_| self.f64()).collect()
-        }
-    }
-
-    fn encode_set(w: &mut Writer, s: &MoasSet) {
-        w.u64(s.blackout.map_or(u64::MAX, |i| i as u64));
-        w.u64(s.t_star as u64);
-        w.u64(s.screened as u64);
-        w.u64(s.rows() as u64);
-        w.f64s(s.poly.a.transpose().as_slice());
-        w.f64s(s.poly.b.as_slice());
-        for o in &s.origin {
-            match o {
-                RowOrigin::Epsilon => {
-                    w.u64(u64::MAX);
-                    w.u64(0);
-                }
-                RowOrigin::Step { k, row } => {
-                    w.u64(*k as u64);
-                    w.u64(*row as u64);
-                }
-            }
-        }
-    }
-
-    /// Rows per set and steps: far above any design, low enough that a corrupt length cannot
-    /// make the reader allocate without bound.
-    const LIMIT: usize = 1 << 24;
-
-    fn decode_set(r: &mut Reader, n: usize, m: usize, q: usize) -> Option<MoasSet> {
-        let blackout = match r.u64()? {
-            u64::MAX => None,
-            i => Some(usize::try_from(i).ok()?),
-        };
-        let t_star = r.len(LIMIT)?;
-        let screened = r.len(LIMIT)?;
-        let rows = r.len(LIMIT)?;
-        let dim = n + m;
-        let a = r.f64s(rows.checked_mul(dim)?)?;
-        let b = r.f64s(rows)?;
-        let mut origin = Vec::with_capacity(rows);
-        for _ in 0..rows {
-            let (k, row) = (r.u64()?, r.u64()?);
-            origin.push(if k == u64::MAX {
-                RowOrigin::Epsilon
-            } else {
-                let row = usize::try_from(row).ok().filter(|l| *l < q)?;
-                RowOrigin::Step {
-                    k: usize::try_from(k).ok()?,
-                    row,
-                }
-            });
-        }
-        let a = DMatrix::from_row_slice(rows, dim, &a);
-        let poly = Polytope::new(a, DVector::from_vec(b)).ok()?;
-        Some(MoasSet {
-            blackout,
-            g_x: poly.a.columns(0, n).into_owned(),
-            g_u: poly.a.columns(n, m).into_owned(),
-            poly,
-            origin,
-            t_star,
-            screened,
-        })
-    }
-
-    /// The payload of a MOAS family.
-    pub fn encode(moas: &Moas) -> Vec<u8> {
-        let mut w = Writer(Vec::new());
-        w.u64(moas.n as u64);
-        w.u64(moas.m as u64);
-        w.u64(moas.k_end as u64);
-        w.f64s([&moas.epsilon]);
-        w.u64(moas.sigma_inf.len() as u64);
-        w.f64s(moas.sigma_inf.as_slice());
-        w.f64s(moas.ebox.as_slice());
-        w.u64(moas.sets.len() as u64);
-        for s in moas.sets.iter().chain([&moas.tail]) {
-            encode_set(&mut w, s);
-        }
-        w.0
-    }
-
-    /// A MOAS family for `model` from its payload, or `None` if anything is off.
-    pub fn decode(bytes: &[u8], model: &LinearModel) -> Option<Moas> {
-        let mut r = Reader(bytes);
-        let (n, m) = (r.len(LIMIT)?, r.len(LIMIT)?);
-        if n != model.n() || m != model.m() {
-            return None;
-        }
-        let k_end = r.len(LIMIT)?;
-        let epsilon = r.f64()?;
-        let q = r.len(LIMIT)?;
-        if q != model.q() {
-            return None;
-        }
-        let sigma_inf = DVector::from_vec(r.f64s(q)?);
-        let ebox = DVector::from_vec(r.f64s(n)?);
-        let count = r.len(LIMIT)?;
-        let mut sets = Vec::with_capacity(count.min(4096));
-        for i in 0..count {
-            let s = decode_set(&mut r, n, m, q)?;
-            if s.blackout != Some(i) {
-                return None;
-            }
-            sets.push(s);
-        }
-        let tail = decode_set(&mut r, n, m, q)?;
-        if tail.blackout.is_some() || !r.0.is_empty() {
-            return None;
-        }
-        Some(Moas {
-            n,
-            m,
-            sets,
-            tail,
-            k_end,
-            ebox,
-            sigma_inf,
-            epsilon,
-        })
-    }
-
-    /// The whole file for a payload.
-    pub fn frame(key: &Fingerprint, payload: &[u8]) -> Vec<u8> {
-        let mut out = Vec::with_capacity(payload.len() + 100);
-        out.extend_from_slice(MAGIC);
-        out.extend_from_slice(&VERSION.to_le_bytes());
-        out.extend_from_slice(key);
-        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-        out.extend_from_slice(payload);
-        let sum: [u8; 32] = Sha256::digest(&out).into();
-        out.extend_from_slice(&sum);
-        out
-    }
-
-    /// The payload of a file, if its magic, version, fingerprint, length and checksum check out.
-    pub fn unframe<'a>(key: &Fingerprint, file: &'a [u8]) -> Option<&'a [u8]> {
-        let body_len = file.len().checked_sub(32)?;
-        let (body, sum) = file.split_at(body_len);
-        if Sha256::digest(body).as_slice() != sum {
-            return None;
-        }
-        let mut r = Reader(body);
-        if r.take(16)? != MAGIC || r.take(4)? != VERSION.to_le_bytes() || r.take(32)? != key {
-            return None;
-        }
-        let len = usize::try_from(r.u64()?).ok()?;
-        (r.0.len() == len).then_some(r.0)
-    }
-
-    /// The family stored for `key`, if the file exists and every check passes.
-    pub fn load(file: &Path, key: &Fingerprint, model: &LinearModel) -> Option<Moas> {
-        let bytes = std::fs::read(file).ok()?;
-        decode(unframe(key, &bytes)?, model)
-    }
-
-    /// Writes the family for `key`, atomically (temporary file in the same directory, renamed).
-    pub fn store(file: &Path, key: &Fingerprint, moas: &Moas) -> std::io::Result<()> {
-        let dir = file.parent().unwrap_or(Path::new("."));
-        std::fs::create_dir_all(dir)?;
-        let tmp = file.with_extension(format!("tmp{}", std::process::id()));
-        let result = (|| {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(&frame(key, &encode(moas)))?;
-            f.sync_all()?;
-            std::fs::rename(&tmp, file)
-        })();
-        if result.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        result
-    }
-}
+pub mod disk;
 
 #[cfg(test)]
 mod tests {
@@ -666,5 +489,175 @@ mod tests {
             .unwrap();
         assert!(!dir.exists());
         assert!(DesignCache::new().disk_dir().is_none());
+    }
+
+    fn files(dir: &Path) -> Vec<PathBuf> {
+        let mut f: Vec<PathBuf> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        f.sort();
+        f
+    }
+
+    #[test]
+    fn the_mpc_terminal_set_is_cached_on_disk_and_a_bad_file_is_rebuilt() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = temp_dir("designs-mpc");
+        let model =
+            plant::builtin::model("double-integrator", plant::Loop::OpenLoop, None).unwrap();
+        let opts = ControllerOptions {
+            horizon: 10,
+            ..ControllerOptions::default()
+        };
+        let fresh = DesignCache::with_disk(&dir)
+            .mpc(&model, &opts, Terminal::Moas)
+            .unwrap();
+        let file = only_file(&dir);
+        assert!(
+            file.file_name()
+                .unwrap()
+                .to_str()
+                .unwrap()
+                .starts_with("mpc-")
+        );
+        assert_eq!(
+            std::fs::metadata(&file).unwrap().permissions().mode() & 0o777,
+            0o600
+        );
+        let rows = |d: &MpcDesign| {
+            let t = d.terminal_rows.as_ref().unwrap();
+            (t.g_x.clone(), t.g_v.clone(), t.b.clone())
+        };
+        let again = DesignCache::with_disk(&dir)
+            .mpc(&model, &opts, Terminal::Moas)
+            .unwrap();
+        assert_eq!(rows(&again), rows(&fresh));
+        // The copy on disk is used: a halved (still well-formed) bound shows up ...
+        let good = std::fs::read(&file).unwrap();
+        let mut t = fresh.terminal_rows.clone().unwrap();
+        t.b[0] *= 0.5;
+        assert!(
+            disk::unframe(&[0; 32], &good).is_none(),
+            "a file must not unframe under another fingerprint"
+        );
+        let fp: Fingerprint = good[20..52].try_into().unwrap();
+        std::fs::write(&file, disk::frame(&fp, &disk::encode_terminal(&t))).unwrap();
+        let tweaked = DesignCache::with_disk(&dir)
+            .mpc(&model, &opts, Terminal::Moas)
+            .unwrap();
+        assert_eq!(
+            tweaked.terminal_rows.as_ref().unwrap().b[0],
+            fresh.terminal_rows.as_ref().unwrap().b[0] * 0.5
+        );
+        // ... a corrupt one, or rows of the wrong width, are rebuilt and replaced.
+        let mut flipped = good.clone();
+        let mid = flipped.len() / 2;
+        flipped[mid] ^= 1;
+        let mut narrow = fresh.terminal_rows.clone().unwrap();
+        narrow.g_x = narrow.g_x.columns(0, 1).into_owned();
+        for bad in [flipped, disk::frame(&fp, &disk::encode_terminal(&narrow))] {
+            std::fs::write(&file, &bad).unwrap();
+            let d = DesignCache::with_disk(&dir)
+                .mpc(&model, &opts, Terminal::Moas)
+                .unwrap();
+            assert_eq!(rows(&d), rows(&fresh));
+            assert_eq!(std::fs::read(&file).unwrap(), good);
+        }
+        // The robust design caches the tightened terminal set under its own name.
+        let w = plant::builtin::model("segway", plant::Loop::OpenLoop, None).unwrap();
+        let robust_opts = ControllerOptions {
+            horizon: 5,
+            ..ControllerOptions::default()
+        };
+        let r1 = DesignCache::with_disk(&dir)
+            .mpc_robust(&w, &robust_opts)
+            .unwrap();
+        let r2 = DesignCache::with_disk(&dir)
+            .mpc_robust(&w, &robust_opts)
+            .unwrap();
+        assert_eq!(rows(&r1.nominal), rows(&r2.nominal));
+        let name = |f: &PathBuf| f.file_name().unwrap().to_str().unwrap().to_string();
+        assert!(
+            files(&dir)
+                .iter()
+                .any(|f| name(f).starts_with("mpc-robust-"))
+        );
+        assert!(
+            files(&dir)
+                .iter()
+                .all(|f| !f.to_str().unwrap().ends_with(".tmp")),
+            "a temporary file was left behind"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_unsafe_cache_directory_or_a_symlinked_file_is_not_used() {
+        use std::os::unix::fs::PermissionsExt;
+        let (model, opts) = (model(), ControllerOptions::default());
+        // Writable by others: refused, with the reason, and nothing is written.
+        let open = temp_dir("designs-open");
+        std::fs::create_dir_all(&open).unwrap();
+        std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let cache = DesignCache::with_disk(&open);
+        cache.rg(&model, &opts).unwrap();
+        assert!(
+            cache.disk_refused().unwrap().contains("others can write"),
+            "{:?}",
+            cache.disk_refused()
+        );
+        assert!(files(&open).is_empty());
+        // A symlink to a fit directory: refused too.
+        let real = temp_dir("designs-real");
+        std::fs::create_dir_all(&real).unwrap();
+        let link = temp_dir("designs-link");
+        std::os::unix::fs::symlink(&real, &link).unwrap();
+        let cache = DesignCache::with_disk(&link);
+        cache.rg(&model, &opts).unwrap();
+        assert!(cache.disk_refused().unwrap().contains("symlink"));
+        assert!(files(&real).is_empty());
+        // Owned by another user (only root can set that up): refused.
+        let theirs = temp_dir("designs-theirs");
+        std::fs::create_dir_all(&theirs).unwrap();
+        if std::os::unix::fs::chown(&theirs, Some(65534), None).is_ok() {
+            let cache = DesignCache::with_disk(&theirs);
+            cache.rg(&model, &opts).unwrap();
+            assert!(cache.disk_refused().unwrap().contains("owned by uid 65534"));
+        }
+        // In a fit directory, a design file that is a symlink (to a valid file elsewhere) is
+        // not read, and storing replaces the link, not its target.
+        let fresh = DesignCache::with_disk(&real).rg(&model, &opts).unwrap();
+        assert!(DesignCache::with_disk(&real).disk_refused().is_none());
+        let file = only_file(&real);
+        let elsewhere = open.join("planted.bin");
+        let mut planted = disk::decode(
+            disk::unframe(
+                &std::fs::read(&file).unwrap()[20..52].try_into().unwrap(),
+                &std::fs::read(&file).unwrap(),
+            )
+            .unwrap(),
+            &model,
+        )
+        .unwrap();
+        planted.sets[0].poly.b[0] *= 0.5;
+        let key: Fingerprint = std::fs::read(&file).unwrap()[20..52].try_into().unwrap();
+        let planted = disk::frame(&key, &disk::encode(&planted));
+        std::fs::write(&elsewhere, &planted).unwrap();
+        std::fs::remove_file(&file).unwrap();
+        std::os::unix::fs::symlink(&elsewhere, &file).unwrap();
+        let d = DesignCache::with_disk(&real).rg(&model, &opts).unwrap();
+        assert_eq!(d.moas.sets[0].poly, fresh.moas.sets[0].poly);
+        assert!(
+            !std::fs::symlink_metadata(&file)
+                .unwrap()
+                .file_type()
+                .is_symlink()
+        );
+        assert_eq!(std::fs::read(&elsewhere).unwrap(), planted);
+        for d in [open, real, theirs] {
+            let _ = std::fs::remove_dir_all(&d);
+        }
+        let _ = std::fs::remove_file(&link);
     }
 }

@@ -23,6 +23,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use safeloop::sim::{Engine, Forced, Forkable, Parts};
+use safeloop_tests::{PatternLoop, every_pattern_pair};
 use wire::Downlink;
 
 fn segway() -> LinearModel {
@@ -81,6 +82,15 @@ impl Clone for Mpc {
             lemma_error: self.lemma_error,
             position: self.position.clone(),
         }
+    }
+}
+
+impl PatternLoop for Mpc {
+    fn step(&mut self, gamma_prev: bool, theta: bool) {
+        Mpc::step(self, gamma_prev, theta);
+    }
+    fn worst_excess(&self) -> f64 {
+        self.worst_excess
     }
 }
 
@@ -341,20 +351,10 @@ fn exhaustive_short_blackouts_then_permanent_loss() {
     // covers every pattern of length <= L.
     let d = moas20();
     for (warm, len) in [(15usize, 6u32), (40, 5)] {
-        // The engine is Send but not Sync: each worker forks its own copy under the lock.
-        let start = std::sync::Mutex::new(transient_start(&d, warm));
-        let worst = (0u32..(1 << (2 * len)))
-            .into_par_iter()
-            .map(|pat| {
-                let mut lp = start.lock().unwrap().clone();
-                for j in 0..len {
-                    lp.step(pat & (1 << j) != 0, pat & (1 << (len + j)) != 0);
-                }
-                lp.dark(400);
-                lp.assert_sound(&format!("warm {warm}, pattern {pat:b}"));
-                lp.worst_excess
-            })
-            .reduce(|| f64::NEG_INFINITY, f64::max);
+        let worst = every_pattern_pair(transient_start(&d, warm), len, |lp, pat| {
+            lp.dark(400);
+            lp.assert_sound(&format!("warm {warm}, pattern {pat:b}"));
+        });
         println!(
             "warm {warm}: all {} pattern pairs of length {len}, worst excess {worst:e}",
             1u32 << (2 * len)
@@ -367,12 +367,7 @@ fn exhaustive_short_blackouts_then_recovery() {
     // Every pattern of length 4 on both links (256), then a perfect channel: stale sequences
     // must be discarded and the loop must recover without violation or infeasibility.
     let d = moas20();
-    let start = std::sync::Mutex::new(transient_start(&d, 20));
-    (0u32..256).into_par_iter().for_each(|pat| {
-        let mut lp = start.lock().unwrap().clone();
-        for j in 0..4 {
-            lp.step(pat & (1 << j) != 0, pat & (1 << (4 + j)) != 0);
-        }
+    every_pattern_pair(transient_start(&d, 20), 4, |lp, pat| {
         for _ in 0..30 {
             lp.step(true, true);
         }

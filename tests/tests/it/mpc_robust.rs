@@ -23,6 +23,7 @@ use rayon::prelude::*;
 use safeloop::sim::{
     ControllerOptions, DesignCache, Engine, Forced, Forkable, MpcWeights, Parts, SimConfig,
 };
+use safeloop_tests::{PatternLoop, every_pattern_pair};
 use wire::Downlink;
 
 fn full() -> bool {
@@ -137,6 +138,15 @@ fn rest() -> Downlink {
         x: vec![0.0; 4],
         u: vec![0.0],
         s: vec![],
+    }
+}
+
+impl PatternLoop for Tube {
+    fn step(&mut self, gamma_prev: bool, theta: bool) {
+        Tube::step(self, gamma_prev, theta);
+    }
+    fn worst_excess(&self) -> f64 {
+        self.worst_excess
     }
 }
 
@@ -368,19 +378,10 @@ fn exhaustive_short_blackouts_with_disturbances_then_permanent_loss() {
         for _ in 0..warm {
             base.step(true, true);
         }
-        let start = std::sync::Mutex::new(base);
-        let worst = (0u32..(1 << (2 * len)))
-            .into_par_iter()
-            .map(|pat| {
-                let mut lp = start.lock().unwrap().clone();
-                for j in 0..len {
-                    lp.step(pat & (1 << j) != 0, pat & (1 << (len + j)) != 0);
-                }
-                lp.dark((1.0 / period) as usize);
-                lp.assert_sound(&format!("T {period}, pattern {pat:b}"));
-                lp.worst_excess
-            })
-            .reduce(|| f64::NEG_INFINITY, f64::max);
+        let worst = every_pattern_pair(base, len, |lp, pat| {
+            lp.dark((1.0 / period) as usize);
+            lp.assert_sound(&format!("T {period}, pattern {pat:b}"));
+        });
         println!(
             "T = {period} s: all {} pattern pairs of length {len}, vertex disturbances, worst excess {worst:e}",
             1u32 << (2 * len)

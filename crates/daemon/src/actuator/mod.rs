@@ -256,13 +256,7 @@ pub fn resolve(
 pub fn start_notes(spec: &ActuatorSpec, status: StartStatus) -> Vec<(crate::log::Level, String)> {
     use crate::log::Level;
     let mut notes = Vec::new();
-    if matches!(spec, ActuatorSpec::Tube { .. }) {
-        notes.push((
-            Level::Warning,
-            "the tube actuator has no admissibility monitor yet: safety depends on the controller"
-                .to_string(),
-        ));
-    } else if spec.monitor().is_none() && !matches!(spec, ActuatorSpec::SequenceBuffer {}) {
+    if spec.monitor().is_none() && !matches!(spec, ActuatorSpec::SequenceBuffer {}) {
         notes.push((
             Level::Warning,
             "no admissibility monitor in [actuator]: safety depends on the controller (`safeloop setup` writes one; `monitor = false` says so on purpose)".to_string(),

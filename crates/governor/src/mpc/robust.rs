@@ -103,6 +103,7 @@ mod controller;
 
 use std::sync::Arc;
 
+use actuator::monitor::{MonitorSet, PairRows};
 use nalgebra::{DMatrix, DVector};
 use plant::LinearModel;
 
@@ -195,6 +196,16 @@ impl RobustDesign {
     /// Errors: those of [`MpcDesign::new`], and [`GovernorError::EmptySet`] when W is so large
     /// that some bound h_j - τ_j is not positive (no steady state keeps a margin).
     pub fn new(model: &LinearModel, opts: &MpcOptions) -> Result<Arc<Self>, GovernorError> {
+        Self::with_terminal(model, opts, None)
+    }
+
+    /// The same, with the nominal design's tracking terminal set given (see
+    /// [`MpcDesign::with_terminal`]) instead of built.
+    pub fn with_terminal(
+        model: &LinearModel,
+        opts: &MpcOptions,
+        terminal: Option<super::TerminalRows>,
+    ) -> Result<Arc<Self>, GovernorError> {
         model.validate()?;
         let (n, m) = (model.n(), model.m());
         let q = opts.q.clone().unwrap_or_else(|| DMatrix::identity(n, n));
@@ -235,7 +246,7 @@ impl RobustDesign {
         nominal_model.h_rhs = tight_rhs;
         // The nominal system has no disturbance: z+ = A z + B v exactly.
         nominal_model.bw = DMatrix::zeros(n, model.bw.ncols().max(1));
-        let nominal = MpcDesign::new(&nominal_model, opts)?;
+        let nominal = MpcDesign::with_terminal(&nominal_model, opts, terminal)?;
         if (&nominal.k - &k).amax() > 1e-9 * k.amax().max(1.0) {
             return Err(GovernorError::Internal(
                 "the nominal design's terminal gain differs from the ancillary gain".into(),
@@ -268,6 +279,19 @@ impl RobustDesign {
     /// The nominal B as rows.
     pub fn b_rows(&self) -> Vec<Vec<f64>> {
         Self::rows_of(&self.model.b)
+    }
+
+    /// The tube actuator's monitor set: the nominal design's set on the tightened model
+    /// (its rollout rows carry h - τ, its terminal rows the tightened terminal set) plus the
+    /// deviation rows H (C + D K_a) e <= τ, the supports of F∞ the tightening used.
+    pub fn monitor_set(&self) -> Result<MonitorSet, GovernorError> {
+        let mut set = crate::monitor::mpc_set(&self.nominal)?;
+        let rows = &self.model.h * (&self.model.c + &self.model.d * &self.ancillary);
+        set.deviation = Some(PairRows {
+            rows: Self::rows_of(&rows),
+            rhs: self.tightening.iter().copied().collect(),
+        });
+        Ok(set)
     }
 }
 
