@@ -5,9 +5,11 @@
 //! a stale command replayed from the past, a command of the wrong dimension or kind, a held
 //! campaign of a well-formed but unsafe value, or a plausible small one. The packets are
 //! authenticated and for the right step, so only the actuator's admissibility monitor stands
-//! between them and the plant. On the linear Segway with the monitor on: 0 violations in the
-//! plant's true state; with it off the same adversary makes the plant violate (so the monitor
-//! is what saves it).
+//! between them and the plant. On the linear Segway with disturbances at the vertices of W and
+//! the monitor on: 0 violations in the plant's true state for the zero-order hold, the
+//! integrator and the tube actuator (`mpc-tracking-robust`); with it off the same adversary
+//! makes the plant violate (so the monitor is what saves it). The nominal MPC actuator's
+//! monitor is nominal like its design: 0 without disturbances, a few violating steps with them.
 //!
 //! 2,000 steps per actuator law by default; `SAFELOOP_FULL=1` runs 10,000.
 
@@ -173,7 +175,7 @@ fn attack(
     kind: &str,
     law: Law,
     scale: f64,
-    monitor: bool,
+    (monitor, disturbance): (bool, DisturbanceMode),
     steps: u64,
     cache: &DesignCache,
 ) -> Outcome {
@@ -185,11 +187,7 @@ fn attack(
     );
     let period = cfg.model().unwrap().period;
     cfg.duration = steps as f64 * period;
-    // The RG laws are robust to W: disturbances at its vertices; the MPC is nominal (ch. 4).
-    cfg.disturbance = match law {
-        Law::Sequence { .. } => DisturbanceMode::None,
-        _ => DisturbanceMode::Vertices,
-    };
+    cfg.disturbance = disturbance;
     cfg.options = ControllerOptions {
         horizon: 20,
         monitor,
@@ -211,14 +209,15 @@ fn attack(
     }
 }
 
-fn check_law(kind: &str, law: Law, scale: f64) {
+/// The attack with the monitor on and off, with `disturbance`; returns (on, off).
+fn run_both(kind: &str, law: Law, scale: f64, disturbance: DisturbanceMode) -> (Outcome, Outcome) {
     let started = Instant::now();
     let n = steps();
     let cache = DesignCache::new();
-    let on = attack(kind, law, scale, true, n, &cache);
-    let off = attack(kind, law, scale, false, n, &cache);
+    let on = attack(kind, law, scale, (true, disturbance), n, &cache);
+    let off = attack(kind, law, scale, (false, disturbance), n, &cache);
     println!(
-        "{kind}: {n} adversarial steps ({} sent); monitor on: {} violations, {} refused; off: {} violations, fallen {} ({:.1} s)",
+        "{kind}, w {disturbance:?}: {n} adversarial steps ({} sent); monitor on: {} violations, {} refused; off: {} violations, fallen {} ({:.1} s)",
         on.sent,
         on.violations,
         on.inadmissible,
@@ -226,11 +225,6 @@ fn check_law(kind: &str, law: Law, scale: f64) {
         off.fallen,
         started.elapsed().as_secs_f64()
     );
-    assert_eq!(
-        on.violations, 0,
-        "{kind}: the monitor let a violation through"
-    );
-    assert!(!on.fallen, "{kind}: fell with the monitor on");
     assert!(
         on.inadmissible > n / 20,
         "{kind}: only {} commands refused: the attack is too weak to show anything",
@@ -240,6 +234,18 @@ fn check_law(kind: &str, law: Law, scale: f64) {
         off.violations > 0,
         "{kind}: without the monitor the adversary should break the constraints"
     );
+    (on, off)
+}
+
+/// With disturbances at the vertices of W (the worst case for linear rows): the monitor must
+/// let no violation through.
+fn check_law(kind: &str, law: Law, scale: f64) {
+    let (on, _) = run_both(kind, law, scale, DisturbanceMode::Vertices);
+    assert_eq!(
+        on.violations, 0,
+        "{kind}: the monitor let a violation through"
+    );
+    assert!(!on.fallen, "{kind}: fell with the monitor on");
 }
 
 #[test]
@@ -254,5 +260,34 @@ fn an_adversary_with_the_key_cannot_break_the_integrator() {
 
 #[test]
 fn an_adversary_with_the_key_cannot_break_the_mpc_actuator() {
-    check_law("mpc-tracking", Law::Sequence { len: 21 }, 3.0);
+    // The MPC for Tracking is a nominal design (ch. 4) and so is its monitor (a rollout on the
+    // model): without disturbances it lets nothing through ...
+    let (on, _) = run_both(
+        "mpc-tracking",
+        Law::Sequence { len: 21 },
+        3.0,
+        DisturbanceMode::None,
+    );
+    assert_eq!(on.violations, 0, "the monitor let a violation through");
+    assert!(!on.fallen);
+    // ... with disturbances at the vertices of W it bounds the damage but cannot exclude it
+    // (a rollout that rides a limit is exceeded by the next w): `mpc-tracking-robust` below.
+    let (on, off) = run_both(
+        "mpc-tracking",
+        Law::Sequence { len: 21 },
+        3.0,
+        DisturbanceMode::Vertices,
+    );
+    assert!(!on.fallen, "fell with the monitor on");
+    assert!(
+        on.violations * 100 <= off.violations,
+        "monitor on: {} violating steps, off: {}",
+        on.violations,
+        off.violations
+    );
+}
+
+#[test]
+fn an_adversary_with_the_key_cannot_break_the_tube_actuator() {
+    check_law("mpc-tracking-robust", Law::Sequence { len: 21 }, 3.0);
 }
