@@ -171,6 +171,22 @@ mod tests {
     }
 
     #[test]
+    fn the_tube_kind_takes_a_monitor_like_the_others() {
+        #[derive(Deserialize)]
+        struct W {
+            actuator: ActuatorSpec,
+        }
+        let text = "[actuator]\nkind = \"tube\"\ngain = [[0.0]]\nancillary = [[0.0]]\na = [[1.0]]\nb = [[1.0]]\n";
+        let w: W = toml::from_str(text).unwrap();
+        assert!(w.actuator.monitor().is_none());
+        let off = w.actuator.clone().with_monitor(None);
+        assert_eq!(off.monitor(), Some(&MonitorSpec::Switch(false)));
+        assert!(off.build(&[0.0], vec![0.0]).is_ok());
+        let w: W = toml::from_str(&format!("{text}monitor = true\n")).unwrap();
+        assert!(w.actuator.build(&[0.0], vec![0.0]).is_err());
+    }
+
+    #[test]
     fn built_actuators_start_at_u0_and_check_dimensions() {
         let a = ActuatorSpec::Integrator { monitor: None }
             .build(&[0.0, 0.0], vec![0.5])

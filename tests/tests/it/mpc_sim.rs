@@ -72,3 +72,43 @@ fn an_infeasible_start_is_a_design_error_naming_the_controller() {
     let err = chain(&cfg.run_one(1, false).unwrap_err());
     assert!(err.contains("horizon"), "{err}");
 }
+
+/// The demo's row "mpc-tracking, w at vertices of W" has 0 violations but barely moves: with
+/// disturbances the controller plans from its nominal prediction x̂_t, the true x_t differs by
+/// the disturbance, and the plan rides its terminal and stage constraints, so its rollout from
+/// x_t leaves them and the monitor refuses it. The accepted sequences are the ones with room to
+/// spare, which do not move the Segway far. Without the monitor it moves and violates; the
+/// tube-based design moves and does not.
+#[test]
+fn the_nominal_mpc_under_w_is_stalled_by_its_monitor_and_the_tube_is_not() {
+    let run = |controller: &str, monitor: bool| {
+        let mut cfg = config(controller, "perfect", 4.0);
+        cfg.reference = "step:5".parse().unwrap();
+        cfg.disturbance = safeloop::sim::DisturbanceMode::Vertices;
+        cfg.options.monitor = monitor;
+        let batch = run_batch(&cfg, 1, &|| {}).unwrap();
+        let stats = &batch.runs[0];
+        let position = batch.first.last().unwrap().tracked[0];
+        println!(
+            "{controller}, monitor {monitor}: {} sequences arrived, {} refused, {} violating steps, wheel at {position:.3} m after 4 s",
+            stats.arrivals_up, stats.inadmissible, stats.violations
+        );
+        (
+            stats.arrivals_up,
+            stats.inadmissible,
+            stats.violations,
+            position,
+        )
+    };
+    let (arrived, refused, violations, stalled) = run("mpc-tracking", true);
+    assert_eq!(violations, 0);
+    assert!(refused * 2 > arrived, "{refused} of {arrived} refused");
+    let (_, _, violations_off, moved) = run("mpc-tracking", false);
+    assert!(violations_off > 0 && moved > 4.0 * stalled.abs().max(0.05));
+    let (_, refused_tube, violations_tube, tube) = run("mpc-tracking-robust", true);
+    assert_eq!((violations_tube, refused_tube), (0, 0));
+    assert!(
+        tube > 4.0 * stalled.abs().max(0.05),
+        "the tube moved {tube} m"
+    );
+}
