@@ -159,6 +159,19 @@ fn bench(c: &mut Criterion) {
         pb * 1e6,
         pb / pa
     );
+    // Which steps are slow: the reference changes (every 400 steps) or anything (preemption).
+    for (name, times) in [
+        ("nominal", &a.ctrl.stats().solve_times),
+        ("robust", &b.ctrl.stats().solve_times),
+    ] {
+        let slow: Vec<usize> = (0..times.len()).filter(|&i| times[i] > 1e-3).collect();
+        let near_change = slow.iter().filter(|&&i| (i + 1) % 400 < 40).count();
+        println!(
+            "{name}: {} of {} solves above 1 ms, {near_change} of them within 40 steps after a reference change",
+            slow.len(),
+            times.len()
+        );
+    }
     let mut group = c.benchmark_group("mpc_step_5ms_n50");
     let mut a = Nominal::new(nominal);
     group.bench_function("nominal", |bch| bch.iter(|| a.step()));
