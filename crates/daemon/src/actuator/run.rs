@@ -303,6 +303,9 @@ fn tick(
         // No state: the input stays held, nothing is sent; the packets for t are lost.
         counts.plant_timeouts += 1;
         counts.jump.forget();
+        // The plan's entries for this tick were never checked at a measured state: the MPC
+        // and tube actuators re-check what is left of it from the next state.
+        node.on_skipped(1);
         sockets.applying(t + 1);
         log.write(
             "/link/uplink",
