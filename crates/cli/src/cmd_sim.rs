@@ -100,6 +100,12 @@ pub struct SimArgs {
     /// plants the linear model only approximates (e.g. 0.3 for segway-nonlinear) [default: 0].
     #[arg(long, visible_alias = "constraint-margin", value_parser = args::margin, allow_hyphen_values = true)]
     pub margin: Option<f64>,
+    /// The Reference Governors' model-mismatch margin: none (the nominal W), auto (on
+    /// segway-nonlinear: W enlarged by the sampled one-step error of the linear model times 1.5,
+    /// limits tightened by the sampled sensor error), or a factor >= 1 over the sampled errors
+    /// [default: none; with the default sensors the robust design is empty at 5 ms].
+    #[arg(long, value_parser = |s: &str| s.parse::<sim::mismatch::ModelMargin>())]
+    pub model_margin: Option<sim::mismatch::ModelMargin>,
     /// Run the smart actuator without its admissibility monitor (for experiments: safety then
     /// rests on the controller alone).
     #[arg(long)]
@@ -197,6 +203,9 @@ pub fn config(a: &SimArgs) -> Result<(SimConfig, u64)> {
     }
     if a.no_monitor {
         o.monitor = false;
+    }
+    if let Some(m) = a.model_margin {
+        o.model_margin = m;
     }
     Ok((cfg, runs))
 }

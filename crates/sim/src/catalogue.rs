@@ -222,6 +222,9 @@ impl ControllerOptions {
                 format!("{} is not a margin in [0, 1)", self.margin),
             ));
         }
+        self.model_margin
+            .validate()
+            .map_err(|reason| setting("model-margin", reason))?;
         match kind.family() {
             Family::ReferenceGovernor if kind != ControllerKind::None => {
                 if !unit_open(self.epsilon) {
@@ -357,8 +360,14 @@ pub fn actuator_spec(
             return Ok(spec);
         }
         ControllerKind::RgEvent | ControllerKind::RgRr | ControllerKind::RgAu => {
-            let design = cache.rg(model, opts).map_err(design_err)?;
-            governor::monitor::rg_set(&design)
+            // The same design model as the governor's, margin included: the monitor must
+            // admit what the robust governor sends.
+            let (design, noise) = rg_design_margined(kind, model, opts, cache)?;
+            let mut set = governor::monitor::rg_set(&design);
+            if let Some(noise) = noise {
+                crate::mismatch::relax_monitor(&mut set, &design.model, &noise);
+            }
+            set
         }
         ControllerKind::MpcTracking => {
             let design = cache.mpc(model, opts, opts.terminal).map_err(design_err)?;
@@ -366,6 +375,42 @@ pub fn actuator_spec(
         }
     };
     Ok(spec.with_monitor(Some(set)))
+}
+
+/// The RG design of `kind` on `model`: the nominal one, or the one with the model-mismatch
+/// margin `opts.model_margin` asks for (`crate::mismatch`: W ⊕ W_mis and the tightened limits,
+/// estimated over the nominal design's Õ∞(0)).
+pub fn rg_design(
+    kind: ControllerKind,
+    model: &LinearModel,
+    opts: &ControllerOptions,
+    cache: &DesignCache,
+) -> Result<std::sync::Arc<governor::RgDesign>, CatalogueError> {
+    rg_design_margined(kind, model, opts, cache).map(|(d, _)| d)
+}
+
+/// [`rg_design`] with the measurement box the margin was built with (`None`: nominal).
+fn rg_design_margined(
+    kind: ControllerKind,
+    model: &LinearModel,
+    opts: &ControllerOptions,
+    cache: &DesignCache,
+) -> Result<(std::sync::Arc<governor::RgDesign>, Option<Vec<f64>>), CatalogueError> {
+    let design_err = |source| CatalogueError::Design { kind, source };
+    let factor = opts
+        .model_margin
+        .factor_for(model)
+        .map_err(|reason| setting("model-margin", reason))?;
+    let nominal = cache.rg(model, opts).map_err(design_err)?;
+    match factor {
+        None => Ok((nominal, None)),
+        Some(f) => {
+            let robust =
+                crate::mismatch::cached_robust_model(cache, nominal, f).map_err(design_err)?;
+            let design = cache.rg(&robust.model, opts).map_err(design_err)?;
+            Ok((design, Some(robust.noise.clone())))
+        }
+    }
 }
 
 /// The remote controller of `kind`, started from the known initial condition `initial` (the
@@ -389,7 +434,7 @@ pub fn controller(
             WorstCase::DynamicProgram
         },
     };
-    let rg = || cache.rg(model, opts).map_err(design_err);
+    let rg = || rg_design(kind, model, opts, cache);
     Ok(match kind {
         ControllerKind::None => Box::new(Naive),
         ControllerKind::RgEvent => Box::new(EventRg::new(rg()?, initial).map_err(design_err)?),

@@ -55,6 +55,9 @@ pub struct ControllerSection {
     /// MPC relative constraint margin in [0, 1).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub margin: Option<f64>,
+    /// The RG family's model-mismatch margin: `none` (the default), `auto` or a factor.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_margin: Option<crate::mismatch::ModelMargin>,
 }
 
 /// A `[controller]` key whose value cannot be used, and why.
@@ -156,6 +159,7 @@ impl ControllerSection {
             terminal: Some(o.terminal),
             tau: Some(o.tau),
             margin: Some(o.margin),
+            model_margin: Some(o.model_margin),
         }
     }
 
@@ -170,6 +174,7 @@ impl ControllerSection {
             terminal: self.terminal.unwrap_or(d.terminal),
             tau: self.tau.unwrap_or(d.tau),
             margin: self.margin.unwrap_or(d.margin),
+            model_margin: self.model_margin.unwrap_or(d.model_margin),
             weights: plant_weights(&self.plant),
             ..d
         }
@@ -243,6 +248,7 @@ fn controller_key(setting: &'static str) -> &'static str {
         "margin" => "controller.margin",
         "tau" => "controller.tau",
         "max-blackout" => "controller.max_blackout",
+        "model-margin" => "controller.model_margin",
         "weights" => "controller.plant",
         _ => "controller",
     }

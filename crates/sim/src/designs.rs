@@ -74,6 +74,8 @@ pub struct ControllerOptions {
     /// Build the actuator with its admissibility monitor (the RG kinds and the MPC for
     /// Tracking; on by default).
     pub monitor: bool,
+    /// The RG family's model-mismatch margin (default `none`; `auto`: on `segway-nonlinear` only).
+    pub model_margin: crate::mismatch::ModelMargin,
 }
 
 impl Default for ControllerOptions {
@@ -90,6 +92,7 @@ impl Default for ControllerOptions {
             margin: 0.0,
             weights: None,
             monitor: true,
+            model_margin: crate::mismatch::ModelMargin::None,
         }
     }
 }
@@ -139,6 +142,8 @@ pub struct DesignCache {
     rg: Mutex<HashMap<Fingerprint, Arc<RgDesign>>>,
     mpc: Mutex<HashMap<Fingerprint, Arc<MpcDesign>>>,
     robust: Mutex<HashMap<Fingerprint, Arc<RobustDesign>>>,
+    /// The RG design models with the model-mismatch margin (`crate::mismatch`).
+    margins: Mutex<HashMap<Fingerprint, Arc<crate::mismatch::Margined>>>,
     /// Directory of the disk layer (the MOAS families), `None` = memory only.
     disk: Option<PathBuf>,
 }
@@ -199,6 +204,17 @@ impl DesignCache {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .insert(key, design);
+    }
+
+    /// The design model of `model` with the mismatch margin of `factor`, built once.
+    pub(crate) fn margin_model(
+        &self,
+        model: &LinearModel,
+        factor: f64,
+        build: impl FnOnce() -> Result<Arc<crate::mismatch::Margined>, GovernorError>,
+    ) -> Result<Arc<crate::mismatch::Margined>, GovernorError> {
+        let key = fingerprint(model, "model-margin", &[factor.to_bits()]);
+        cached(&self.margins, key, build)
     }
 
     /// The directory of the disk layer, if any.

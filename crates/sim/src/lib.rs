@@ -11,6 +11,7 @@ pub mod catalogue;
 pub mod config;
 pub mod designs;
 pub mod engine;
+pub mod mismatch;
 pub mod record;
 pub mod run;
 pub mod scenario;

@@ -96,6 +96,8 @@ pub struct ControllerPart {
     pub exact_blackouts: Option<usize>,
     /// Networked MPC fictitious delay τ (steps).
     pub tau: Option<usize>,
+    /// The RG family's model-mismatch margin: `auto`, `none` or a factor.
+    pub model_margin: Option<crate::mismatch::ModelMargin>,
 }
 
 /// How a CSV profile is read between its rows.
@@ -307,6 +309,7 @@ impl Scenario {
             terminal: c.terminal.unwrap_or(d.terminal),
             tau: c.tau.unwrap_or(d.tau),
             margin: c.constraint_margin.unwrap_or(d.margin),
+            model_margin: c.model_margin.unwrap_or(d.model_margin),
             weights,
             ..d
         };
@@ -417,6 +420,7 @@ fn scenario_key(flag: &str) -> String {
         "epsilon" => "controller.steady_state_margin".into(),
         "margin" => "controller.constraint_margin".into(),
         "max-blackout" => "controller.max_blackout".into(),
+        "model-margin" => "controller.model_margin".into(),
         "weights" => "controller.Q".into(),
         "horizon" | "tau" | "terminal" => format!("controller.{flag}"),
         other => other.replace('-', "_"),

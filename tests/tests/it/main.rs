@@ -10,5 +10,6 @@ mod mpc_robust;
 mod mpc_sim;
 mod rg_comparisons;
 mod rg_exhaustive;
+mod rg_nonlinear;
 mod rg_properties;
 mod rg_random;
