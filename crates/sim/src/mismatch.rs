@@ -410,7 +410,7 @@ pub fn sample_nonlinear(
         NONLINEAR_PLANT,
         Loop::PreStabilized,
         Some(nominal.model.period),
-        seed ^ 0x6e6f_6973_65,
+        seed ^ 0x006e_6f69_7365,
     )?;
     estimate(nominal, plant.as_mut(), samples, seed)
 }
@@ -500,17 +500,17 @@ mod tests {
         for _ in 0..4000 {
             x = &m.a * x;
             let y = &m.h * (&m.c * &x);
-            for r in 0..4 {
-                worst[r] = worst[r].max(y[r].abs());
+            for (w, y) in worst.iter_mut().zip(y.iter()) {
+                *w = w.max(y.abs());
             }
         }
         let direct = (&m.h * (&m.c * DVector::from_row_slice(&[0.0, 0.02, 0.0, 0.0]))).abs();
-        for r in 0..4 {
-            let want = m.h_rhs[r] - worst[r] - direct[r];
+        for row in 0..4 {
+            let want = m.h_rhs[row] - worst[row] - direct[row];
             assert!(
-                (r.h_rhs[r] - want).abs() < 1e-9,
-                "row {r}: {} vs {want}",
-                r.h_rhs[r]
+                (r.h_rhs[row] - want).abs() < 1e-9,
+                "row {row}: {} vs {want}",
+                r.h_rhs[row]
             );
         }
         let worse = Estimate {

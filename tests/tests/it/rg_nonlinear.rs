@@ -127,10 +127,9 @@ fn the_sampled_margin_covers_a_fresh_sample_set() {
 fn an_explicit_margin_that_cannot_be_built_is_refused_with_the_cause() {
     let cache = DesignCache::new();
     let cfg = config("rg-rr", 1.0, ChannelSpec::Perfect, ModelMargin::Auto);
-    let e = cfg
-        .run_one_with(1, false, &cache, None)
-        .err()
-        .expect("an empty design");
+    let Err(e) = cfg.run_one_with(1, false, &cache, None) else {
+        panic!("the robust design was built")
+    };
     let chain = format!("{e:?}");
     assert!(chain.contains("EmptySet"), "{chain}");
 }

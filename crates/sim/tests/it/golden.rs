@@ -137,7 +137,9 @@ fn scenarios() -> Vec<Scenario> {
             period: Some(0.005),
             seed: 4,
             disturbance: DisturbanceMode::None,
-            digest: 0xf32f_a789_b674_c60a,
+            // Changed by the RR discard exception at i = 0 (governor::rg::ReferenceReset: the
+            // applied input was inadmissible at the measured state and the thesis rule kept it).
+            digest: 0x42fd_e001_c544_d061,
         },
     ]
 }
