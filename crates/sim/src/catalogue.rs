@@ -405,12 +405,27 @@ fn rg_design_margined(
     match factor {
         None => Ok((nominal, None)),
         Some(f) => {
-            let robust =
-                crate::mismatch::cached_robust_model(cache, nominal, f).map_err(design_err)?;
+            let robust = cached_robust_model(cache, nominal, f).map_err(design_err)?;
             let design = cache.rg(&robust.model, opts).map_err(design_err)?;
             Ok((design, Some(robust.noise.clone())))
         }
     }
+}
+
+/// The robust design model for (`model`, `factor`) with its measurement box (scaled by the
+/// factor), memoized in `cache` by the nominal model's fingerprint and the factor.
+fn cached_robust_model(
+    cache: &DesignCache,
+    nominal: std::sync::Arc<governor::RgDesign>,
+    factor: f64,
+) -> Result<std::sync::Arc<crate::mismatch::Margined>, GovernorError> {
+    cache.margin_model(&nominal.model, factor, || {
+        let est = crate::mismatch::design_estimate(&nominal)?;
+        Ok(std::sync::Arc::new(crate::mismatch::Margined {
+            model: crate::mismatch::robust_model(&nominal.model, &est, factor)?,
+            noise: est.noise.iter().map(|v| factor * v).collect(),
+        }))
+    })
 }
 
 /// The remote controller of `kind`, started from the known initial condition `initial` (the

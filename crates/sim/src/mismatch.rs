@@ -34,8 +34,6 @@
 //! factor is the stated safety margin over the largest sampled error; [`Estimate::excess`]
 //! measures a fresh sample set against it.
 
-use std::sync::Arc;
-
 use governor::GovernorError;
 use governor::rg::RgDesign;
 use nalgebra::{DMatrix, DVector};
@@ -413,22 +411,6 @@ pub fn sample_nonlinear(
         seed ^ 0x006e_6f69_7365,
     )?;
     estimate(nominal, plant.as_mut(), samples, seed)
-}
-
-/// The robust design model for (`model`, `factor`) with its measurement box (scaled by the
-/// factor), memoized in `cache` by the nominal model's fingerprint and the factor.
-pub(crate) fn cached_robust_model(
-    cache: &crate::designs::DesignCache,
-    nominal: Arc<RgDesign>,
-    factor: f64,
-) -> Result<Arc<Margined>, GovernorError> {
-    cache.margin_model(&nominal.model, factor, || {
-        let est = design_estimate(&nominal)?;
-        Ok(Arc::new(Margined {
-            model: robust_model(&nominal.model, &est, factor)?,
-            noise: est.noise.iter().map(|v| factor * v).collect(),
-        }))
-    })
 }
 
 /// A design model with the margin, and the measurement box it was tightened by.
