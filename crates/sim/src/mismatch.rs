@@ -16,16 +16,16 @@
 //!   once: row r of H y <= h is tightened by max_{k>=1} σ_N(H_r C A^k) + σ_N(H_r C) (σ_N the
 //!   support of the box). Summing n through W instead (the error in measured coordinates,
 //!   n_{t+1} - A n_t, one box per step) accumulates the differenced wheel rate's ±1 count
-//!   (0.65 rad/s at 5 ms) at every step, and the tilt limit minus F∞ is then empty.
+//!   (0.65 rad/s at 5 ms) at every step.
 //!
 //! Õ∞(i), the governors and the monitor are built from that one design model. The monitor
 //! measures x^m too, so its rows are relaxed by the same measurement bound
 //! ([`relax_monitor`]): it then admits what the robust governor sends.
 //!
 //! **What it gives today**: on `segway-nonlinear` at 5 ms with the default sensors the robust
-//! design is empty (Y ⊖ F∞ does not contain the origin: the tilt row misses by 0.085 rad at
-//! factor 1.5, by 0.037 rad at factor 1, `tests/tests/it/rg_nonlinear.rs`). The measurement
-//! error of the differenced wheel rate (up to 1.14 rad/s sampled) fed back by the inner loop,
+//! design is empty (Y ⊖ F∞ does not contain the origin on the tilt row, at factor 1.5 and at 1:
+//! `tests/tests/it/rg_nonlinear.rs`). The measurement error of the differenced wheel rate (more
+//! than one encoder count per period) fed back by the inner loop,
 //! bounded as an independent disturbance at every step, plus the nominal W, cover more than the
 //! tilt limit: a box W cannot express that the quantization errors telescope. So the option
 //! exists and the estimate is measured, but the default stays `none`.
