@@ -43,6 +43,10 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     }
     let mut reports: Vec<(&Path, Option<ReplayReport>)> = Vec::new();
     for log in &args.logs {
+        if let Some(r) = crate::sim_multi_setup::replay(log, args.json) {
+            r?;
+            continue;
+        }
         match replay(log) {
             Ok(r) => reports.push((log, Some(r))),
             // A plant log has nothing to replay; it is still worth drawing with the others.
@@ -51,6 +55,10 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             }
             Err(e) => return Err(e.into()),
         }
+    }
+    if reports.is_empty() {
+        // Only multi-agent controller logs: replayed and printed above.
+        return Ok(());
     }
     if reports.iter().all(|(_, r)| r.is_none()) && args.plot.is_none() {
         // Several plant logs and no plot: nothing at all to do is still the input's fault.

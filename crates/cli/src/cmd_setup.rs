@@ -23,8 +23,9 @@ fn reference_text(s: &str) -> Result<String, String> {
 pub struct SetupArgs {
     /// Directory to write safeloop.key, plant.toml, actuator.toml, controller.toml into.
     pub dir: PathBuf,
-    /// Plant: segway, segway-nonlinear, double-integrator, or a model file *.toml.
-    #[arg(long, default_value = "segway", value_parser = args::plant)]
+    /// Plant: segway, segway-nonlinear, double-integrator, a model file *.toml, or a
+    /// multi-agent plant (segway-pair, segway-line:N: one controller, per-agent files).
+    #[arg(long, default_value = "segway", value_parser = crate::sim_multi_setup::plant_arg)]
     pub plant: String,
     /// Controller: none, rg-event, rg-rr, rg-au, mpc-tracking, networked-mpc, mpc-tracking-robust.
     #[arg(long, default_value = "rg-rr", value_parser = controller_name)]
@@ -92,6 +93,9 @@ impl SetupArgs {
 
 /// Runs `safeloop setup`.
 pub fn run(args: SetupArgs) -> Result<()> {
+    if let Some(r) = crate::sim_multi_setup::setup(&args) {
+        return r;
+    }
     daemon::setup::write(&args.options(), &args.dir, args.force)?;
     let d = args.dir.display();
     println!(

@@ -183,5 +183,12 @@ pub fn table(rows: &[DemoRow]) -> String {
     for cells in &body {
         let _ = writeln!(out, "{}", line(cells));
     }
+    // The multi-agent table (thesis 5.7), same seed.
+    match crate::demo_multi::table(s0.seed) {
+        Ok(t) => out.push_str(&t),
+        Err(e) => {
+            let _ = writeln!(out, "\nmulti-agent table: {e:#}");
+        }
+    }
     out
 }

@@ -13,12 +13,14 @@ pub mod cmd_sim;
 pub mod cmd_sweep;
 pub mod cmd_trace;
 pub mod demo;
+pub mod demo_multi;
 pub mod error;
 pub mod plot;
 pub mod sim_csv;
 pub mod sim_log;
 pub mod sim_multi;
 pub mod sim_multi_out;
+pub mod sim_multi_setup;
 pub mod sweep_grid;
 pub mod sweep_merge;
 

@@ -203,6 +203,33 @@ pub fn run_multi(args: MultiSimArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.plot {
         check_output_dir("--plot", path)?;
     }
+    let (design, summary, results) = simulate(&args)?;
+    if let Some(path) = &args.plot {
+        plot_multi(path, &design, &summary.summary, &results[0])?;
+        eprintln!("wrote {}", path.display());
+    }
+    let text = if args.json {
+        serde_json::to_string_pretty(&summary)?
+    } else {
+        format!(
+            "{}agents {}  colour classes {:?}  convergence guaranteed {}  distance range {}  idle steps {}",
+            summary.summary,
+            summary.agents,
+            summary.colour_classes,
+            summary.convergence_guaranteed,
+            summary
+                .distance_range_m
+                .map_or("-".to_string(), |(lo, hi)| format!("[{lo:.4}, {hi:.4}] m")),
+            summary.idle_steps
+        )
+    };
+    crate::sim_multi_out::emit(&text)
+}
+
+/// The runs of `args` and their summary (what `sim` prints), without printing.
+pub fn simulate(
+    args: &MultiSimArgs,
+) -> anyhow::Result<(Arc<MultiDesign>, MultiSummary, Vec<RunResult>)> {
     if !(args.epsilon > 0.0 && args.epsilon < 1.0) {
         return Err(multi::MultiError::Invalid(format!(
             "--epsilon {}: must lie in (0, 1)",
@@ -263,27 +290,8 @@ pub fn run_multi(args: MultiSimArgs) -> anyhow::Result<()> {
             )
         })
         .collect::<Result<_, _>>()?;
-    let summary = summarize(&args, &design, &links, steps, &results);
-    if let Some(path) = &args.plot {
-        plot_multi(path, &design, &summary.summary, &results[0])?;
-        eprintln!("wrote {}", path.display());
-    }
-    let text = if args.json {
-        serde_json::to_string_pretty(&summary)?
-    } else {
-        format!(
-            "{}agents {}  colour classes {:?}  convergence guaranteed {}  distance range {}  idle steps {}",
-            summary.summary,
-            summary.agents,
-            summary.colour_classes,
-            summary.convergence_guaranteed,
-            summary
-                .distance_range_m
-                .map_or("-".to_string(), |(lo, hi)| format!("[{lo:.4}, {hi:.4}] m")),
-            summary.idle_steps
-        )
-    };
-    crate::sim_multi_out::emit(&text)
+    let summary = summarize(args, &design, &links, steps, &results);
+    Ok((design, summary, results))
 }
 
 fn summarize(

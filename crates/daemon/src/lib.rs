@@ -19,6 +19,7 @@
 //!   packets.
 //! - [`setup`]: the key and the three consistent configuration files of one loop.
 //! - [`replay`]: a run log fed to the same state machines again.
+//! - [`multi`]: the controller serving N actuators (thesis ch. 5), its setup and replay.
 
 pub mod actuator;
 pub mod background;
@@ -26,6 +27,7 @@ pub mod config;
 pub mod controller;
 pub mod handshake;
 pub mod log;
+pub mod multi;
 pub mod plant;
 pub mod plant_link;
 pub mod proxy;

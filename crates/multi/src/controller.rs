@@ -172,6 +172,37 @@ impl MultiRg {
             .collect()
     }
 
+    /// Replaces agent i's block with a state and input known exactly (a restarted actuator's
+    /// first downlink, rolled forward to step `t` - 1 under the input it holds), dropping its
+    /// hypothesis: nothing sent before reaches the new session. Call before [`MultiRg::step`]
+    /// of step `t`. Returns whether every remaining hypothesis lies in Õ∞: when not, nothing
+    /// this controller sends is proved safe, and every command it computes is refused anyway
+    /// (the rows that fail leave no admissible v).
+    pub fn reset_agent(&mut self, i: usize, t: u64, x: &[f64], u: &[f64]) -> bool {
+        let sys = &self.design.system;
+        let (rows, cols) = (sys.sensors[i].clone(), sys.actuators[i].clone());
+        if x.len() != rows.len() || u.len() != cols.len() {
+            return false;
+        }
+        self.x_c.rows_mut(rows.start, rows.len()).copy_from_slice(x);
+        self.u_c.rows_mut(cols.start, cols.len()).copy_from_slice(u);
+        self.pending[i] = None;
+        if let Some(k) = self.last_measured.get_mut(i) {
+            *k = (*k).max(t.saturating_sub(1));
+        }
+        self.admissible_for_every_hypothesis(self.information_age(t))
+    }
+
+    /// Whether every (x̂(Λ), û(Λ)) held now lies in the set for `age` (the worst case over Λ,
+    /// one maximum per pending actuator).
+    pub fn admissible_for_every_hypothesis(&self, age: usize) -> bool {
+        let worst = self.worst_rows(age, &[]);
+        worst
+            .iter()
+            .zip(self.design.set(age).poly.b.iter())
+            .all(|(w, b)| *w <= *b + 1e-9)
+    }
+
     /// The age of the oldest sensor information for a prediction of step `t`.
     pub fn information_age(&self, t: u64) -> usize {
         self.last_measured

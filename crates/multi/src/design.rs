@@ -5,7 +5,7 @@ use governor::{Moas, MoasOptions, MoasSet};
 use nalgebra::{DMatrix, DVector};
 
 use crate::colouring::{Colouring, interaction_graph};
-use crate::viability::{Viability, check_viability};
+use crate::viability::{InnerApproximation, Viability, check_viability, inner_approximation};
 use crate::{MultiError, MultiSystem};
 
 /// Options of the design.
@@ -17,6 +17,9 @@ pub struct DesignOptions {
     pub disturbances: bool,
     /// Sensor blackouts for which Õ∞(i) is computed exactly (longer ones use S ⊆ Õ∞(i)).
     pub exact_blackouts: usize,
+    /// When ∂U is not viable: how deep the cuts of the inner approximation U' go, as a
+    /// fraction of U's width along each cut (`viability::inner_approximation`); 0 = no U'.
+    pub cut_depth: f64,
 }
 
 impl Default for DesignOptions {
@@ -25,6 +28,7 @@ impl Default for DesignOptions {
             epsilon: 0.01,
             disturbances: false,
             exact_blackouts: 20,
+            cut_depth: 0.2,
         }
     }
 }
@@ -38,8 +42,11 @@ pub struct MultiDesign {
     pub moas: Moas,
     /// The interaction graph and its greedy colouring.
     pub colouring: Colouring,
-    /// Whether ∂U is viable (Assumption 5.1.2), i.e. whether convergence is guaranteed.
+    /// Whether the boundary of the steady-state set in use is viable (Assumption 5.1.2), i.e.
+    /// whether convergence is guaranteed: of U, or of U' when cuts were made.
     pub viability: Viability,
+    /// The inner approximation U', when ∂U was not viable and `cut_depth` > 0.
+    pub inner: Option<InnerApproximation>,
     /// Whether W is part of the design.
     pub disturbances: bool,
     /// The options used.
@@ -62,7 +69,7 @@ impl MultiDesign {
         if !options.disturbances {
             model.bw = DMatrix::zeros(model.n(), 0);
         }
-        let moas = Moas::build(
+        let mut moas = Moas::build(
             &model,
             &MoasOptions {
                 epsilon: options.epsilon,
@@ -75,7 +82,14 @@ impl MultiDesign {
             },
         )?;
         let colouring = Colouring::greedy(interaction_graph(&system));
-        let viability = check_viability(&system, options.epsilon)?;
+        let mut viability = check_viability(&system, options.epsilon)?;
+        let mut inner = None;
+        if matches!(viability, Viability::NotViable { .. }) && options.cut_depth > 0.0 {
+            let approx = inner_approximation(&system, options.epsilon, options.cut_depth)?;
+            add_cuts(&mut moas, &approx.cuts);
+            viability = approx.viability.clone();
+            inner = Some(approx);
+        }
         let support = system
             .reach
             .iter()
@@ -91,6 +105,7 @@ impl MultiDesign {
             moas,
             colouring,
             viability,
+            inner,
             disturbances: options.disturbances,
             options,
         })
@@ -113,5 +128,28 @@ impl MultiDesign {
         lhs.iter()
             .zip(set.poly.b.iter())
             .all(|(l, b)| *l <= *b + tol)
+    }
+}
+
+/// Appends the rows [0, c] z <= d of the cuts of U' to every set of the family: rows on the
+/// held input alone, so each set stays positively invariant under a held input.
+fn add_cuts(moas: &mut Moas, cuts: &[(Vec<f64>, f64)]) {
+    let n = moas.n;
+    for set in moas.sets.iter_mut().chain(std::iter::once(&mut moas.tail)) {
+        for (c, d) in cuts {
+            let k = set.poly.a.nrows();
+            let mut row = DVector::zeros(set.poly.a.ncols());
+            for (j, v) in c.iter().enumerate() {
+                row[n + j] = *v;
+            }
+            set.poly.a = set.poly.a.clone().insert_row(k, 0.0);
+            set.poly.a.set_row(k, &row.transpose());
+            set.poly.b = set.poly.b.clone().insert_row(k, *d);
+            set.g_x = set.g_x.clone().insert_row(k, 0.0);
+            let gu = DVector::from_column_slice(c);
+            set.g_u = set.g_u.clone().insert_row(k, 0.0);
+            set.g_u.set_row(k, &gu.transpose());
+            set.origin.push(governor::moas::RowOrigin::Epsilon);
+        }
     }
 }

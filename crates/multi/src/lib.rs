@@ -10,7 +10,8 @@
 //!   for the selected actuators (5.32) over Õ∞ of the joint system, admissible for every Λ;
 //! * [`colouring`]: parallel updates of colour classes of the interaction graph, with the
 //!   proof that the guarantees hold;
-//! * [`viability`]: Assumption 5.1.2, whether convergence is guaranteed;
+//! * [`viability`]: Assumption 5.1.2, whether convergence is guaranteed, and U' when not;
+//! * [`user`]: multi-agent plants from TOML files;
 //! * [`baselines`]: leader-follower with implicit communication, the slow centralized RG;
 //! * [`closed_loop`]: the simulated loop and its statistics.
 
@@ -21,6 +22,7 @@ pub mod controller;
 pub mod design;
 pub mod scheduler;
 pub mod system;
+pub mod user;
 pub mod viability;
 
 pub use closed_loop::{LinkSpecs, RunConfig, RunResult, RunStats, StepRecord, Strategy};

@@ -10,9 +10,19 @@
 //!
 //! A point in the relative interior of a facet is always viable (a v with a'v <= 0 has some
 //! a_i v_i <= 0), so only faces of two or more active rows are checked; they are enumerated
-//! depth first (a superset of an empty face is empty) up to [`FACE_BUDGET`] LPs. The inner
-//! approximation U' of ref. 133 of the thesis (cutting the non-viable vertices) is not built: the report names
-//! the non-viable faces instead.
+//! depth first (a superset of an empty face is empty) up to [`FACE_BUDGET`] LPs.
+//!
+//! # The inner approximation U' (ref. 133 of the thesis)
+//!
+//! When ∂U is not viable, [`inner_approximation`] cuts each non-viable face off with the
+//! half-space c u <= d, c the normalized sum of the face's active normals and d a fraction
+//! `depth` of the way from the face back into U along c, then checks the cut polytope again,
+//! up to [`CUT_ROUNDS`] rounds. The cuts are rows on u alone, so Õ∞ ∩ {u ∈ U'} is still
+//! positively invariant under a held input and the RG's safety argument is unchanged; what
+//! changes is the set of steady states, which is why the design reports viability of U' (and
+//! `convergence_guaranteed` from it) once the cuts are in. A cut keeps 0 strictly inside
+//! (d > 0) or is not made, and a U' whose check still fails, or cannot be decided, leaves
+//! convergence not guaranteed.
 
 use std::collections::BTreeSet;
 
@@ -98,9 +108,14 @@ pub fn check_viability(sys: &MultiSystem, epsilon: f64) -> Result<Viability, Mul
         });
     }
     let (a, b) = steady_state_rows(sys, epsilon)?;
+    Ok(check_rows(&a, &b))
+}
+
+/// The face check of the module doc on the polytope {u : a u <= b} (rows normalized).
+pub fn check_rows(a: &DMatrix<f64>, b: &DVector<f64>) -> Viability {
     let mut search = FaceSearch {
-        a: &a,
-        b: &b,
+        a,
+        b,
         lps: 0,
         seen: BTreeSet::new(),
         bad: Vec::new(),
@@ -111,11 +126,11 @@ pub fn check_viability(sys: &MultiSystem, epsilon: f64) -> Result<Viability, Mul
         search.extend(vec![k]);
     }
     if search.exhausted {
-        return Ok(Viability::Unchecked {
+        return Viability::Unchecked {
             reason: format!("more than {FACE_BUDGET} LPs to enumerate the faces of U"),
-        });
+        };
     }
-    Ok(match search.witness {
+    match search.witness {
         Some(w) => Viability::NotViable {
             faces: search.bad,
             witness: w,
@@ -123,7 +138,105 @@ pub fn check_viability(sys: &MultiSystem, epsilon: f64) -> Result<Viability, Mul
         None => Viability::Viable {
             faces: search.seen.len(),
         },
-    })
+    }
+}
+
+/// Rounds of cuts [`inner_approximation`] makes before it gives up.
+pub const CUT_ROUNDS: usize = 8;
+
+/// U' = U ∩ {u : c_k u <= d_k} and what the check says about it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct InnerApproximation {
+    /// The cuts (c_k over the joint input, d_k).
+    pub cuts: Vec<(Vec<f64>, f64)>,
+    /// Viability of U' (of U when no cut was needed).
+    pub viability: Viability,
+    /// Rounds of cutting done.
+    pub rounds: usize,
+}
+
+/// Cuts the non-viable faces of U until the check passes (module doc); `depth` in (0, 1) is
+/// how far back into U each cut goes, as a fraction of U's width along the cut's normal.
+pub fn inner_approximation(
+    sys: &MultiSystem,
+    epsilon: f64,
+    depth: f64,
+) -> Result<InnerApproximation, MultiError> {
+    if !(depth > 0.0 && depth < 1.0) {
+        return Err(MultiError::Invalid(format!(
+            "cut depth {depth} is not in (0, 1)"
+        )));
+    }
+    if sys.actuators.iter().any(|c| c.len() != 1) {
+        let viability = check_viability(sys, epsilon)?;
+        return Ok(InnerApproximation {
+            cuts: Vec::new(),
+            viability,
+            rounds: 0,
+        });
+    }
+    let (mut a, mut b) = steady_state_rows(sys, epsilon)?;
+    let mut cuts = Vec::new();
+    let mut round = 0;
+    loop {
+        let viability = check_rows(&a, &b);
+        let Viability::NotViable { faces, .. } = &viability else {
+            return Ok(InnerApproximation {
+                cuts,
+                viability,
+                rounds: round,
+            });
+        };
+        if round == CUT_ROUNDS {
+            return Ok(InnerApproximation {
+                cuts,
+                viability,
+                rounds: round,
+            });
+        }
+        let mut added = false;
+        for face in faces {
+            let mut c = DVector::zeros(a.ncols());
+            for k in face {
+                c += a.row(*k).transpose();
+            }
+            let norm = c.norm();
+            if norm < 1e-9 {
+                continue;
+            }
+            c /= norm;
+            let (Some(hi), Some(lo)) = (support(&a, &b, &c), support(&a, &b, &(-&c))) else {
+                continue;
+            };
+            // hi is c u at the face's far side; lo = -min c u.
+            let d = hi - depth * (hi + lo);
+            if d <= 1e-9 {
+                continue;
+            }
+            let mut a2 = a.clone().insert_row(a.nrows(), 0.0);
+            a2.set_row(a.nrows(), &c.transpose());
+            b = b.clone().insert_row(b.len(), d);
+            a = a2;
+            cuts.push((c.iter().copied().collect(), d));
+            added = true;
+        }
+        if !added {
+            return Ok(InnerApproximation {
+                cuts,
+                viability,
+                rounds: round,
+            });
+        }
+        round += 1;
+    }
+}
+
+/// max c u over {u : a u <= b}.
+fn support(a: &DMatrix<f64>, b: &DVector<f64>, c: &DVector<f64>) -> Option<f64> {
+    match maximize(c, a, b) {
+        LpOutcome::Optimal(v, _) => Some(v),
+        _ => None,
+    }
 }
 
 struct FaceSearch<'a> {

@@ -29,12 +29,19 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    let multi_log = args.log.clone();
     let overrides = Overrides {
         listen: args.listen,
         actuator: args.actuator,
         controller: args.controller,
         log: args.log,
     };
+    // A `[multi]` table: the controller serving N actuators (its own sockets per agent).
+    if daemon::multi::is_multi(&args.config) {
+        return daemon::shell::main("safeloop-controller", || {
+            daemon::multi::main(&args.config, multi_log)
+        });
+    }
     daemon::shell::main("safeloop-controller", || {
         controller::main(&args.config, overrides)
     })

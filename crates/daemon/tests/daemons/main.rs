@@ -14,6 +14,7 @@ mod harness;
 mod keys;
 mod log;
 mod loops;
+mod multi;
 mod netns;
 mod plant;
 mod plant_link;

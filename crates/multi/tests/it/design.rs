@@ -133,3 +133,93 @@ fn disturbance_design_needs_decoupled_dynamics() {
     .unwrap_err();
     assert_eq!(err.exit_code(), 2);
 }
+
+#[test]
+fn inner_approximation_cuts_the_wedge_vertex_and_the_design_uses_it() {
+    use multi::viability::{check_rows, inner_approximation, steady_state_rows};
+    let sys = two_scalars(&[([1.0, -2.0], 1.0), ([-2.0, 1.0], 1.0)]);
+    let approx = inner_approximation(&sys, 0.01, 0.2).unwrap();
+    assert!(!approx.cuts.is_empty());
+    assert!(approx.viability.guaranteed(), "{:?}", approx.viability);
+    // Independently: U' = U plus the cuts, checked again, and the vertex (-1, -1) (scaled by
+    // 1 - ε) is outside U' while the origin is strictly inside.
+    let (a, b) = steady_state_rows(&sys, 0.01).unwrap();
+    let k = a.nrows();
+    let mut a2 = DMatrix::zeros(k + approx.cuts.len(), 2);
+    let mut b2 = DVector::zeros(k + approx.cuts.len());
+    a2.rows_mut(0, k).copy_from(&a);
+    b2.rows_mut(0, k).copy_from(&b);
+    for (j, (c, d)) in approx.cuts.iter().enumerate() {
+        a2[(k + j, 0)] = c[0];
+        a2[(k + j, 1)] = c[1];
+        b2[k + j] = *d;
+        assert!(*d > 0.0);
+        assert!(
+            c[0] * -0.99 + c[1] * -0.99 > *d,
+            "the vertex is not cut: {c:?} {d}"
+        );
+    }
+    assert!(check_rows(&a2, &b2).guaranteed());
+    // The design reports convergence from U' and every set carries the cuts as rows on u.
+    let d = multi::MultiDesign::new(sys.clone(), multi::DesignOptions::default()).unwrap();
+    assert!(d.inner.is_some());
+    assert!(d.viability.guaranteed());
+    let set = d.set(0);
+    let cut_rows = (0..set.g_x.nrows())
+        .filter(|r| set.g_x.row(*r).norm() == 0.0 && set.g_u.row(*r).norm() > 0.0)
+        .count();
+    assert!(cut_rows >= approx.cuts.len());
+    assert!(d.admissible(0, &DVector::zeros(2), &DVector::zeros(2), 0.0));
+    assert!(!d.admissible(
+        0,
+        &DVector::from_vec(vec![-0.99, -0.99]),
+        &DVector::from_vec(vec![-0.99, -0.99]),
+        1e-9
+    ));
+    // Without U': not guaranteed, no cuts.
+    let d0 = multi::MultiDesign::new(
+        sys,
+        multi::DesignOptions {
+            cut_depth: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(d0.inner.is_none() && !d0.viability.guaranteed());
+}
+
+#[test]
+fn the_example_plant_file_is_the_builtin_pair() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples");
+    let file = root.join("segway-pair.toml");
+    let name = file.display().to_string();
+    assert!(multi::system::is_multi_agent(&name));
+    let user = multi::system::builtin(&name, None).unwrap();
+    let pair = multi::system::builtin("segway-pair", None).unwrap();
+    let (a, b) = (&user.model, &pair.model);
+    for (x, y) in [
+        (&a.a, &b.a),
+        (&a.b, &b.b),
+        (&a.c, &b.c),
+        (&a.d, &b.d),
+        (&a.h, &b.h),
+    ] {
+        assert_eq!(x, y);
+    }
+    assert_eq!(a.h_rhs, b.h_rhs);
+    assert_eq!(user.sensors, pair.sensors);
+    assert_eq!(user.actuators, pair.actuators);
+    // A file with an unsupported sensor, or a term out of range, is refused with exit code 2.
+    let dir = std::env::temp_dir().join(format!("multi-user-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(&file).unwrap();
+    for (from, to) in [
+        ("sensor = \"state\"", "sensor = \"position\""),
+        ("index = 0, coef = -0.034", "index = 9, coef = -0.034"),
+    ] {
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, text.replacen(from, to, 1)).unwrap();
+        let e = multi::system::builtin(&bad.display().to_string(), None).unwrap_err();
+        assert_eq!(e.exit_code(), 2, "{e}");
+    }
+}
