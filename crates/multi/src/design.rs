@@ -18,7 +18,8 @@ pub struct DesignOptions {
     /// Sensor blackouts for which Õ∞(i) is computed exactly (longer ones use S ⊆ Õ∞(i)).
     pub exact_blackouts: usize,
     /// When ∂U is not viable: how deep the cuts of the inner approximation U' go, as a
-    /// fraction of U's width along each cut (`viability::inner_approximation`); 0 = no U'.
+    /// fraction of the way from each cut face to the origin
+    /// (`viability::inner_approximation`); 0 = no U'.
     pub cut_depth: f64,
 }
 

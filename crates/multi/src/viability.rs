@@ -16,7 +16,7 @@
 //!
 //! When ∂U is not viable, [`inner_approximation`] cuts each non-viable face off with the
 //! half-space c u <= d, c the normalized sum of the face's active normals and d a fraction
-//! `depth` of the way from the face back into U along c, then checks the cut polytope again,
+//! `depth` of the way from the face back to the origin along c, then checks the cut polytope again,
 //! up to [`CUT_ROUNDS`] rounds. The cuts are rows on u alone, so Õ∞ ∩ {u ∈ U'} is still
 //! positively invariant under a held input and the RG's safety argument is unchanged; what
 //! changes is the set of steady states, which is why the design reports viability of U' (and
@@ -156,7 +156,7 @@ pub struct InnerApproximation {
 }
 
 /// Cuts the non-viable faces of U until the check passes (module doc); `depth` in (0, 1) is
-/// how far back into U each cut goes, as a fraction of U's width along the cut's normal.
+/// how far back each cut goes, as a fraction of the way from the face to the origin.
 pub fn inner_approximation(
     sys: &MultiSystem,
     epsilon: f64,
@@ -205,11 +205,11 @@ pub fn inner_approximation(
                 continue;
             }
             c /= norm;
-            let (Some(hi), Some(lo)) = (support(&a, &b, &c), support(&a, &b, &(-&c))) else {
+            let Some(hi) = support(&a, &b, &c) else {
                 continue;
             };
-            // hi is c u at the face's far side; lo = -min c u.
-            let d = hi - depth * (hi + lo);
+            // hi: c u at the face; the origin (c u = 0) is strictly inside U.
+            let d = (1.0 - depth) * hi;
             if d <= 1e-9 {
                 continue;
             }

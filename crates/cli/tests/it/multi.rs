@@ -155,3 +155,55 @@ fn bad_multi_agent_input_is_exit_2() {
         assert_eq!(out.code, 2, "{args:?}: {}", out.stderr);
     }
 }
+
+#[test]
+fn setup_writes_a_multi_agent_loop_and_sim_runs_the_example_plant_file() {
+    let dir = crate::cli::tmp("setup-pair");
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let out = safeloop(&["setup", d, "--plant", "segway-pair", "--loop-id", "40"]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let ctrl: toml::Table = std::fs::read_to_string(dir.join("controller.toml"))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let agents = ctrl["multi"]["agents"].as_array().unwrap();
+    assert_eq!(agents.len(), 2);
+    for (k, a) in agents.iter().enumerate() {
+        let act: toml::Table =
+            std::fs::read_to_string(dir.join(format!("agent{}-actuator.toml", k + 1)))
+                .unwrap()
+                .parse()
+                .unwrap();
+        // Each agent has its own loop id, the same one on both ends, and its own ports.
+        assert_eq!(
+            act["network"]["loop_id"].as_integer(),
+            a["loop_id"].as_integer()
+        );
+        assert_eq!(a["loop_id"].as_integer(), Some(40 + k as i64));
+        assert_eq!(act["network"]["controller"].as_str(), a["listen"].as_str());
+        assert!(dir.join(format!("agent{}-plant.toml", k + 1)).exists());
+    }
+    // A second setup refuses to overwrite.
+    assert_eq!(safeloop(&["setup", d, "--plant", "segway-pair"]).code, 2);
+    let file = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../examples/segway-pair.toml"
+    );
+    let v = json(&[
+        "sim",
+        "--plant",
+        file,
+        "--controller",
+        "rg-multi",
+        "--channel",
+        "bernoulli:0.5",
+        "--reference",
+        "step:1",
+        "--runs",
+        "2",
+        "--json",
+    ]);
+    assert_eq!(v["violations"], 0);
+    assert_eq!(v["agents"], 2);
+}
