@@ -1,7 +1,9 @@
 //! The multi-agent table of `safeloop demo` (thesis 5.7): `segway-pair`, both agents 1 m, every
-//! one of the six links Bernoulli 0.5, one row per controller: the multi-agent RG of ch. 5, with
-//! colouring, the leader-follower baseline (K = 0.25) and the slow centralized RG on an ideal
-//! channel. Violations count the tilts, the voltages and the distance.
+//! one of the six links Bernoulli 0.5, one row per controller: the multi-agent RG of ch. 5, the
+//! leader-follower baseline (K = 0.25) and the slow centralized RG on an ideal channel (no
+//! colouring row: a pair's two agents share the rope, so its colour classes are the singletons
+//! and the row would repeat the first). Violations count the tilts, the voltages and the
+//! distance.
 
 use std::fmt::Write as _;
 
@@ -12,10 +14,6 @@ use crate::sim_multi::{MultiSimArgs, simulate};
 /// The rows: label and the `safeloop sim` arguments after `--plant segway-pair`.
 pub const ROWS: &[(&str, &[&str])] = &[
     ("rg-multi (ch. 5)", &["--controller", "rg-multi"]),
-    (
-        "rg-multi, colouring",
-        &["--controller", "rg-multi", "--colouring"],
-    ),
     (
         "leader-follower K = 0.25",
         &["--controller", "leader-follower", "--gain", "0.25"],
