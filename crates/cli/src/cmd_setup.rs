@@ -93,7 +93,10 @@ impl SetupArgs {
 
 /// Runs `safeloop setup`.
 pub fn run(args: SetupArgs) -> Result<()> {
-    if let Some(r) = crate::sim_multi_setup::setup(&args) {
+    let period_ms = args.period.map(|s| s * 1e3).or(args.period_ms);
+    if let Some(r) =
+        crate::sim_multi_setup::setup(&args.options(), period_ms, &args.dir, args.force)
+    {
         return r;
     }
     daemon::setup::write(&args.options(), &args.dir, args.force)?;

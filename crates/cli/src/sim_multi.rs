@@ -147,7 +147,7 @@ pub fn intercept(argv: Vec<OsString>) -> Option<anyhow::Result<()>> {
             .map(str::to_string)
             .or_else(|| (a == "--plant").then(|| args.get(k + 1).cloned()).flatten())
     })?;
-    if !multi::system::is_multi_agent(&plant) {
+    if !multi::user::is_multi_agent_plant(&plant) {
         return None;
     }
     let mut rest = vec![OsString::from("safeloop sim")];
@@ -238,7 +238,7 @@ pub fn simulate(
         .into());
     }
     let period = (args.controller == MultiKind::RgSlow).then_some(SLOW_PERIOD);
-    let sys = multi::system::builtin(&args.plant, period)?;
+    let sys = multi::user::plant_by_name(&args.plant, period)?;
     let n = sys.n_actuators();
     let ideal = args.controller == MultiKind::RgSlow;
     let perfect = ChannelSpec::Perfect;

@@ -6,25 +6,31 @@ use std::path::Path;
 
 use anyhow::Result;
 
-use crate::cmd_setup::SetupArgs;
+use daemon::setup::SetupOptions;
 
 /// `--plant` of `safeloop setup`: a single-agent plant as before, or a multi-agent builtin.
 pub fn plant_arg(s: &str) -> Result<String, String> {
-    if multi::system::is_multi_agent(s) && !s.ends_with(".toml") {
+    if multi::user::is_multi_agent_plant(s) && !s.ends_with(".toml") {
         return Ok(s.to_string());
     }
     crate::args::plant(s)
 }
 
-/// Runs `safeloop setup` for a multi-agent plant (`None`: a single-agent one, not ours).
-pub fn setup(args: &SetupArgs) -> Option<Result<()>> {
-    if !multi::system::is_multi_agent(&args.plant) || args.plant.ends_with(".toml") {
+/// Runs `safeloop setup` into `dir` for a multi-agent plant (`None`: a single-agent one, not
+/// ours); `period_ms` is the period given on the command line (default 10 ms here).
+pub fn setup(
+    args: &SetupOptions,
+    period_ms: Option<f64>,
+    dir: &Path,
+    force: bool,
+) -> Option<Result<()>> {
+    if !multi::user::is_multi_agent_plant(&args.plant) || args.plant.ends_with(".toml") {
         return None;
     }
-    Some(write(args))
+    Some(write(args, period_ms, dir, force))
 }
 
-fn write(args: &SetupArgs) -> Result<()> {
+fn write(args: &SetupOptions, period_ms: Option<f64>, dir: &Path, force: bool) -> Result<()> {
     let host: std::net::IpAddr = args.actuator_host.parse().map_err(|_| {
         anyhow::anyhow!(
             "--actuator-host `{}`: a multi-agent loop takes an IP address",
@@ -33,11 +39,7 @@ fn write(args: &SetupArgs) -> Result<()> {
     })?;
     let opts = daemon::multi::MultiSetupOptions {
         plant: args.plant.clone(),
-        period_ms: args
-            .period
-            .map(|s| s * 1e3)
-            .or(args.period_ms)
-            .unwrap_or(10.0),
+        period_ms: period_ms.unwrap_or(10.0),
         reference: args.reference.clone(),
         host,
         base_port: args.actuator_port,
@@ -45,8 +47,8 @@ fn write(args: &SetupArgs) -> Result<()> {
         loop_id: args.loop_id,
         colouring: false,
     };
-    daemon::multi::setup_write(&opts, &args.dir, args.force)?;
-    let d = args.dir.display();
+    daemon::multi::setup_write(&opts, dir, force)?;
+    let d = dir.display();
     let files = daemon::multi::setup_files(&opts)?;
     println!("wrote {d}/safeloop.key and:");
     for (name, _) in &files {

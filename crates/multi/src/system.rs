@@ -270,20 +270,16 @@ pub fn segway_line(n_agents: usize, period: Option<f64>) -> Result<MultiSystem, 
     MultiSystem::from_blocks(&name, &blocks, &names, &couplings)
 }
 
-/// Whether `name` names a multi-agent builtin (`segway-pair`, `segway-line:N`) or a
-/// multi-agent plant file (`crate::user`).
+/// Whether `name` names a multi-agent builtin (`segway-pair`, `segway-line:N`).
 pub fn is_multi_agent(name: &str) -> bool {
-    name == "segway-pair" || name.starts_with("segway-line") || crate::user::is_user_plant(name)
+    name == "segway-pair" || name.starts_with("segway-line")
 }
 
 /// Names of the multi-agent builtins.
 pub const NAMES: &[&str] = &["segway-pair", "segway-line:N"];
 
-/// The multi-agent builtin `name` at `period` (default 10 ms), or the plant file `name`.
+/// The multi-agent builtin `name` at `period` (default 10 ms).
 pub fn builtin(name: &str, period: Option<f64>) -> Result<MultiSystem, MultiError> {
-    if name.ends_with(".toml") {
-        return crate::user::load(std::path::Path::new(name), period);
-    }
     if name == "segway-pair" {
         return segway_line(2, period);
     }

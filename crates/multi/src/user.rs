@@ -106,6 +106,20 @@ pub struct UserPlant {
     pub couplings: Vec<CouplingSpec>,
 }
 
+/// A multi-agent plant by name: a builtin (`system::builtin`) or a plant file ([`load`], a
+/// `.toml` with `[[agents]]`), at `period` (s) when given.
+pub fn plant_by_name(name: &str, period: Option<f64>) -> Result<MultiSystem, MultiError> {
+    if name.ends_with(".toml") {
+        return load(Path::new(name), period);
+    }
+    crate::system::builtin(name, period)
+}
+
+/// Whether `name` is a multi-agent builtin or a multi-agent plant file.
+pub fn is_multi_agent_plant(name: &str) -> bool {
+    crate::system::is_multi_agent(name) || is_user_plant(name)
+}
+
 /// Whether `name` is a multi-agent plant file: a `.toml` whose top level has `[[agents]]`.
 pub fn is_user_plant(name: &str) -> bool {
     name.ends_with(".toml")

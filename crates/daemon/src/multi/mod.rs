@@ -228,7 +228,7 @@ pub fn check(
         return Err(field(origin, "loop.period_ms", "not a positive period"));
     }
     let m = &cfg.multi;
-    let system = multi::system::builtin(&m.plant, Some(period_s))
+    let system = multi::user::plant_by_name(&m.plant, Some(period_s))
         .map_err(|e| field(origin, "multi.plant", e.to_string()))?;
     let na = system.n_actuators();
     let mut blocks: Vec<usize> = m.agents.iter().map(|a| a.block).collect();

@@ -72,7 +72,7 @@ pub fn files(o: &MultiSetupOptions) -> Result<Vec<(String, String)>, SetupError>
     if !(o.period_ms.is_finite() && (1e-3..=10_000.0).contains(&o.period_ms)) {
         return Err(SetupError::Period(o.period_ms));
     }
-    let sys = multi::system::builtin(&o.plant, Some(o.period_ms / 1000.0))
+    let sys = multi::user::plant_by_name(&o.plant, Some(o.period_ms / 1000.0))
         .map_err(|e| SetupError::Design(e.to_string()))?;
     let na = sys.n_actuators();
     let base = o

@@ -193,8 +193,8 @@ fn the_example_plant_file_is_the_builtin_pair() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples");
     let file = root.join("segway-pair.toml");
     let name = file.display().to_string();
-    assert!(multi::system::is_multi_agent(&name));
-    let user = multi::system::builtin(&name, None).unwrap();
+    assert!(multi::user::is_multi_agent_plant(&name));
+    let user = multi::user::plant_by_name(&name, None).unwrap();
     let pair = multi::system::builtin("segway-pair", None).unwrap();
     let (a, b) = (&user.model, &pair.model);
     for (x, y) in [
@@ -219,7 +219,7 @@ fn the_example_plant_file_is_the_builtin_pair() {
     ] {
         let bad = dir.join("bad.toml");
         std::fs::write(&bad, text.replacen(from, to, 1)).unwrap();
-        let e = multi::system::builtin(&bad.display().to_string(), None).unwrap_err();
+        let e = multi::user::plant_by_name(&bad.display().to_string(), None).unwrap_err();
         assert_eq!(e.exit_code(), 2, "{e}");
     }
 }
