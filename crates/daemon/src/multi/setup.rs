@@ -67,7 +67,7 @@ pub fn agent_files(k: usize) -> (String, String) {
 }
 
 /// The configuration files, as (name, text): `controller.toml`, then per agent
-/// [`agent_files`].
+/// `agent_files`.
 pub fn files(o: &MultiSetupOptions) -> Result<Vec<(String, String)>, SetupError> {
     if !(o.period_ms.is_finite() && (1e-3..=10_000.0).contains(&o.period_ms)) {
         return Err(SetupError::Period(o.period_ms));
