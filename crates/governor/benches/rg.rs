@@ -1,6 +1,7 @@
-//! Reference Governor costs: one Reference Reset step by blackout length (dynamic program vs
-//! brute-force enumeration, and the redundancy-free sets against the screened ones they
-//! replace, measured in the same run) and building Õ∞(0..=20) for the Segway (both ways).
+//! Reference Governor costs: one Reference Reset step by blackout length (the lazy dynamic
+//! program vs brute-force enumeration and vs the exact program on every row, the
+//! redundancy-free sets against the screened ones they replace, 10 ms and 5 ms, measured in the
+//! same run) and building Õ∞(0..=20) for the Segway (both ways).
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -13,7 +14,11 @@ use plant::builtin::{self, Loop};
 use wire::Downlink;
 
 fn segway(minimal: bool) -> Arc<RgDesign> {
-    let model = builtin::model("segway", Loop::PreStabilized, None).expect("builtin");
+    segway_at(minimal, None)
+}
+
+fn segway_at(minimal: bool, period: Option<f64>) -> Arc<RgDesign> {
+    let model = builtin::model("segway", Loop::PreStabilized, period).expect("builtin");
     let opts = MoasOptions {
         minimal,
         ..MoasOptions::default()
@@ -72,7 +77,28 @@ fn rr_step(c: &mut Criterion) {
             )
         });
     }
+    // The same step at 5 ms (about twice the rows), and every row through the exact program
+    // (the reference the lazy evaluation must equal) at the longest blackout.
+    let fast = segway_at(true, Some(0.005));
+    for i in [0usize, 20, 1000] {
+        let (rr, r) = in_blackout(&fast, i, WorstCase::DynamicProgram);
+        group.bench_with_input(BenchmarkId::new("dp_5ms", i), &i, |b, &i| {
+            b.iter_batched(
+                || rr.clone(),
+                |mut rr| black_box(rr.compute(i as u64 + 1, None, &r)),
+                BatchSize::SmallInput,
+            )
+        });
+    }
     group.sample_size(10);
+    let (rr, r) = in_blackout(&design, 1000, WorstCase::FullDynamicProgram);
+    group.bench_function(BenchmarkId::new("every_row_exact", 1000), |b| {
+        b.iter_batched(
+            || rr.clone(),
+            |mut rr| black_box(rr.compute(1001, None, &r)),
+            BatchSize::SmallInput,
+        )
+    });
     for i in [4usize, 8, 12, 16] {
         let (rr, r) = in_blackout(&design, i, WorstCase::BruteForce);
         group.bench_with_input(BenchmarkId::new("brute_force", i), &i, |b, &i| {

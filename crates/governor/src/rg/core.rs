@@ -57,8 +57,9 @@ impl History {
         let drop = ((d.step - self.s) as usize).min(self.sent.len());
         self.sent.drain(..drop);
         self.s = d.step;
-        self.x_s = DVector::from_column_slice(&d.x);
-        self.u_s = DVector::from_column_slice(&d.u);
+        // check_downlink holds the dimensions: copied in place, no allocation.
+        self.x_s.copy_from_slice(&d.x);
+        self.u_s.copy_from_slice(&d.u);
         true
     }
 
@@ -197,38 +198,20 @@ pub(super) struct Core {
     pub(super) diag: Diagnostics,
     /// Buffers of the scalar step, reused: no allocation per step once grown.
     pub(super) scratch: Scratch,
+    /// The reference of the step being decided, reused.
+    target: DVector<f64>,
 }
 
-/// The working memory of one scalar RR/AU step.
+/// The working memory of one scalar RR step.
 #[derive(Clone)]
 pub(super) struct Scratch {
-    pub(super) x: DVector<f64>,
-    pub(super) x_next: DVector<f64>,
-    pub(super) free: Vec<f64>,
-    pub(super) scalars: Vec<Option<f64>>,
-    pub(super) hi: Vec<f64>,
-    pub(super) lo: Vec<f64>,
-    pub(super) blocks: Vec<(usize, usize, f64, f64)>,
-    pub(super) slack: Vec<f64>,
-    pub(super) exact: Vec<bool>,
-    pub(super) coef_rev: Vec<f64>,
-    pub(super) ws: crate::worst_case::RrScalar,
+    pub(super) lazy: super::lazy::LazyScratch,
 }
 
 impl Scratch {
-    fn new(n: usize) -> Self {
+    fn new() -> Self {
         Self {
-            x: DVector::zeros(n),
-            x_next: DVector::zeros(n),
-            free: Vec::new(),
-            scalars: Vec::new(),
-            hi: Vec::new(),
-            lo: Vec::new(),
-            blocks: Vec::new(),
-            slack: Vec::new(),
-            exact: Vec::new(),
-            coef_rev: Vec::new(),
-            ws: crate::worst_case::RrScalar::empty(),
+            lazy: super::lazy::LazyScratch::default(),
         }
     }
 }
@@ -251,7 +234,8 @@ impl Core {
         }
         let history = History::new(initial, design.model.n(), design.model.m())?;
         Ok(Self {
-            scratch: Scratch::new(design.model.n()),
+            scratch: Scratch::new(),
+            target: DVector::zeros(design.model.m()),
             design,
             opts,
             history,
@@ -296,15 +280,24 @@ impl Core {
             self.diag.beyond_limit += 1;
             None
         } else {
-            decide(self, i, &DVector::from_column_slice(r)).unwrap_or_else(|_| {
+            // The reference in a reused vector (taken out for the call, which borrows self).
+            let mut target = std::mem::replace(&mut self.target, DVector::zeros(0));
+            if target.len() != m {
+                target = DVector::zeros(m);
+            }
+            target.copy_from_slice(r);
+            let v = decide(self, i, &target).unwrap_or_else(|_| {
                 self.diag.solver_failures += 1;
                 None
-            })
+            });
+            self.target = target;
+            v
         };
-        self.history.sent.push(v.clone());
-        match v {
+        let command = match &v {
             Some(v) => Command::Input(v.as_slice().to_vec()),
             None => Command::Empty,
-        }
+        };
+        self.history.sent.push(v);
+        command
     }
 }

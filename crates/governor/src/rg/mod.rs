@@ -5,6 +5,7 @@ mod additive;
 mod core;
 mod design;
 mod event;
+mod lazy;
 mod reset;
 
 pub use additive::{AU_EXACT_COST_LIMIT, AdditiveUpdate};
