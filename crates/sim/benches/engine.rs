@@ -3,7 +3,8 @@
 //! plant called directly (what the simulator did before it ran the nodes), in the same run. The
 //! ratio is the price of running the real state machines. Also in the same run: the engine with
 //! the screened MOAS sets the governor used before the redundancy removal (the old RG path), and
-//! with `--controller none` (the loop without a governor).
+//! with `--controller none` (the loop without a governor), and eight runs in parallel (the batch
+//! mode's shape, per core: divide by the pool's workers).
 
 use std::hint::black_box;
 
@@ -14,6 +15,8 @@ use sim::{ControllerKind, DesignCache, Engine, SimConfig};
 use wire::{Downlink, Uplink};
 
 const STEPS: u64 = 1000;
+/// Runs of the parallel batch bench.
+const BATCH: u64 = 8;
 
 fn config() -> SimConfig {
     let mut cfg = SimConfig::new(
@@ -71,7 +74,11 @@ fn by_hand(cfg: &SimConfig, cache: &DesignCache) -> f64 {
 }
 
 fn engine(cfg: &SimConfig, cache: &DesignCache) -> u64 {
-    let (parts, _) = cfg.parts(1, cache).expect("parts");
+    engine_seed(cfg, cache, 1)
+}
+
+fn engine_seed(cfg: &SimConfig, cache: &DesignCache, seed: u64) -> u64 {
+    let (parts, _) = cfg.parts(seed, cache).expect("parts");
     let (stats, _) = Engine::new(parts).expect("engine").run(false).expect("run");
     stats.violations
 }
@@ -106,6 +113,17 @@ fn one_loop(c: &mut Criterion) {
     });
     group.bench_function("engine_no_controller", |b| {
         b.iter(|| black_box(engine(&none, &cache)))
+    });
+    // The batch mode's shape: BATCH runs of STEPS steps on rayon's pool (one worker per core).
+    group.bench_function("engine_batch_parallel_x8", |b| {
+        b.iter(|| {
+            use rayon::prelude::*;
+            let v: u64 = (0..BATCH)
+                .into_par_iter()
+                .map(|k| engine_seed(&cfg, &cache, 1 + k))
+                .sum();
+            black_box(v)
+        })
     });
     group.finish();
 }

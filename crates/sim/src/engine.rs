@@ -552,13 +552,15 @@ impl Engine {
             Some(_) => true,
             None => self.downlink.next(),
         };
+        let consistent = applied(t, &tick);
+        let actuator::node::TickOutput {
+            uplink, downlink, ..
+        } = tick;
         if gamma {
-            self.in_flight = Some(Packet::new(
-                SIM_SESSION,
-                Body::Downlink(tick.downlink.clone()),
-            ));
+            self.in_flight = Some(Packet::new(SIM_SESSION, Body::Downlink(downlink.clone())));
         }
-        self.last_downlink = tick.downlink.clone();
+        // Moved, not copied: the step's s and the sink read it from here.
+        self.last_downlink = downlink;
 
         let record = StepRecord {
             t,
@@ -574,8 +576,8 @@ impl Engine {
             gamma,
             blackout_up: bo_up,
             blackout_down: bo_down,
-            consistent: applied(t, &tick),
-            s: tick.downlink.s.clone(),
+            consistent,
+            s: self.last_downlink.s.clone(),
             violation: check.violated,
             fallen: rec.fallen,
         };
@@ -587,8 +589,8 @@ impl Engine {
                 r: &r_controller,
                 command,
                 solve_us,
-                uplink: tick.uplink.as_ref(),
-                s: &tick.downlink.s,
+                uplink: uplink.as_ref(),
+                s: &self.last_downlink.s,
                 max_excess: check.max_signed,
             });
         }

@@ -364,8 +364,9 @@ pub struct Batch {
     pub first: Vec<StepRecord>,
 }
 
-/// Runs seeds `cfg.seed .. cfg.seed + runs` in parallel with one design cache. `on_run_done`
-/// is called once per run (from worker threads), e.g. to advance a progress bar.
+/// Runs seeds `cfg.seed .. cfg.seed + runs` in parallel with one design cache (rayon's pool,
+/// one worker per core), with the results of running them one by one. `on_run_done` is called
+/// once per run (from worker threads), e.g. to advance a progress bar.
 pub fn run_batch(
     cfg: &SimConfig,
     runs: usize,
@@ -389,24 +390,35 @@ pub fn run_batch_with(
     }
     cfg.validate()?;
     let cache = DesignCache::new();
-    // The first run alone, with its sink: it also builds the design the others share.
-    let (info, first_stats, first) = cfg.run_one_with(cfg.seed, true, &cache, first_sink)?;
-    on_run_done();
-    let settling = (info.settling_target.clone(), info.settling_against);
-    let rest: Vec<RunStats> = (1..runs as u64)
+    // The designs first (the parts of run 0 build them into the cache), then every run at
+    // once, run 0 included: no core waits while one run builds or runs alone.
+    let (_, info) = cfg.parts(cfg.seed, &cache)?;
+    let settling = cfg.settling(&info)?;
+    let first_sink = std::sync::Mutex::new(first_sink);
+    let mut all: Vec<(LoopInfo, RunStats, Vec<StepRecord>)> = (0..runs as u64)
         .into_par_iter()
         .map(|k| {
+            let sink = if k == 0 {
+                first_sink.lock().ok().and_then(|mut s| s.take())
+            } else {
+                None
+            };
             let out = cfg.run_one_settling(
                 cfg.seed.wrapping_add(k),
-                false,
+                k == 0,
                 &cache,
-                None,
+                sink,
                 Some(&settling),
             );
             on_run_done();
-            out.map(|(_, s, _)| s)
+            out
         })
         .collect::<Result<_, _>>()?;
+    let rest = all.split_off(1);
+    let Some((info, first_stats, first)) = all.pop() else {
+        return Err(SimError::Internal("a batch without its first run".into()));
+    };
+    let rest: Vec<RunStats> = rest.into_iter().map(|(_, s, _)| s).collect();
     let mut stats = vec![first_stats];
     stats.extend(rest);
     let summary = Summary::new(&info, cfg.seed, &stats);
@@ -437,6 +449,34 @@ mod tests {
         skew.h[(0, 1)] = 1.0;
         assert_eq!(row_description(&skew, 0), "row 0 of H y <= h");
         assert_eq!(output_limits(&skew)[0], (Some(-0.1), None));
+    }
+
+    #[test]
+    fn a_parallel_batch_equals_its_runs_one_by_one() {
+        let start = std::time::Instant::now();
+        let mut cfg = SimConfig::new(
+            "double-integrator",
+            ControllerKind::RgRr,
+            "step:1".parse().unwrap(),
+            "bernoulli:0.4".parse().unwrap(),
+        );
+        cfg.duration = 3.0;
+        cfg.seed = 5;
+        let runs = 6;
+        let batch = run_batch(&cfg, runs, &|| {}).unwrap();
+        let cache = DesignCache::new();
+        let one_by_one: Vec<(LoopInfo, RunStats, Vec<StepRecord>)> = (0..runs as u64)
+            .map(|k| cfg.run_one_with(5 + k, k == 0, &cache, None).unwrap())
+            .collect();
+        let stats: Vec<RunStats> = one_by_one.iter().map(|r| r.1.clone()).collect();
+        assert_eq!(batch.runs, stats);
+        assert_eq!(batch.first, one_by_one[0].2);
+        assert_eq!(batch.summary, Summary::new(&one_by_one[0].0, 5, &stats));
+        assert!(
+            stats.iter().any(|s| s != &stats[0]),
+            "the seeds must matter"
+        );
+        assert!(start.elapsed().as_secs() < 20, "{:?}", start.elapsed());
     }
 
     #[test]
