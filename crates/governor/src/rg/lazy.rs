@@ -12,10 +12,12 @@
 //! (x, K) and their upper envelope is the two lines of the smallest and largest S_j. A long
 //! blackout mostly repeats one input (the reference once it is admissible), so a row costs a
 //! scan of its prefix sums plus O(R log R) envelope work for R runs, instead of O(i log i).
+//! Runs are merged for the tail set only (blackouts past the exact sets): on the exact sets every
+//! step keeps its own line, so short blackouts take bit for bit the decisions they took before.
 
 use std::sync::OnceLock;
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector, RowDVector};
 
 use super::core::{Core, V_FREE_ROW_TOL};
 use super::design::RgDesign;
@@ -34,7 +36,7 @@ pub(super) struct LazyTables {
 
 #[derive(Debug)]
 struct SetTables {
-    /// Row-major rows x n: G_x A^(i+1) for the exact set of blackout i, G_x for the tail set.
+    /// Row-major rows x n: G_x of the tail set (empty for the exact sets).
     free_map: Vec<f64>,
     /// Lags covered (the coefficient table's).
     lags: usize,
@@ -57,17 +59,12 @@ fn set_tables(design: &RgDesign, i: usize) -> &SetTables {
     let slot = if exact { i } else { design.moas.sets.len() };
     design.lazy.sets[slot].get_or_init(|| {
         let set = design.moas.set(i);
-        let a = &design.model.a;
+        // The exact sets compute their free response step by step (see `interval`).
         let map = if exact {
-            let mut p = a.clone();
-            for _ in 0..i {
-                p = a * p;
-            }
-            &set.g_x * p
+            DMatrix::zeros(0, 0)
         } else {
-            set.g_x.clone()
+            set.g_x.transpose()
         };
-        let map = map.transpose();
         let table = design.table(i);
         let lags = table.lags();
         let rows = set.rows();
@@ -195,6 +192,9 @@ struct Run {
 /// The working memory of the lazy step, reused across steps.
 #[derive(Clone, Debug, Default)]
 pub(super) struct LazyScratch {
+    xv: DVector<f64>,
+    xv_next: DVector<f64>,
+    xt: RowDVector<f64>,
     x: Vec<f64>,
     tmp: Vec<f64>,
     free: Vec<f64>,
@@ -263,10 +263,26 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
     let st = set_tables(design, i);
     let table = design.table(i);
 
-    // The nominal free response G A^(i+1) x_s.
-    sc.x.clear();
-    sc.x.extend_from_slice(history.x_s.as_slice());
-    if i >= design.moas.sets.len() {
+    // The nominal free response G A^(i+1) x_s: for the exact sets step by step (the same
+    // arithmetic as the evaluation of every row, bit for bit), for the tail by binary powers.
+    let exact_set = i < design.moas.sets.len();
+    sc.free.clear();
+    if exact_set {
+        if sc.xv.len() != n {
+            (sc.xv, sc.xv_next, sc.xt) =
+                (DVector::zeros(n), DVector::zeros(n), RowDVector::zeros(n));
+        }
+        sc.xv.copy_from(&history.x_s);
+        for _ in 0..=i {
+            model.a.mul_to(&sc.xv, &mut sc.xv_next);
+            std::mem::swap(&mut sc.xv, &mut sc.xv_next);
+        }
+        sc.xt.tr_copy_from(&sc.xv);
+        sc.free
+            .extend((0..rows).map(|r| set.g_x.row(r).dot(&sc.xt)));
+    } else {
+        sc.x.clear();
+        sc.x.extend_from_slice(history.x_s.as_slice());
         let pw = pow2(design);
         let mut e = i + 1;
         let mut b = 0;
@@ -281,13 +297,12 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
             e >>= 1;
             b += 1;
         }
+        sc.free.extend(
+            st.free_map
+                .chunks_exact(n)
+                .map(|g| g.iter().zip(&sc.x).map(|(a, b)| a * b).sum::<f64>()),
+        );
     }
-    sc.free.clear();
-    sc.free.extend(
-        st.free_map
-            .chunks_exact(n)
-            .map(|g| g.iter().zip(&sc.x).map(|(a, b)| a * b).sum::<f64>()),
-    );
 
     sc.scalars.clear();
     sc.scalars.push(Some(history.u_s[0]));
@@ -359,7 +374,11 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
     for (j, v) in sc.scalars.iter().enumerate() {
         let Some(v) = v else { continue };
         match sc.runs.last_mut() {
-            Some(run) if run.q + 1 == j && env.xs[run.slot].to_bits() == v.to_bits() => {
+            // Runs are merged past the exact sets only: there the blackouts are long; within them
+            // every step keeps its own line, the arithmetic of the evaluation of every row.
+            Some(run)
+                if !exact_set && run.q + 1 == j && env.xs[run.slot].to_bits() == v.to_bits() =>
+            {
                 run.q = j;
             }
             _ => {
