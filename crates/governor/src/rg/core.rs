@@ -3,7 +3,9 @@
 
 use std::sync::Arc;
 
-use nalgebra::{DMatrix, DVector};
+use std::sync::OnceLock;
+
+use nalgebra::{DMatrix, DVector, RowDVector};
 use wire::{Command, Downlink};
 
 use super::design::{BRUTE_FORCE_LIMIT, RgDesign, WorstCase};
@@ -200,18 +202,91 @@ pub(super) struct Core {
     pub(super) scratch: Scratch,
     /// The reference of the step being decided, reused.
     target: DVector<f64>,
+    /// The tables of the lazy RR step, per set, built on first use (shared by forks).
+    pub(super) lazy_tables: Arc<LazyTables>,
+}
+
+/// The per-set tables of the lazy step, built on first use by one controller (and its forks).
+#[derive(Debug)]
+pub(super) struct LazyTables {
+    pub(super) sets: Vec<OnceLock<SetTables>>,
+    /// A^(2^b), b = 0..64: the free response of the tail set for any blackout in log steps.
+    pub(super) pow2: OnceLock<Vec<DMatrix<f64>>>,
+}
+
+#[derive(Debug)]
+pub(super) struct SetTables {
+    /// Row-major rows x n: G_x of the tail set (empty for the exact sets).
+    pub(super) free_map: Vec<f64>,
+    /// Lags covered (the coefficient table's).
+    pub(super) lags: usize,
+    /// Per row, lags + 1 entries: P[L] = Σ_{l < L} c_{r,l}, summed in lag order.
+    pub(super) prefix: Vec<f64>,
+}
+
+impl LazyTables {
+    /// Empty tables for `slots` sets (the exact ones, then the tail).
+    pub(super) fn new(slots: usize) -> Self {
+        Self {
+            sets: (0..slots).map(|_| OnceLock::new()).collect(),
+            pow2: OnceLock::new(),
+        }
+    }
+}
+
+/// A line y -> slope y + intercept of the envelope.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Line {
+    pub(super) slope: f64,
+    pub(super) intercept: f64,
+}
+
+/// Upper envelope of lines over the sorted distinct candidate values (a Li Chao tree).
+#[derive(Clone, Debug, Default)]
+pub(super) struct Envelope {
+    pub(super) xs: Vec<f64>,
+    pub(super) nodes: Vec<Option<Line>>,
+}
+
+/// A run of relative steps p..=q that all hold candidate `xs[slot]`.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Run {
+    pub(super) p: usize,
+    pub(super) q: usize,
+    pub(super) slot: usize,
+}
+
+/// The working memory of the lazy step, reused across steps.
+#[derive(Clone, Debug, Default)]
+pub(super) struct LazyScratch {
+    pub(super) xv: DVector<f64>,
+    pub(super) xv_next: DVector<f64>,
+    pub(super) xt: RowDVector<f64>,
+    pub(super) x: Vec<f64>,
+    pub(super) tmp: Vec<f64>,
+    pub(super) free: Vec<f64>,
+    pub(super) scalars: Vec<Option<f64>>,
+    pub(super) hi: Vec<f64>,
+    pub(super) lo: Vec<f64>,
+    pub(super) blocks: Vec<(usize, usize, f64, f64)>,
+    pub(super) slack: Vec<f64>,
+    pub(super) exact: Vec<bool>,
+    pub(super) runs: Vec<Run>,
+    pub(super) env: Envelope,
+    /// Prefix sums of a row whose lags run past the coefficient table (very long blackouts).
+    pub(super) long_prefix: Vec<f64>,
 }
 
 /// The working memory of one scalar RR step.
 #[derive(Clone)]
 pub(super) struct Scratch {
-    pub(super) lazy: super::lazy::LazyScratch,
+    pub(super) lazy: LazyScratch,
 }
 
 impl Scratch {
     fn new() -> Self {
         Self {
-            lazy: super::lazy::LazyScratch::default(),
+            lazy: LazyScratch::default(),
         }
     }
 }
@@ -236,6 +311,7 @@ impl Core {
         Ok(Self {
             scratch: Scratch::new(),
             target: DVector::zeros(design.model.m()),
+            lazy_tables: Arc::new(LazyTables::new(design.moas.sets.len() + 1)),
             design,
             opts,
             history,

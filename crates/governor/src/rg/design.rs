@@ -41,8 +41,6 @@ pub struct RgDesign {
     pub(super) ab_cols: DMatrix<f64>,
     /// Per set (the exact ones, then the tail): coefficient tables, built on first use.
     pub(super) tables: Vec<std::sync::OnceLock<CoefTable>>,
-    /// Per set: the tables of the lazy RR step, built on first use.
-    pub(super) lazy: super::lazy::LazyTables,
 }
 
 /// Lags covered by the coefficient table of the tail set (longer blackouts bound the rest).
@@ -142,7 +140,6 @@ impl RgDesign {
             .map(|_| std::sync::OnceLock::new())
             .collect();
         Ok(Arc::new(Self {
-            lazy: super::lazy::LazyTables::new(moas.sets.len() + 1),
             tables,
             model,
             moas,

@@ -15,49 +15,19 @@
 //! Runs are merged for the tail set only (blackouts past the exact sets): on the exact sets every
 //! step keeps its own line, so short blackouts take bit for bit the decisions they took before.
 
-use std::sync::OnceLock;
-
 use nalgebra::{DMatrix, DVector, RowDVector};
 
-use super::core::{Core, V_FREE_ROW_TOL};
+use super::core::{Core, Envelope, LazyTables, Line, Run, SetTables, V_FREE_ROW_TOL};
 use super::design::RgDesign;
 
 /// Steps of a blackout whose coefficients enter the cheap bounds one by one, with the candidate
 /// range of their own step (older steps are bounded by blocks).
 const LAZY_EXACT_STEPS: usize = 24;
 
-/// The per-set tables of the lazy step, built on first use and shared by every run of a design.
-#[derive(Debug)]
-pub(super) struct LazyTables {
-    sets: Vec<OnceLock<SetTables>>,
-    /// A^(2^b), b = 0..64: the free response of the tail set for any blackout in log steps.
-    pow2: OnceLock<Vec<DMatrix<f64>>>,
-}
-
-#[derive(Debug)]
-struct SetTables {
-    /// Row-major rows x n: G_x of the tail set (empty for the exact sets).
-    free_map: Vec<f64>,
-    /// Lags covered (the coefficient table's).
-    lags: usize,
-    /// Per row, lags + 1 entries: P[L] = Σ_{l < L} c_{r,l}, summed in lag order.
-    prefix: Vec<f64>,
-}
-
-impl LazyTables {
-    /// Empty tables for `slots` sets (the exact ones, then the tail).
-    pub(super) fn new(slots: usize) -> Self {
-        Self {
-            sets: (0..slots).map(|_| OnceLock::new()).collect(),
-            pow2: OnceLock::new(),
-        }
-    }
-}
-
-fn set_tables(design: &RgDesign, i: usize) -> &SetTables {
+fn set_tables<'a>(design: &RgDesign, tables: &'a LazyTables, i: usize) -> &'a SetTables {
     let exact = i < design.moas.sets.len();
     let slot = if exact { i } else { design.moas.sets.len() };
-    design.lazy.sets[slot].get_or_init(|| {
+    tables.sets[slot].get_or_init(|| {
         let set = design.moas.set(i);
         // The exact sets compute their free response step by step (see `interval`).
         let map = if exact {
@@ -85,8 +55,8 @@ fn set_tables(design: &RgDesign, i: usize) -> &SetTables {
     })
 }
 
-fn pow2(design: &RgDesign) -> &[DMatrix<f64>] {
-    design.lazy.pow2.get_or_init(|| {
+fn pow2<'a>(design: &RgDesign, tables: &'a LazyTables) -> &'a [DMatrix<f64>] {
+    tables.pow2.get_or_init(|| {
         let mut out = vec![design.model.a.clone()];
         for b in 1..64 {
             let p = &out[b - 1];
@@ -96,24 +66,10 @@ fn pow2(design: &RgDesign) -> &[DMatrix<f64>] {
     })
 }
 
-/// A line y -> slope y + intercept of the envelope.
-#[derive(Clone, Copy, Debug)]
-struct Line {
-    slope: f64,
-    intercept: f64,
-}
-
 impl Line {
     fn at(&self, x: f64) -> f64 {
         self.slope * x + self.intercept
     }
-}
-
-/// Upper envelope of lines over the sorted distinct candidate values (a Li Chao tree).
-#[derive(Clone, Debug, Default)]
-struct Envelope {
-    xs: Vec<f64>,
-    nodes: Vec<Option<Line>>,
 }
 
 impl Envelope {
@@ -181,35 +137,6 @@ impl Envelope {
     }
 }
 
-/// A run of relative steps p..=q that all hold candidate `xs[slot]`.
-#[derive(Clone, Copy, Debug)]
-struct Run {
-    p: usize,
-    q: usize,
-    slot: usize,
-}
-
-/// The working memory of the lazy step, reused across steps.
-#[derive(Clone, Debug, Default)]
-pub(super) struct LazyScratch {
-    xv: DVector<f64>,
-    xv_next: DVector<f64>,
-    xt: RowDVector<f64>,
-    x: Vec<f64>,
-    tmp: Vec<f64>,
-    free: Vec<f64>,
-    scalars: Vec<Option<f64>>,
-    hi: Vec<f64>,
-    lo: Vec<f64>,
-    blocks: Vec<(usize, usize, f64, f64)>,
-    slack: Vec<f64>,
-    exact: Vec<bool>,
-    runs: Vec<Run>,
-    env: Envelope,
-    /// Prefix sums of a row whose lags run past the coefficient table (very long blackouts).
-    long_prefix: Vec<f64>,
-}
-
 /// The exact worst case of one row from its prefix sums `p` (P[L] = Σ_{l < L} c_l, L <= i + 1).
 fn worst(p: &[f64], i: usize, runs: &[Run], env: &mut Envelope) -> f64 {
     env.clear();
@@ -252,6 +179,7 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
         history,
         scratch,
         diag,
+        lazy_tables,
         ..
     } = core;
     let sc = &mut scratch.lazy;
@@ -260,7 +188,8 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
     let n = model.n();
     let set = design.moas.set(i);
     let rows = set.rows();
-    let st = set_tables(design, i);
+    let tables: &LazyTables = lazy_tables;
+    let st = set_tables(design, tables, i);
     let table = design.table(i);
 
     // The nominal free response G A^(i+1) x_s: for the exact sets step by step (the same
@@ -283,7 +212,7 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
     } else {
         sc.x.clear();
         sc.x.extend_from_slice(history.x_s.as_slice());
-        let pw = pow2(design);
+        let pw = pow2(design, tables);
         let mut e = i + 1;
         let mut b = 0;
         while e > 0 {
