@@ -3,7 +3,9 @@
 
 use std::sync::Arc;
 
-use nalgebra::{DMatrix, DVector};
+use std::sync::OnceLock;
+
+use nalgebra::{DMatrix, DVector, RowDVector};
 use wire::{Command, Downlink};
 
 use super::design::{BRUTE_FORCE_LIMIT, RgDesign, WorstCase};
@@ -57,8 +59,9 @@ impl History {
         let drop = ((d.step - self.s) as usize).min(self.sent.len());
         self.sent.drain(..drop);
         self.s = d.step;
-        self.x_s = DVector::from_column_slice(&d.x);
-        self.u_s = DVector::from_column_slice(&d.u);
+        // check_downlink holds the dimensions: copied in place, no allocation.
+        self.x_s.copy_from_slice(&d.x);
+        self.u_s.copy_from_slice(&d.u);
         true
     }
 
@@ -197,13 +200,70 @@ pub(super) struct Core {
     pub(super) diag: Diagnostics,
     /// Buffers of the scalar step, reused: no allocation per step once grown.
     pub(super) scratch: Scratch,
+    /// The reference of the step being decided, reused.
+    target: DVector<f64>,
+    /// The tables of the lazy RR step, per set, built on first use (shared by forks).
+    pub(super) lazy_tables: Arc<LazyTables>,
 }
 
-/// The working memory of one scalar RR/AU step.
-#[derive(Clone)]
-pub(super) struct Scratch {
-    pub(super) x: DVector<f64>,
-    pub(super) x_next: DVector<f64>,
+/// The per-set tables of the lazy step, built on first use by one controller (and its forks).
+#[derive(Debug)]
+pub(super) struct LazyTables {
+    pub(super) sets: Vec<OnceLock<SetTables>>,
+    /// A^(2^b), b = 0..64: the free response of the tail set for any blackout in log steps.
+    pub(super) pow2: OnceLock<Vec<DMatrix<f64>>>,
+}
+
+#[derive(Debug)]
+pub(super) struct SetTables {
+    /// Row-major rows x n: G_x of the tail set (empty for the exact sets).
+    pub(super) free_map: Vec<f64>,
+    /// Lags covered (the coefficient table's).
+    pub(super) lags: usize,
+    /// Per row, lags + 1 entries: P[L] = Σ_{l < L} c_{r,l}, summed in lag order.
+    pub(super) prefix: Vec<f64>,
+}
+
+impl LazyTables {
+    /// Empty tables for `slots` sets (the exact ones, then the tail).
+    pub(super) fn new(slots: usize) -> Self {
+        Self {
+            sets: (0..slots).map(|_| OnceLock::new()).collect(),
+            pow2: OnceLock::new(),
+        }
+    }
+}
+
+/// A line y -> slope y + intercept of the envelope.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Line {
+    pub(super) slope: f64,
+    pub(super) intercept: f64,
+}
+
+/// Upper envelope of lines over the sorted distinct candidate values (a Li Chao tree).
+#[derive(Clone, Debug, Default)]
+pub(super) struct Envelope {
+    pub(super) xs: Vec<f64>,
+    pub(super) nodes: Vec<Option<Line>>,
+}
+
+/// A run of relative steps p..=q that all hold candidate `xs[slot]`.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Run {
+    pub(super) p: usize,
+    pub(super) q: usize,
+    pub(super) slot: usize,
+}
+
+/// The working memory of the lazy step, reused across steps.
+#[derive(Clone, Debug, Default)]
+pub(super) struct LazyScratch {
+    pub(super) xv: DVector<f64>,
+    pub(super) xv_next: DVector<f64>,
+    pub(super) xt: RowDVector<f64>,
+    pub(super) x: Vec<f64>,
+    pub(super) tmp: Vec<f64>,
     pub(super) free: Vec<f64>,
     pub(super) scalars: Vec<Option<f64>>,
     pub(super) hi: Vec<f64>,
@@ -211,24 +271,22 @@ pub(super) struct Scratch {
     pub(super) blocks: Vec<(usize, usize, f64, f64)>,
     pub(super) slack: Vec<f64>,
     pub(super) exact: Vec<bool>,
-    pub(super) coef_rev: Vec<f64>,
-    pub(super) ws: crate::worst_case::RrScalar,
+    pub(super) runs: Vec<Run>,
+    pub(super) env: Envelope,
+    /// Prefix sums of a row whose lags run past the coefficient table (very long blackouts).
+    pub(super) long_prefix: Vec<f64>,
+}
+
+/// The working memory of one scalar RR step.
+#[derive(Clone)]
+pub(super) struct Scratch {
+    pub(super) lazy: LazyScratch,
 }
 
 impl Scratch {
-    fn new(n: usize) -> Self {
+    fn new() -> Self {
         Self {
-            x: DVector::zeros(n),
-            x_next: DVector::zeros(n),
-            free: Vec::new(),
-            scalars: Vec::new(),
-            hi: Vec::new(),
-            lo: Vec::new(),
-            blocks: Vec::new(),
-            slack: Vec::new(),
-            exact: Vec::new(),
-            coef_rev: Vec::new(),
-            ws: crate::worst_case::RrScalar::empty(),
+            lazy: LazyScratch::default(),
         }
     }
 }
@@ -251,7 +309,9 @@ impl Core {
         }
         let history = History::new(initial, design.model.n(), design.model.m())?;
         Ok(Self {
-            scratch: Scratch::new(design.model.n()),
+            scratch: Scratch::new(),
+            target: DVector::zeros(design.model.m()),
+            lazy_tables: Arc::new(LazyTables::new(design.moas.sets.len() + 1)),
             design,
             opts,
             history,
@@ -296,15 +356,24 @@ impl Core {
             self.diag.beyond_limit += 1;
             None
         } else {
-            decide(self, i, &DVector::from_column_slice(r)).unwrap_or_else(|_| {
+            // The reference in a reused vector (taken out for the call, which borrows self).
+            let mut target = std::mem::replace(&mut self.target, DVector::zeros(0));
+            if target.len() != m {
+                target = DVector::zeros(m);
+            }
+            target.copy_from_slice(r);
+            let v = decide(self, i, &target).unwrap_or_else(|_| {
                 self.diag.solver_failures += 1;
                 None
-            })
+            });
+            self.target = target;
+            v
         };
-        self.history.sent.push(v.clone());
-        match v {
+        let command = match &v {
             Some(v) => Command::Input(v.as_slice().to_vec()),
             None => Command::Empty,
-        }
+        };
+        self.history.sent.push(v);
+        command
     }
 }
