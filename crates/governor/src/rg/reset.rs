@@ -37,7 +37,7 @@ use std::sync::Arc;
 use nalgebra::DVector;
 use wire::{Command, Downlink};
 
-use super::core::{Core, Prediction, RgOptions, closest_admissible};
+use super::core::{Core, Prediction, RgOptions, V_FREE_ROW_TOL, closest_admissible};
 use super::design::{RgDesign, WorstCase};
 
 use crate::worst_case::{self, Row};
