@@ -146,8 +146,8 @@ pub struct DesignCache {
     margins: Mutex<HashMap<Fingerprint, Arc<crate::mismatch::Margined>>>,
     /// Directory of the disk layer (MOAS families, MPC terminal sets), `None` = memory only.
     disk: Option<PathBuf>,
-    /// Why the directory was refused (decided once, on first use; `None`: fit).
-    refused: OnceLock<Option<String>>,
+    /// Why the directory was first refused (checked on every use; a refusal sticks).
+    refused: OnceLock<String>,
 }
 
 fn cached<T>(
@@ -228,24 +228,27 @@ impl DesignCache {
 
     /// Why the disk layer's directory was refused, once a design has asked for it.
     pub fn disk_refused(&self) -> Option<&str> {
-        self.refused.get().and_then(|r| r.as_deref())
+        self.refused.get().map(String::as_str)
     }
 
     /// The file of a design of `kind` in the disk layer, if there is one and its directory is
-    /// fit (checked once; a refusal is printed once).
+    /// fit (checked on every call, as an absent or fit directory can be taken over later; the
+    /// first refusal sticks and is printed once).
     fn disk_file(&self, kind: &str, key: &Fingerprint) -> Option<PathBuf> {
         let dir = self.disk.as_ref()?;
-        let refused = self.refused.get_or_init(|| {
-            let why = disk::check_dir(dir).err();
-            if let Some(why) = &why {
+        if self.refused.get().is_some() {
+            return None;
+        }
+        if let Err(why) = disk::check_dir(dir) {
+            if self.refused.set(why.clone()).is_ok() {
                 eprintln!(
                     "safeloop: warning: design cache {} refused ({why}); designs are built in memory only",
                     dir.display()
                 );
             }
-            why
-        });
-        refused.is_none().then(|| disk::path(dir, kind, key))
+            return None;
+        }
+        Some(disk::path(dir, kind, key))
     }
 
     /// A terminal set stored for `key` that fits an n-state, m-input design.

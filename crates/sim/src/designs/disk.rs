@@ -15,10 +15,16 @@
 //! fingerprint is public, it is a hash of the model). What keeps other users out is the
 //! directory: it must be a real directory (not a symlink), owned by the user running the
 //! process and not writable by group or others, else the disk layer is refused with a warning
-//! and designs are built in memory. Files are opened without following a symlink (the opened
-//! file must be the one `lstat` saw), written to a temporary name with 64 random bits created
-//! with `O_EXCL` and mode 0600, then renamed, so a reader never sees half a file.
-
+//! and designs are built in memory. The directory is checked again on every load and every
+//! store, not once per process: a directory that was absent at a first check (and then created
+//! by someone else) or that became writable by others later is refused from then on, and a
+//! load from a missing directory finds nothing. Files are opened with `O_NOFOLLOW` (a symlink
+//! is not followed) and `O_NONBLOCK` (a FIFO planted in the directory cannot block the reader),
+//! and the opened file is used only if `fstat` shows a regular file owned by this process's
+//! user and not writable by group or others, so a file planted through a directory swapped
+//! between the check and the open is refused too. Files are written to a temporary name with
+//! 64 random bits created with `O_EXCL` and mode 0600, then renamed, so a reader never sees
+//! half a file.
 use std::fs::{DirBuilder, File, OpenOptions};
 use std::io::{Read, Write};
 use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt};
@@ -305,25 +311,32 @@ pub fn check_dir(dir: &Path) -> Result<(), String> {
     Ok(())
 }
 
-/// The bytes of `file` if it is a regular file reached without a symlink.
+/// The bytes of `file` if its directory passes [`check_dir`] and it is a regular file, reached
+/// without following a symlink, owned by this process's user and not writable by others.
 fn read_no_follow(file: &Path) -> Option<Vec<u8>> {
-    let before = std::fs::symlink_metadata(file).ok()?;
-    if !before.file_type().is_file() {
+    let dir = file.parent().unwrap_or(Path::new("."));
+    // Re-checked on every load: a verdict on an absent or once-fit directory must not carry
+    // over to a directory someone else has created or opened up since.
+    std::fs::symlink_metadata(dir).ok()?;
+    check_dir(dir).ok()?;
+    let mut f = OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_NONBLOCK)
+        .open(file)
+        .ok()?;
+    let meta = f.metadata().ok()?;
+    // The owner check catches a file planted through a directory swapped after check_dir.
+    if !meta.file_type().is_file() || current_uid() != Some(meta.uid()) || meta.mode() & 0o022 != 0
+    {
         return None;
     }
-    let mut f = File::open(file).ok()?;
-    let after = f.metadata().ok()?;
-    // A symlink swapped in between lstat and open leads to another inode.
-    if (after.dev(), after.ino()) != (before.dev(), before.ino()) {
-        return None;
-    }
-    let mut bytes = Vec::with_capacity(usize::try_from(after.len()).ok()?.min(1 << 30));
+    let mut bytes = Vec::with_capacity(usize::try_from(meta.len()).ok()?.min(1 << 30));
     f.read_to_end(&mut bytes).ok()?;
     Some(bytes)
 }
 
-/// The checked payload stored for `key` in `file` (`None`: absent, a symlink, or any check
-/// failed).
+/// The checked payload stored for `key` in `file` (`None`: absent, a symlink, not ours, an
+/// unfit directory, or any check failed).
 pub fn load_payload(file: &Path, key: &Fingerprint) -> Option<Vec<u8>> {
     let bytes = read_no_follow(file)?;
     unframe(key, &bytes).map(<[u8]>::to_vec)
@@ -365,4 +378,108 @@ pub fn store_payload(file: &Path, key: &Fingerprint, payload: &[u8]) -> std::io:
 /// Writes the family for `key` (see [`store_payload`]).
 pub fn store(file: &Path, key: &Fingerprint, moas: &Moas) -> std::io::Result<()> {
     store_payload(file, key, &encode(moas))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::designs::{ControllerOptions, DesignCache};
+    use std::os::unix::fs::PermissionsExt;
+
+    fn temp_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("safeloop-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    fn model() -> LinearModel {
+        plant::builtin::model("double-integrator", plant::Loop::PreStabilized, None).unwrap()
+    }
+
+    fn only_file(dir: &Path) -> PathBuf {
+        let files: Vec<PathBuf> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        assert_eq!(files.len(), 1, "{files:?}");
+        files[0].clone()
+    }
+
+    /// Attack 6, F6: a directory absent at the first check, then made writable by others
+    /// (the attacker's, in the race), must not be trusted by a later load of the same cache.
+    #[test]
+    fn attack_a_cache_dir_checked_once_while_absent_is_trusted_afterwards() {
+        let model = model();
+        let opts_a = ControllerOptions::default();
+        let mut opts_b = ControllerOptions::default();
+        opts_b.epsilon *= 0.5;
+        // The planted file for opts_b: built in a scratch directory, then tampered.
+        let scratch = temp_dir("attack-scratch");
+        let fresh = DesignCache::with_disk(&scratch)
+            .rg(&model, &opts_b)
+            .unwrap();
+        let file = only_file(&scratch);
+        let bytes = std::fs::read(&file).unwrap();
+        let key: Fingerprint = bytes[20..52].try_into().unwrap();
+        let mut planted = decode(unframe(&key, &bytes).unwrap(), &model).unwrap();
+        planted.sets[0].poly.b[0] *= 0.5;
+        // The victim's cache: absent at its first check.
+        let dir = temp_dir("attack-absent");
+        let cache = DesignCache::with_disk(&dir);
+        cache.rg(&model, &opts_a).unwrap();
+        assert!(cache.disk_refused().is_none());
+        // The directory is now one others can write (the attacker's, in the race).
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o777)).unwrap();
+        assert!(check_dir(&dir).is_err());
+        std::fs::write(
+            dir.join(file.file_name().unwrap()),
+            frame(&key, &encode(&planted)),
+        )
+        .unwrap();
+        let d = cache.rg(&model, &opts_b).unwrap();
+        let used_planted = d.moas.sets[0].poly != fresh.moas.sets[0].poly;
+        let refused = cache.disk_refused().map(str::to_string);
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&scratch);
+        assert!(
+            !used_planted,
+            "the planted (tampered) design was loaded from a refused directory"
+        );
+        assert!(refused.unwrap().contains("others can write"));
+    }
+
+    /// A load re-checks the directory itself, and refuses a file others can write or a FIFO
+    /// (without blocking on it).
+    #[test]
+    fn a_load_rechecks_the_directory_and_refuses_a_writable_file_or_a_fifo() {
+        let dir = temp_dir("disk-recheck");
+        let key = [7u8; 32];
+        let file = path(&dir, "mpc", &key);
+        assert!(load_payload(&file, &key).is_none(), "absent directory");
+        store_payload(&file, &key, b"payload").unwrap();
+        assert_eq!(load_payload(&file, &key).unwrap(), b"payload");
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o777)).unwrap();
+        assert!(
+            load_payload(&file, &key).is_none(),
+            "directory others can write"
+        );
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).unwrap();
+        assert!(load_payload(&file, &key).is_some());
+        std::fs::set_permissions(&file, std::fs::Permissions::from_mode(0o666)).unwrap();
+        assert!(load_payload(&file, &key).is_none(), "file others can write");
+        std::fs::remove_file(&file).unwrap();
+        let made = std::process::Command::new("mkfifo")
+            .arg(&file)
+            .status()
+            .is_ok_and(|s| s.success());
+        if made {
+            // Without O_NONBLOCK this open would wait for a writer forever: bound it.
+            let (tx, rx) = std::sync::mpsc::channel();
+            let f = file.clone();
+            std::thread::spawn(move || tx.send(load_payload(&f, &key).is_none()));
+            let refused = rx.recv_timeout(std::time::Duration::from_secs(10));
+            assert_eq!(refused, Ok(true), "a FIFO must be refused without blocking");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
