@@ -96,6 +96,15 @@ pub enum ShellError {
         #[source]
         source: std::io::Error,
     },
+    /// The lock directory or lock file is unsafe to write (another user could own or redirect
+    /// it): refused rather than written through.
+    #[error("refusing lock path {path}: {reason}")]
+    LockRefused {
+        /// The directory or file refused.
+        path: String,
+        /// Why.
+        reason: String,
+    },
 }
 
 impl ShellError {
@@ -107,7 +116,8 @@ impl ShellError {
             | ShellError::Field { .. }
             | ShellError::Key { .. }
             | ShellError::Refused(_)
-            | ShellError::ServiceBusy { .. } => 2,
+            | ShellError::ServiceBusy { .. }
+            | ShellError::LockRefused { .. } => 2,
             // An invalid service name is written in the configuration (or on the command line).
             ShellError::PlantLink(LinkError::ServiceName { .. }) => 2,
             ShellError::Socket { .. }
