@@ -165,8 +165,9 @@ pub struct ControllerNode {
     /// `Some(design)`: sessions start only after a matching hello (all-zero design: the
     /// fingerprint is not checked, the period is).
     handshake: Option<[u8; 32]>,
-    /// The newest session whose hello matched.
+    /// The newest session whose hello matched, and when its last matching hello arrived.
     verified: Option<u64>,
+    verified_at_ns: u64,
 }
 
 impl ControllerNode {
@@ -192,6 +193,7 @@ impl ControllerNode {
             started: false,
             handshake: None,
             verified: None,
+            verified_at_ns: 0,
         }
     }
 
@@ -232,6 +234,7 @@ impl ControllerNode {
             started: self.started,
             handshake: self.handshake,
             verified: self.verified,
+            verified_at_ns: self.verified_at_ns,
         })
     }
 
@@ -303,7 +306,7 @@ impl ControllerNode {
         packet: Packet,
     ) -> Result<Result<Accepted, Reject>, NodeError> {
         if let Body::Hello(h) = &packet.body {
-            return self.on_hello(packet.session, h);
+            return self.on_hello(now_ns, packet.session, h);
         }
         // Refused before the session logic below, which may switch the receiver to the packet's
         // session: a packet that is refused anyway must not move it.
@@ -414,7 +417,12 @@ impl ControllerNode {
     }
 
     /// A hello: checked against this node's period and design; a match lets its session start.
-    fn on_hello(&mut self, session: u64, h: &Hello) -> Result<Result<Accepted, Reject>, NodeError> {
+    fn on_hello(
+        &mut self,
+        now_ns: u64,
+        session: u64,
+        h: &Hello,
+    ) -> Result<Result<Accepted, Reject>, NodeError> {
         if h.period_ns != self.timing.period_ns {
             return Err(NodeError::Mismatch {
                 session,
@@ -435,7 +443,26 @@ impl ControllerNode {
                 theirs: hex(&h.design),
             });
         }
+        // Session ids are start times: a replayed hello of an older session must not take the
+        // slot from the newest one (its next downlink would be `unverified`), unless the newest
+        // and the running session went silent (an actuator restarted with its clock stepped back).
+        let newest_talks = now_ns.saturating_sub(self.verified_at_ns)
+            <= self.timing.session_timeout_ns
+            || (self.session.is_some()
+                && now_ns.saturating_sub(self.last_arrival_ns) <= self.timing.session_timeout_ns);
+        if let Some(v) = self.verified
+            && session < v
+            && newest_talks
+        {
+            let reject = Reject::OtherSession {
+                expected: v,
+                found: session,
+            };
+            self.rx.count_rejection(&reject);
+            return Ok(Err(reject));
+        }
         self.verified = Some(session);
+        self.verified_at_ns = now_ns;
         Ok(Ok(Accepted::Hello(session)))
     }
 

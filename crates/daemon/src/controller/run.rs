@@ -259,25 +259,21 @@ struct Loop<'a> {
     epochs: HashMap<u64, u64>,
     /// The current session's epoch step, read by the reference.
     epoch: Arc<AtomicU64>,
-    /// When the current session's last downlink was taken.
-    last_taken: Option<u64>,
-    /// The session last warned about for a hello without a design fingerprint.
-    warned_unchecked: Option<u64>,
+    /// A hello matched or a session ran in this process: from then on a mismatching hello is
+    /// counted, never fatal.
+    ever_verified: bool,
+    /// The last mismatching hello's error, for the rate-limited report.
+    last_mismatch: Option<String>,
+    /// Hellos without a design fingerprint of the running or starting session, and when
+    /// (monotonic ns) they were last warned about: at most one warning per 500 ms.
+    unchecked: (u64, u64),
 }
 
 impl Loop<'_> {
     /// A hello's epoch step: an actuator restarted under the same (fixed) session id counts
     /// its steps on from a newer epoch, so the running session ends and the next downlink
-    /// starts a new one. Warns once per session about a hello without a design fingerprint.
+    /// starts a new one.
     fn on_hello(&mut self, session: u64, h: &wire::Hello) {
-        if h.design == [0; 32] && self.warned_unchecked != Some(session) {
-            self.warned_unchecked = Some(session);
-            let msg = format!(
-                "session {session:#x}: the actuator sends no design fingerprint (no `loop.design` in its configuration): the design check is off, only the period is checked"
-            );
-            eprintln!("safeloop-controller: WARN {msg}");
-            self.log.event(Level::Warning, msg);
-        }
         let known = self.epochs.get(&session).copied();
         if known.is_some_and(|e| h.step <= e) {
             return;
@@ -295,20 +291,48 @@ impl Loop<'_> {
             eprintln!("safeloop-controller: WARN {msg}");
             self.log.event(Level::Warning, msg);
             self.node.end_session();
-            self.last_taken = None;
         }
+    }
+
+    /// Warns about a hello without a design fingerprint of the running (or, with none running,
+    /// the starting) session, at most once per 500 ms with a count: replayed hellos of other
+    /// sessions cannot flood the log.
+    fn warn_unchecked(&mut self, at: u64, session: u64, h: &wire::Hello) {
+        if h.design != [0; 32] || self.node.session().is_some_and(|s| s != session) {
+            return;
+        }
+        let (count, last) = &mut self.unchecked;
+        *count += 1;
+        if *last != 0 && at.saturating_sub(*last) < 500_000_000 {
+            return;
+        }
+        *last = at.max(1);
+        let msg = format!(
+            "session {session:#x}: the actuator sends no design fingerprint (no `loop.design` in its configuration): the design check is off, only the period is checked ({count} such hellos so far)"
+        );
+        eprintln!("safeloop-controller: WARN {msg}");
+        self.log.event(Level::Warning, msg);
     }
 
     /// Hands a screened packet to the node; a new session is logged, a controller that cannot
     /// start from its packet (e.g. an infeasible initial state for the MPC) too.
     fn on_packet(&mut self, at: u64, packet: Packet) -> Result<(), NodeError> {
         self.last_arrival = at;
-        if let Body::Hello(h) = &packet.body {
-            self.on_hello(packet.session, h);
+        let hello = match &packet.body {
+            Body::Hello(h) => Some((packet.session, h.clone())),
+            _ => None,
+        };
+        if let Some((session, h)) = &hello {
+            self.on_hello(*session, h);
         }
-        match self.node.on_packet(at, packet) {
+        let r = self.node.on_packet(at, packet);
+        if let (Some((session, h)), Ok(Ok(Accepted::Hello(_)))) = (&hello, &r) {
+            self.ever_verified = true;
+            self.warn_unchecked(at, *session, h);
+        }
+        match r {
             Ok(Ok(Accepted::NewSession { session, initial })) => {
-                self.last_taken = Some(at);
+                self.ever_verified = true;
                 self.epoch.store(
                     self.epochs.get(&session).copied().unwrap_or(0),
                     Ordering::Relaxed,
@@ -321,23 +345,20 @@ impl Loop<'_> {
                 self.log
                     .write("/controller/session", SessionStart { session, initial });
             }
-            Ok(Ok(Accepted::Downlink(_))) => self.last_taken = Some(at),
-            Ok(Ok(Accepted::Hello(_))) | Ok(Err(_)) => {}
-            Err(NodeError::Mismatch { .. })
-                if self.node.session().is_some()
-                    && self
-                        .last_taken
-                        .is_some_and(|t| at.saturating_sub(t) <= SESSION_ALIVE_NS) =>
-            {
-                // A session is running: a mismatching hello is a replay (of a hello recorded
-                // before a configuration changed) or another actuator, and must not stop the
-                // loop that works; it is counted and warned about (rate-limited).
+            Ok(Ok(_)) | Ok(Err(_)) => {}
+            Err(e @ NodeError::Mismatch { .. }) if self.ever_verified => {
+                // A hello matched before in this process: a mismatching one is a replay (of a
+                // hello recorded before a configuration changed) or another actuator, and never
+                // stops the controller; it is counted and reported (rate-limited). If it is the
+                // actuator's own, no session of it starts and the actuator holds its input.
                 self.summary.mismatch += 1;
+                self.last_mismatch = Some(e.to_string());
             }
             Err(e @ NodeError::Mismatch { .. }) => {
-                // Two configurations that disagree at session start: no command of this
-                // controller is safe for that actuator, so it stops (exit 2) and the actuator
-                // holds its input.
+                // Two configurations that disagree before any session: a misconfiguration at
+                // start; no command of this controller is safe for that actuator, so it stops
+                // (exit 2) and the actuator holds its input. (A replayed mismatching hello can
+                // do this too, before the first session: availability, not safety.)
                 eprintln!("safeloop-controller: ERROR refusing the session: {e}");
                 self.log
                     .event(Level::Error, format!("refusing the session: {e}"));
@@ -420,15 +441,12 @@ impl Loop<'_> {
     }
 }
 
-/// A session whose last downlink is older than this is no longer running: a mismatching
-/// hello then refuses the session instead of being only counted.
-const SESSION_ALIVE_NS: u64 = 1_000_000_000;
-
 /// Waits for downlinks and computes steps until `stop` is set, or a hello refused the session.
 fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) -> Result<(), NodeError> {
     let mut last_periodic = (lp.mono)();
     let mut last_rejections = RejectCounters::default();
     let mut last_mismatch = 0;
+    let mut last_overflow = 0;
     while !stop.load(Ordering::Relaxed) {
         let now = (lp.mono)();
         let wait_ns = match lp.node.compute_at_ns() {
@@ -449,22 +467,25 @@ fn tick_loop(lp: &mut Loop<'_>, sockets: &Sockets, stop: &AtomicBool) -> Result<
             last_periodic = now;
             let c = lp.node.counters().merged(&sockets.screened());
             crate::handshake::warn_refusals("safeloop-controller", &last_rejections, &c, lp.log);
-            if c != last_rejections {
+            let overflow = sockets.queue.overflow();
+            if c != last_rejections || overflow != last_overflow {
                 lp.log.write(
                     "/controller/rejections",
-                    Rejections::from_counters(&c, sockets.queue.overflow()),
+                    Rejections::from_counters(&c, overflow),
                 );
                 last_rejections = c;
+                last_overflow = overflow;
             }
             let m = lp.summary.mismatch;
             if m > last_mismatch {
                 let msg = format!(
-                    "{} hellos that do not match this controller refused while session {:#x} runs ({m} so far): replayed, or another actuator's",
+                    "{} hellos that do not match this controller refused while session {:#x} runs ({m} so far; the last: {}): replayed, or another actuator's, whose loop is held (it holds its input)",
                     m - last_mismatch,
-                    lp.node.session().unwrap_or(0)
+                    lp.node.session().unwrap_or(0),
+                    lp.last_mismatch.as_deref().unwrap_or("")
                 );
-                eprintln!("safeloop-controller: WARN {msg}");
-                lp.log.event(Level::Warning, msg);
+                eprintln!("safeloop-controller: ERROR {msg}");
+                lp.log.event(Level::Error, msg);
                 last_mismatch = m;
             }
         }
@@ -540,14 +561,22 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
         last_arrival: 0,
         epochs: HashMap::new(),
         epoch,
-        last_taken: None,
-        warned_unchecked: None,
+        ever_verified: false,
+        last_mismatch: None,
+        unchecked: (0, 0),
     };
     let refused = tick_loop(&mut lp, &sockets, &stop);
     stop.store(true, Ordering::Relaxed);
-    let screened = sockets.screened();
-    let _ = sockets.thread.join();
-    let summary = finish(lp, sockets.queue.overflow(), screened);
+    // After the join: the receive thread's refusals of its last read timeout count too.
+    let Sockets {
+        queue,
+        screened,
+        thread,
+        ..
+    } = sockets;
+    let _ = thread.join();
+    let screened = screened.lock().map(|g| *g).unwrap_or_default();
+    let summary = finish(lp, queue.overflow(), screened);
     log.finish()?;
     refused.map_err(ShellError::Refused)?;
     Ok(summary)

@@ -17,6 +17,11 @@ const SESSIONS: usize = 16;
 /// every 100 ms at most.
 const HELLO_GAP_NS: u64 = 20_000_000;
 
+/// The newest session must be silent this long before an older one is taken again: session ids
+/// are start times, so an older one is a replay, unless the actuator restarted with its clock
+/// stepped back (then the newest falls silent).
+const NEWEST_SILENT_NS: u64 = 1_000_000_000;
+
 /// What the screen remembers of one session.
 #[derive(Debug, Clone, Copy)]
 struct Seen {
@@ -38,6 +43,8 @@ pub struct Screen {
     limits: Limits,
     counters: RejectCounters,
     seen: VecDeque<Seen>,
+    /// The newest session id an authentic packet carried and when it last did.
+    newest: Option<(u64, u64)>,
 }
 
 impl Screen {
@@ -48,6 +55,7 @@ impl Screen {
             limits,
             counters: RejectCounters::default(),
             seen: VecDeque::with_capacity(SESSIONS),
+            newest: None,
         }
     }
 
@@ -85,6 +93,25 @@ impl Screen {
         r
     }
 
+    /// Refuses (`other_session`) an authentic packet of a session older than the newest one
+    /// passed on, unless the newest has been silent for more than 1 s: replays of old sessions
+    /// then never take a queue slot, however many sessions were recorded. A silent newest
+    /// session lets the mark move back, so a restarted actuator whose clock stepped back is
+    /// not locked out.
+    fn check_newest(&self, now_ns: u64, session: u64) -> Result<(), Reject> {
+        match self.newest {
+            Some((newest, at))
+                if session < newest && now_ns.saturating_sub(at) <= NEWEST_SILENT_NS =>
+            {
+                Err(Reject::OtherSession {
+                    expected: newest,
+                    found: session,
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+
     fn check(&mut self, now_ns: u64, datagram: &[u8]) -> Result<Packet, Reject> {
         let p = decode(datagram, &self.key).map_err(|e| match e {
             DecodeError::BadTag => Reject::BadTag,
@@ -94,6 +121,7 @@ impl Screen {
             return Err(Reject::WrongKind);
         }
         self.limits.check(&p.body).map_err(Reject::Invalid)?;
+        self.check_newest(now_ns, p.session)?;
         let seen = self.entry(p.session);
         match &p.body {
             Body::Downlink(d) => {
@@ -120,6 +148,8 @@ impl Screen {
             }
             Body::Uplink(_) | Body::Probe(_) => return Err(Reject::WrongKind),
         }
+        // Passed: its session is the newest (or the newest one went silent).
+        self.newest = Some((p.session, now_ns));
         Ok(p)
     }
 }
@@ -220,8 +250,6 @@ mod tests {
             Err(Reject::Duplicate { .. })
         ));
         assert!(s.screen(2, &encode(&down(1, 6), &key)).is_ok());
-        // Another session has its own steps.
-        assert!(s.screen(2, &encode(&down(2, 1), &key)).is_ok());
         let other = Key::from_bytes([8; 32]).for_loop(1);
         assert_eq!(
             s.screen(3, &encode(&down(1, 9), &other)),
@@ -237,8 +265,46 @@ mod tests {
             s.screen(12 + HELLO_GAP_NS, &encode(&hello(1, 200), &key))
                 .is_ok()
         );
+        // Another (newer) session has its own steps.
+        assert!(s.screen(13, &encode(&down(2, 1), &key)).is_ok());
         let c = s.counters();
         assert_eq!((c.duplicate, c.bad_tag, c.malformed), (4, 1, 1), "{c:?}");
+    }
+
+    #[test]
+    fn an_older_session_is_refused_until_the_newest_has_been_silent_for_a_second() {
+        let key = Key::from_bytes([7; 32]).for_loop(1);
+        let mut s = Screen::new(key.clone(), Limits::default());
+        let ms = 1_000_000;
+        assert!(s.screen(0, &encode(&hello(5, 0), &key)).is_ok());
+        assert!(s.screen(ms, &encode(&down(5, 1), &key)).is_ok());
+        // Replays of older sessions (a hello, a downlink) take no slot while session 5 talks,
+        // however many old sessions there are (more than the screen's per-session memory).
+        for old in 0..(SESSIONS as u64 + 4) {
+            let t = 2 * ms + old;
+            assert_eq!(
+                s.screen(t, &encode(&hello(old % 5, 0), &key)),
+                Err(Reject::OtherSession {
+                    expected: 5,
+                    found: old % 5
+                })
+            );
+        }
+        assert!(s.screen(600 * ms, &encode(&down(5, 2), &key)).is_ok());
+        assert!(s.screen(1500 * ms, &encode(&down(4, 1), &key)).is_err());
+        // A newer session passes at once and becomes the mark.
+        assert!(s.screen(1501 * ms, &encode(&hello(9, 0), &key)).is_ok());
+        assert!(s.screen(1502 * ms, &encode(&down(5, 3), &key)).is_err());
+        // Session 9 silent for more than 1 s: an older session (an actuator restarted with its
+        // clock stepped back) is taken, and from then on the mark is that session; a newer
+        // one still passes.
+        assert!(s.screen(2400 * ms, &encode(&down(3, 1), &key)).is_err());
+        assert!(s.screen(2502 * ms, &encode(&hello(3, 0), &key)).is_ok());
+        assert!(s.screen(2503 * ms, &encode(&down(3, 1), &key)).is_ok());
+        assert!(s.screen(2504 * ms, &encode(&down(4, 9), &key)).is_ok());
+        assert!(s.screen(2505 * ms, &encode(&down(3, 2), &key)).is_err());
+        let c = s.counters();
+        assert_eq!(c.other_session, SESSIONS as u64 + 4 + 4, "{c:?}");
     }
 
     #[test]
