@@ -87,7 +87,7 @@ impl Sockets {
 
 /// Starts the receive thread on `sock`: blocking reads, each datagram stamped with its
 /// arrival time, authenticated and screened ([`Screen`]) before it is queued, so that junk
-/// and replays at any rate cost the control thread nothing and never take a slot.
+/// and replays of older sessions and of already queued steps never take a slot.
 fn spawn_receiver(
     r: &Resolved,
     sock: UdpSocket,

@@ -1,6 +1,7 @@
 //! The controller's receive-thread filter and its queue: a datagram is authenticated and
-//! screened before it takes a slot on the way to the control thread, so a flood of junk or of
-//! replayed genuine packets (no key needed) cannot crowd out the downlinks that matter.
+//! screened before it takes a slot on the way to the control thread, so a flood of junk, or of
+//! replayed genuine packets of older sessions or already queued steps (no key needed), takes
+//! no slot from the downlinks that matter.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -9,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use wire::{Body, DecodeError, Key, Limits, Packet, Reject, RejectCounters, decode};
 
-/// Sessions whose last step the screen remembers; a replay of a session it forgot reaches
-/// the node once per step, which refuses it there.
+/// Sessions whose last step the screen remembers; older sessions than the newest are refused
+/// anyway (while it talks), so this only matters after the newest one went silent.
 const SESSIONS: usize = 16;
 
 /// Hellos of one session and epoch closer than this are replays: the actuator sends one
