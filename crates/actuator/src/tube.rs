@@ -151,9 +151,19 @@ impl SmartActuator for TubeActuator {
         let usable = x.len() == self.z.len() && x.iter().all(|v| v.is_finite());
         let checked = self.inner.monitor().is_some();
         if !checked {
-            // Steps never applied had no packet; the nominal state still moved through them.
-            for k in self.last_t + 1..t {
-                self.nominal_step(k, None);
+            let gap = t.saturating_sub(self.last_t.saturating_add(1));
+            if gap > MAX_REPLAY && usable {
+                // A gap this long (a session numbered from a wall-clock epoch, a long outage)
+                // leaves no nominal trajectory worth replaying, and replaying it would stall the
+                // tick: the nominal state restarts at the measurement.
+                self.z_next.copy_from_slice(x);
+                self.resyncs += 1;
+            } else {
+                // Steps never applied had no packet; the nominal state still moved through them.
+                let first = self.last_t.saturating_add(1);
+                for k in first..t.min(first.saturating_add(MAX_REPLAY)) {
+                    self.nominal_step(k, None);
+                }
             }
         }
         if t == 0 {
@@ -222,10 +232,40 @@ impl SmartActuator for TubeActuator {
     }
 }
 
+/// The longest gap of steps whose nominal trajectory an unmonitored tube actuator replays
+/// (about 5 min at 5 ms, a few ms of arithmetic); past it the nominal state restarts at x.
+const MAX_REPLAY: u64 = 1 << 16;
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use wire::Command;
+
+    #[test]
+    fn a_session_numbered_from_a_wall_clock_epoch_does_not_replay_the_epoch() {
+        let mut a = TubeActuator::new(
+            vec![vec![-0.25]],
+            vec![vec![-1.0]],
+            vec![vec![0.5]],
+            vec![vec![1.0]],
+            &[0.0],
+            vec![0.0],
+        )
+        .unwrap();
+        a.start(&[0.3]);
+        // A fixed `network.session` numbers steps from the wall clock in periods (~3.4e11 at
+        // 5 ms): the first tick must restart z at x, not step z through every one of them.
+        let t0 = std::time::Instant::now();
+        let epoch = 340_000_000_000;
+        a.apply(epoch, None, &[0.3]);
+        assert!(t0.elapsed() < std::time::Duration::from_secs(5));
+        assert_eq!((a.resyncs(), a.nominal_state()), (1, &[0.3][..]));
+        // After it, consecutive steps advance the nominal state as before: z = 0.5 z + v.
+        let v = a.nominal_input()[0];
+        a.apply(epoch + 1, None, &[0.0]);
+        assert!((a.nominal_state()[0] - (0.5 * 0.3 + v)).abs() < 1e-12);
+        assert_eq!(a.resyncs(), 1);
+    }
 
     fn seq(step: u64, q: u64, inputs: &[f64]) -> Uplink {
         Uplink {

@@ -12,7 +12,9 @@ use crate::shell::{ShellError, ShellLog};
 /// The plant link as the tick loop sees it: lock-step, with a plant that may go away and
 /// come back.
 pub(super) struct Plant {
+    /// The iceoryx2 link to the plant daemon.
     pub(super) link: ActuatorLink,
+    /// The plant's session (a restarted plant has a new one).
     pub(super) session: u64,
     /// The plant counts its own steps (it only advances on inputs): input k -> state k + 1.
     pub(super) next: u64,
@@ -20,7 +22,9 @@ pub(super) struct Plant {
     pub(super) missing: u64,
     /// About a second of silence before the plant counts as gone.
     pub(super) gone_after: u64,
+    /// How long a tick waits for the state before holding the input.
     pub(super) state_timeout: Duration,
+    /// When the last HELLO to a silent plant went out (re-sent at a bounded rate).
     pub(super) last_rehello: Instant,
     /// The plant answered a HELLO after going silent: it restarted, at a state of its own.
     pub(super) restarted: bool,
@@ -93,6 +97,7 @@ impl Plant {
         }
     }
 
+    /// Sends u_t to the plant and counts the input it will answer with the next state.
     pub(super) fn send_input(&mut self, u: &[f64]) -> Result<(), ShellError> {
         self.link.send_input(self.session, self.next, u)?;
         self.next += 1;

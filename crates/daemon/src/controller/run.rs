@@ -279,7 +279,10 @@ impl Loop<'_> {
             return;
         }
         if self.epochs.len() >= 64 {
-            self.epochs.clear();
+            // Forget the others, never the running session's epoch (its restart must still be
+            // seen).
+            let running = self.node.session();
+            self.epochs.retain(|s, _| Some(*s) == running);
         }
         self.epochs.insert(session, h.step);
         if known.is_some() && self.node.session() == Some(session) {

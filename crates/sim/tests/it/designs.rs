@@ -24,7 +24,7 @@ fn only_file(dir: &Path) -> PathBuf {
 /// Attack 6, F6: a directory absent at the first check, then made writable by others (the
 /// attacker's, in the race), must not be trusted by a later load of the same cache.
 #[test]
-fn attack_a_cache_dir_checked_once_while_absent_is_trusted_afterwards() {
+fn a_cache_dir_absent_at_its_first_check_is_not_trusted_once_planted() {
     let model =
         plant::builtin::model("double-integrator", plant::Loop::PreStabilized, None).unwrap();
     let opts_a = ControllerOptions::default();
