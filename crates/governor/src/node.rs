@@ -142,6 +142,39 @@ fn hex(b: &[u8]) -> String {
 
 const EPOCH_WINDOW: usize = 256;
 
+/// A session's clock estimate, the epoch: the smallest `arrival - step T` over the last 256
+/// packets (the least delayed one), kept up to date because it is read several times per step.
+#[derive(Debug, Clone, Default)]
+pub struct EpochEstimate {
+    offsets: VecDeque<i128>,
+    epoch: Option<i128>,
+}
+
+impl EpochEstimate {
+    /// The epoch (ns), once a packet was counted.
+    pub fn get(&self) -> Option<i128> {
+        self.epoch
+    }
+
+    /// Counts one packet's `arrival - step T`.
+    pub fn push(&mut self, offset: i128) {
+        if self.offsets.len() == EPOCH_WINDOW
+            && let Some(old) = self.offsets.pop_front()
+            && Some(old) == self.epoch
+        {
+            self.epoch = self.offsets.iter().copied().min();
+        }
+        self.offsets.push_back(offset);
+        self.epoch = Some(self.epoch.map_or(offset, |e| e.min(offset)));
+    }
+
+    /// Forgets every packet (a new session).
+    pub fn clear(&mut self) {
+        self.offsets.clear();
+        self.epoch = None;
+    }
+}
+
 /// The remote side of one loop, across actuator sessions.
 pub struct ControllerNode {
     timing: NodeTiming,
@@ -155,10 +188,8 @@ pub struct ControllerNode {
     next: u64,
     /// Newest downlink not yet handed to the controller.
     pending: Option<Downlink>,
-    /// (step, arrival - step T) of recent packets.
-    offsets: VecDeque<i128>,
-    /// min of `offsets`, kept up to date: the epoch is read several times per step.
-    epoch: Option<i128>,
+    /// The session's clock.
+    epochs: EpochEstimate,
     last_arrival_ns: u64,
     /// A session just started: its first step is computed at once.
     started: bool,
@@ -187,8 +218,7 @@ impl ControllerNode {
             controller: None,
             next: 0,
             pending: None,
-            offsets: VecDeque::with_capacity(EPOCH_WINDOW),
-            epoch: None,
+            epochs: EpochEstimate::default(),
             last_arrival_ns: 0,
             started: false,
             handshake: None,
@@ -228,8 +258,7 @@ impl ControllerNode {
             controller,
             next: self.next,
             pending: self.pending.clone(),
-            offsets: self.offsets.clone(),
-            epoch: self.epoch,
+            epochs: self.epochs.clone(),
             last_arrival_ns: self.last_arrival_ns,
             started: self.started,
             handshake: self.handshake,
@@ -250,8 +279,7 @@ impl ControllerNode {
         self.session = None;
         self.controller = None;
         self.pending = None;
-        self.offsets.clear();
-        self.epoch = None;
+        self.epochs.clear();
         self.started = false;
     }
 
@@ -271,18 +299,7 @@ impl ControllerNode {
     }
 
     fn epoch(&self) -> Option<i128> {
-        self.epoch
-    }
-
-    fn push_offset(&mut self, offset: i128) {
-        if self.offsets.len() == EPOCH_WINDOW
-            && let Some(old) = self.offsets.pop_front()
-            && Some(old) == self.epoch
-        {
-            self.epoch = self.offsets.iter().copied().min();
-        }
-        self.offsets.push_back(offset);
-        self.epoch = Some(self.epoch.map_or(offset, |e| e.min(offset)));
+        self.epochs.get()
     }
 
     /// A datagram arrived at monotonic time `now_ns`: decoded and authenticated, then
@@ -363,7 +380,7 @@ impl ControllerNode {
         // Out of the window: a step this far ahead of the clock would have arrived before it
         // was measured (by more than the session timeout); taken, it would move the epoch
         // estimate and make every later downlink a duplicate.
-        if !new_session && let Some(epoch) = self.epoch {
+        if !new_session && let Some(epoch) = self.epochs.get() {
             let period = i128::from(self.timing.period_ns);
             let offset = i128::from(now_ns) - i128::from(packet.step()) * period;
             if offset < epoch - i128::from(self.timing.session_timeout_ns) {
@@ -387,8 +404,7 @@ impl ControllerNode {
         let offset = i128::from(now_ns) - i128::from(d.step) * period;
         if new_session {
             let session = packet.session;
-            self.offsets.clear();
-            self.epoch = None;
+            self.epochs.clear();
             self.session = Some(session);
             self.pending = None;
             self.controller = None;
@@ -401,7 +417,7 @@ impl ControllerNode {
             self.next = d.step.saturating_add(1);
             // The packet arrived (gamma = 1): the first step is computed from it too.
             self.pending = Some(d.clone());
-            self.push_offset(offset);
+            self.epochs.push(offset);
             self.last_arrival_ns = now_ns;
             self.started = true;
             return Ok(Ok(Accepted::NewSession {
@@ -409,7 +425,7 @@ impl ControllerNode {
                 initial: d,
             }));
         }
-        self.push_offset(offset);
+        self.epochs.push(offset);
         self.last_arrival_ns = now_ns;
         let step = d.step;
         self.pending = Some(d);

@@ -3,12 +3,11 @@
 //! estimate of the single-loop node: the smallest `arrival - step T`) and the downlinks of its
 //! recent steps.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 
+use governor::node::EpochEstimate;
 use wire::{Body, Downlink, Key, Limits, Receiver, Reject, RejectCounters, Role};
 
-/// Recent offsets the epoch is the minimum of (as in `governor::node`).
-const EPOCH_WINDOW: usize = 256;
 /// Downlinks kept, by step: enough for the wait of a few steps, bounded against a flood.
 const KEPT: usize = 64;
 
@@ -51,8 +50,7 @@ pub struct AgentLink {
     /// The current session.
     pub session: Option<u64>,
     verified: Option<u64>,
-    offsets: VecDeque<i128>,
-    epoch: Option<i128>,
+    epochs: EpochEstimate,
     last_arrival_ns: u64,
     downlinks: BTreeMap<u64, Downlink>,
 }
@@ -73,8 +71,7 @@ impl AgentLink {
             session_timeout_ns: 1_000_000_000,
             session: None,
             verified: None,
-            offsets: VecDeque::with_capacity(EPOCH_WINDOW),
-            epoch: None,
+            epochs: EpochEstimate::default(),
             last_arrival_ns: 0,
             downlinks: BTreeMap::new(),
         }
@@ -87,7 +84,9 @@ impl AgentLink {
 
     /// The monotonic time of the actuator's tick `step` in the current session.
     pub fn tick_ns(&self, step: i128) -> Option<i128> {
-        self.epoch.map(|e| e + step * i128::from(self.period_ns))
+        self.epochs
+            .get()
+            .map(|e| e + step * i128::from(self.period_ns))
     }
 
     /// The downlink of `step` of the current session, if it arrived.
@@ -98,17 +97,6 @@ impl AgentLink {
     /// The newest downlink of the current session.
     pub fn newest(&self) -> Option<&Downlink> {
         self.downlinks.values().next_back()
-    }
-
-    fn push_offset(&mut self, offset: i128) {
-        if self.offsets.len() == EPOCH_WINDOW
-            && let Some(old) = self.offsets.pop_front()
-            && Some(old) == self.epoch
-        {
-            self.epoch = self.offsets.iter().copied().min();
-        }
-        self.offsets.push_back(offset);
-        self.epoch = Some(self.epoch.map_or(offset, |e| e.min(offset)));
     }
 
     /// A datagram arrived at monotonic time `now_ns`. Never panics on what arrives: every
@@ -185,7 +173,7 @@ impl AgentLink {
         // A step this far ahead of the clock would move the epoch and make every later
         // downlink a duplicate (as in the single-loop node).
         if !new_session
-            && let Some(epoch) = self.epoch
+            && let Some(epoch) = self.epochs.get()
             && offset < epoch - i128::from(self.session_timeout_ns)
         {
             let reject = Reject::Early {
@@ -206,11 +194,10 @@ impl AgentLink {
         self.last_arrival_ns = now_ns;
         if new_session {
             self.session = Some(packet.session);
-            self.offsets.clear();
-            self.epoch = None;
+            self.epochs.clear();
             self.downlinks.clear();
         }
-        self.push_offset(offset);
+        self.epochs.push(offset);
         self.downlinks.insert(d.step, d.clone());
         while self.downlinks.len() > KEPT {
             self.downlinks.pop_first();
