@@ -333,6 +333,20 @@ pub fn from_spec(spec: Option<&MonitorSpec>) -> Result<Option<Monitor>, Actuator
     }
 }
 
+/// Test fixture: the scalar box |x| <= a, |v| <= b as pair rows on (x, v).
+#[cfg(test)]
+pub(crate) fn scalar_box(a: f64, b: f64) -> PairRows {
+    PairRows {
+        rows: vec![
+            vec![1.0, 0.0],
+            vec![-1.0, 0.0],
+            vec![0.0, 1.0],
+            vec![0.0, -1.0],
+        ],
+        rhs: vec![a, a, b, b],
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

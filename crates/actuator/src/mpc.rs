@@ -506,16 +506,8 @@ mod tests {
 
     /// x+ = x + u, stage |x| <= 1 and |u| <= 1, terminal pairs |x| <= 1 and |v| <= 0.2.
     fn monitor() -> Monitor {
-        use crate::monitor::{MonitorSet, PairRows, Rollout};
-        let boxed = |a: f64, b: f64| PairRows {
-            rows: vec![
-                vec![1.0, 0.0],
-                vec![-1.0, 0.0],
-                vec![0.0, 1.0],
-                vec![0.0, -1.0],
-            ],
-            rhs: vec![a, a, b, b],
-        };
+        use crate::monitor::{MonitorSet, Rollout};
+        let boxed = crate::monitor::scalar_box;
         Monitor::new(&MonitorSet {
             n: 1,
             m: 1,

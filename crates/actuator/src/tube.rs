@@ -243,15 +243,7 @@ mod tests {
 
     #[test]
     fn a_session_numbered_from_a_wall_clock_epoch_does_not_replay_the_epoch() {
-        let mut a = TubeActuator::new(
-            vec![vec![-0.25]],
-            vec![vec![-1.0]],
-            vec![vec![0.5]],
-            vec![vec![1.0]],
-            &[0.0],
-            vec![0.0],
-        )
-        .unwrap();
+        let mut a = scalar(-0.25, -1.0, 0.5, 1.0, 0.0);
         a.start(&[0.3]);
         // A fixed `network.session` numbers steps from the wall clock in periods (~3.4e11 at
         // 5 ms): the first tick must restart z at x, not step z through every one of them.
@@ -267,6 +259,19 @@ mod tests {
         assert_eq!(a.resyncs(), 1);
     }
 
+    /// A scalar tube actuator x+ = a x + b u with gains K, K_a, from x = 0 holding u0.
+    fn scalar(k: f64, ka: f64, a: f64, b: f64, u0: f64) -> TubeActuator {
+        TubeActuator::new(
+            vec![vec![k]],
+            vec![vec![ka]],
+            vec![vec![a]],
+            vec![vec![b]],
+            &[0.0],
+            vec![u0],
+        )
+        .unwrap()
+    }
+
     fn seq(step: u64, q: u64, inputs: &[f64]) -> Uplink {
         Uplink {
             step,
@@ -280,15 +285,7 @@ mod tests {
     #[test]
     fn nominal_plan_plus_ancillary_feedback_and_the_status_carries_z_and_v() {
         // Scalar: z+ = 0.5 z + v, K = -0.25 (auxiliary), K_a = -1.
-        let mut a = TubeActuator::new(
-            vec![vec![-0.25]],
-            vec![vec![-1.0]],
-            vec![vec![0.5]],
-            vec![vec![1.0]],
-            &[0.0],
-            vec![0.0],
-        )
-        .unwrap();
+        let mut a = scalar(-0.25, -1.0, 0.5, 1.0, 0.0);
         assert_eq!(a.status(), vec![0.0, 0.0, 0.0]);
         // v_1 = 1, z_1 = 0; x_1 = 0.2 off the nominal: u = 1 - 0.2.
         assert_eq!(
@@ -307,17 +304,7 @@ mod tests {
 
     #[test]
     fn skipped_steps_advance_the_nominal_state_and_bad_input_is_refused() {
-        let mk = || {
-            TubeActuator::new(
-                vec![vec![0.0]],
-                vec![vec![0.0]],
-                vec![vec![1.0]],
-                vec![vec![1.0]],
-                &[0.0],
-                vec![1.0],
-            )
-            .unwrap()
-        };
+        let mk = || scalar(0.0, 0.0, 1.0, 1.0, 1.0);
         let mut a = mk();
         a.apply(1, None, &[0.0]);
         // Steps 2 and 3 never ran: z_4 = z_1 + 3 v = 3 (v = u_0 = 1 held by the auxiliary law).
@@ -348,15 +335,7 @@ mod tests {
     /// |x - z| <= 0.1.
     fn monitored() -> TubeActuator {
         use crate::monitor::{MonitorSet, PairRows, Rollout};
-        let boxed = |a: f64, b: f64| PairRows {
-            rows: vec![
-                vec![1.0, 0.0],
-                vec![-1.0, 0.0],
-                vec![0.0, 1.0],
-                vec![0.0, -1.0],
-            ],
-            rhs: vec![a, a, b, b],
-        };
+        let boxed = crate::monitor::scalar_box;
         let set = MonitorSet {
             n: 1,
             m: 1,
