@@ -101,9 +101,10 @@ pub struct SimArgs {
     #[arg(long, visible_alias = "constraint-margin", value_parser = args::margin, allow_hyphen_values = true)]
     pub margin: Option<f64>,
     /// The Reference Governors' model-mismatch margin: none (the nominal W), auto (on
-    /// segway-nonlinear: W enlarged by the sampled one-step error of the linear model times 1.5,
-    /// limits tightened by the sampled sensor error), or a factor >= 1 over the sampled errors
-    /// [default: none; with the default sensors the robust design is empty at 5 ms].
+    /// segway-nonlinear: W enlarged by the encoder's quantization and the sampled one-step
+    /// error times 1.5, limits tightened by the sampled reading and output errors), once (the
+    /// nominal W, the limits tightened as by auto), or a factor >= 1 over the sampled errors
+    /// [default: none; the full design is empty at 5 ms with the default sensors].
     #[arg(long, value_parser = |s: &str| s.parse::<sim::mismatch::ModelMargin>())]
     pub model_margin: Option<sim::mismatch::ModelMargin>,
     /// Run the smart actuator without its admissibility monitor (for experiments: safety then

@@ -31,6 +31,14 @@ pub const DEMO_DISTURBED: &[ControllerKind] = &[
     ControllerKind::MpcTrackingRobust,
 ];
 
+/// The best RG design at 5 ms (docs/rg-design.md): Reference Reset on the Segway with the
+/// printed A.2 K used at 5 ms and W scaled, the model file `docs/models/segway-5ms-printed-k.toml`
+/// compiled into the binary. Shown next to the builtin rows, which use the dlqr inner loop.
+pub const DEMO_BEST_RG: &str = include_str!("../../../docs/models/segway-5ms-printed-k.toml");
+
+/// How the best RG design's row is labelled.
+pub const DEMO_BEST_RG_LABEL: &str = "rg-rr, printed A.2 K";
+
 /// The scenario of one demo row: the Segway at 5 ms, a 5 m step, no disturbance realized (the
 /// governors still plan for W); the rows of [`DEMO_DISTURBED`] are then repeated with
 /// disturbances at the vertices of W.
@@ -83,30 +91,52 @@ pub struct DemoRow {
     pub info: LoopInfo,
 }
 
-/// Runs every demo controller once with `seed`.
+/// Runs every demo controller once with `seed`, then the best RG design (after the builtin
+/// `rg-*` rows, before the disturbed MPC rows).
 pub fn run_demo(seed: u64) -> Result<Vec<DemoRow>, SimError> {
     let cache = DesignCache::new();
-    let nominal = DEMO_CONTROLLERS.iter().map(|&c| (c, DisturbanceMode::None));
-    let disturbed = DEMO_DISTURBED
-        .iter()
-        .map(|&c| (c, DisturbanceMode::Vertices));
-    nominal
-        .chain(disturbed)
-        .map(|(c, disturbance)| {
-            let mut cfg = demo_config(c, seed)?;
-            cfg.disturbance = disturbance;
-            let (info, stats, records) = run_one_demo(&cfg, seed, &cache)?;
-            let mut summary = Summary::new(&info, seed, std::slice::from_ref(&stats));
-            if disturbance != DisturbanceMode::None {
-                summary.controller = format!("{c}, w at vertices of W");
-            }
-            Ok(DemoRow {
-                summary,
-                records,
-                info,
-            })
+    let row = |cfg: &SimConfig, label: Option<String>| -> Result<DemoRow, SimError> {
+        let (info, stats, records) = run_one_demo(cfg, seed, &cache)?;
+        let mut summary = Summary::new(&info, seed, std::slice::from_ref(&stats));
+        if let Some(label) = label {
+            summary.controller = label;
+        }
+        Ok(DemoRow {
+            summary,
+            records,
+            info,
         })
-        .collect()
+    };
+    let mut rows = DEMO_CONTROLLERS
+        .iter()
+        .map(|&c| row(&demo_config(c, seed)?, None))
+        .collect::<Result<Vec<_>, _>>()?;
+    // The model file goes through a private temporary copy: a plant is named by a path.
+    let dir = std::env::temp_dir().join(format!("safeloop-demo-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)
+        .map_err(|e| SimError::Internal(format!("demo: {}: {e}", dir.display())))?;
+    let file = dir.join("segway-5ms-printed-k.toml");
+    let best = std::fs::write(&file, DEMO_BEST_RG)
+        .map_err(|e| SimError::Internal(format!("demo: {}: {e}", file.display())))
+        .and_then(|()| {
+            let mut cfg = demo_config(ControllerKind::RgRr, seed)?;
+            cfg.plant = file.display().to_string();
+            let mut r = row(&cfg, Some(DEMO_BEST_RG_LABEL.to_string()))?;
+            r.summary.plant = "docs/models/segway-5ms-printed-k.toml (bundled)".into();
+            Ok(r)
+        });
+    let _ = std::fs::remove_dir_all(&dir);
+    let at = rows
+        .iter()
+        .rposition(|r| r.summary.controller.starts_with("rg-"))
+        .map_or(rows.len(), |i| i + 1);
+    rows.insert(at, best?);
+    for &c in DEMO_DISTURBED {
+        let mut cfg = demo_config(c, seed)?;
+        cfg.disturbance = DisturbanceMode::Vertices;
+        rows.push(row(&cfg, Some(format!("{c}, w at vertices of W")))?);
+    }
+    Ok(rows)
 }
 
 /// The comparison table, one row per controller.

@@ -406,8 +406,8 @@ fn rg_design_margined(
     let nominal = cache.rg(model, opts).map_err(design_err)?;
     match factor {
         None => Ok((nominal, None)),
-        Some(f) => {
-            let robust = cached_robust_model(cache, nominal, f).map_err(design_err)?;
+        Some((f, cover)) => {
+            let robust = cached_robust_model(cache, nominal, f, cover).map_err(design_err)?;
             let design = cache.rg(&robust.model, opts).map_err(design_err)?;
             Ok((design, Some(robust.noise.clone())))
         }
@@ -420,12 +420,18 @@ fn cached_robust_model(
     cache: &DesignCache,
     nominal: std::sync::Arc<governor::RgDesign>,
     factor: f64,
+    cover: crate::mismatch::Cover,
 ) -> Result<std::sync::Arc<crate::mismatch::Margined>, GovernorError> {
-    cache.margin_model(&nominal.model, factor, || {
-        let est = crate::mismatch::design_estimate(&nominal)?;
+    // The cache key is the factor; the once-bounded cover is keyed by its negative.
+    let key = match cover {
+        crate::mismatch::Cover::Full => factor,
+        crate::mismatch::Cover::Once => -factor,
+    };
+    cache.margin_model(&nominal.model, key, || {
+        let est = crate::mismatch::design_estimate(&nominal, factor)?;
         Ok(std::sync::Arc::new(crate::mismatch::Margined {
-            model: crate::mismatch::robust_model(&nominal.model, &est, factor)?,
-            noise: est.noise.iter().map(|v| factor * v).collect(),
+            model: crate::mismatch::covered_model(&nominal.model, &est, factor, cover)?,
+            noise: est.reading_box(factor),
         }))
     })
 }

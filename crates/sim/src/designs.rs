@@ -74,7 +74,8 @@ pub struct ControllerOptions {
     /// Build the actuator with its admissibility monitor (the RG kinds and the MPC for
     /// Tracking; on by default).
     pub monitor: bool,
-    /// The RG family's model-mismatch margin (default `none`; `auto`: on `segway-nonlinear` only).
+    /// The RG family's model-mismatch margin (default `none`; `auto`, `once`: on
+    /// `segway-nonlinear` only).
     pub model_margin: crate::mismatch::ModelMargin,
 }
 

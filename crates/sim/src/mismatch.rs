@@ -1,43 +1,62 @@
 //! The model-mismatch margin of the Reference Governor family on `segway-nonlinear` (thesis 3.2:
 //! W stands for what the linear model misses, so it is enlarged to cover it).
 //!
-//! The governor predicts from the sensors' reading x^m = x + n (n the measurement error:
-//! encoder quantization, the wheel rate differenced over one period, IMU noise), the inner loop
-//! applies u = -K x^m + Nr v, and the constraints are checked on the true state. Two sampled
-//! bounds cover what the linear model misses:
+//! The governor predicts from the sensors' reading x^m = x + n, the inner loop applies
+//! u = -K x^m + Nr v, and the constraints are checked on the true state and on the voltage
+//! the plant is commanded. The reading's worst part is the encoder: the wheel angle reads
+//! θ + q_t with |q_t| <= half a count, and the wheel rate is the difference of two readings
+//! over one period, so it carries (q_t - q_{t-1}) / T, up to one count per period
+//! (2 pi / 1920 / 5 ms = 0.65 rad/s). Through the inner loop, x_{t+1} = A x_t + B v_t +
+//! G0 q_t + G1 q_{t-1} + r_t with G0 = -B_ol (K_θ + K_θ'/T), G1 = B_ol K_θ'/T and r_t the rest
+//! (nonlinear dynamics, saturation, the IMU noise through K, the difference quotient's own
+//! error). Bounding G0 q_t + G1 q_{t-1} as a fresh box every step charges the 0.65 rad/s at
+//! every step of the prediction, though the errors telescope; the design is then empty.
 //!
-//! - **W_mis**, the one-step error in true-state coordinates,
-//!   e = x_{t+1} - (A x_t + B v_t): the nonlinear dynamics, saturation and the measurement
-//!   error fed back by the inner loop (-B_ol K n_t). The design uses W_design = W ⊕ W_mis, the
-//!   box of half-widths `factor` x max |e_i| appended to Bw (a box sum).
-//! - **N**, the box of `factor` x max |n_i|. The governor's prediction starts from x^m_s, so the
-//!   true state at prediction step k differs from the predicted one by A^k n_s on top of the
-//!   disturbances, and the voltage the inner loop commands carries -K n_{t+k}. Both are bounded
-//!   once: row r of H y <= h is tightened by max_{k>=1} σ_N(H_r C A^k) + σ_N(H_r C) (σ_N the
-//!   support of the box). Summing n through W instead (the error in measured coordinates,
-//!   n_{t+1} - A n_t, one box per step) accumulates the differenced wheel rate's ±1 count
-//!   (0.65 rad/s at 5 ms) at every step.
+//! **The quantization as a bounded state** ([`Quantization`]): in z = x + M q_{t-1},
+//! M = A^-1 G1,
+//!
+//! ```text
+//! z_{t+1} = A z_t + B v_t + g q_t + r_t,   g = G0 + M = -B_ol K_θ + (A^-1 - I) B_ol K_θ'/T,
+//! ```
+//!
+//! so q enters once per step through g, which is O(T) where G0 and G1 are O(1/T) (the
+//! unit tests check the identity by propagation and the shrink). The design is on z:
+//!
+//! - W_design = W ⊕ {g q : |q| <= half a count} ⊕ W_r, W_r the sampled box of r (a segment
+//!   along B plus a leftover box, `factor` x the largest sample);
+//! - the governor starts its prediction from x^m, which is z - ε with ε = M q_{t-1} - n_t; row
+//!   r of H y <= h is tightened by max_{k>=0} σ_E(H_r C A^k) (E the sampled box of ε, σ the
+//!   support) — once, not per step;
+//! - the true outputs differ from C z + D v by a static error (the tilt by C M q_{t-1}, the
+//!   commanded voltage by K ε: the reading's error through the inner loop, which the plant
+//!   sees); each row is tightened by the support of its sampled box.
 //!
 //! Õ∞(i), the governors and the monitor are built from that one design model. The monitor
-//! measures x^m too, so its rows are relaxed by the same measurement bound
-//! ([`relax_monitor`]): it then admits what the robust governor sends.
+//! measures x^m too, so its rows are relaxed by the box of ε ([`relax_monitor`]): it then
+//! admits what the robust governor sends.
 //!
-//! **What it gives today**: on `segway-nonlinear` at 5 ms with the default sensors the robust
-//! design is empty (Y ⊖ F∞ does not contain the origin on the tilt row, at factor 1.5 and at 1:
-//! `tests/tests/it/rg_nonlinear.rs`). The measurement error of the differenced wheel rate (more
-//! than one encoder count per period) fed back by the inner loop,
-//! bounded as an independent disturbance at every step, plus the nominal W, cover more than the
-//! tilt limit: a box W cannot express that the quantization errors telescope. So the option
-//! exists and the estimate is measured, but the default stays `none`.
+//! **What it gives today** (`tests/tests/it/rg_nonlinear.rs`, 5 ms, default sensors): the
+//! quantization now enters once per step through g, but the full design is still empty at
+//! factor 1.5 (the tilt row of Y ⊖ F∞ misses by 0.0176 rad; the limits the once-bounded
+//! terms leave are tilt 0.0561 rad and 2.61 V). What is left per step along B is the
+//! difference quotient's own error (the rate averaged over the last period is not the rate
+//! at the sample: with the IMU noise off the leftover is 0.35 of 0.38 over the nominal
+//! region) and the IMU tilt noise through K_ψ; with an ideal encoder the full design
+//! exists. The once-bounded design ([`Cover::Once`], `--model-margin once`) exists; it is
+//! not the default because of its price in speed (docs/rg-design.md).
 //!
-//! The bounds are empirical: the IMU noise is Gaussian, so no finite box covers it surely. The
-//! factor is the stated safety margin over the largest sampled error; [`Estimate::excess`]
-//! measures a fresh sample set against it.
+//! The samples ([`estimate`]) are taken where the governor operates: a point of the nominal
+//! Õ∞(0), one step of the plant with its own encoder history, then a v drawn from the
+//! interval Õ∞(0) admits at the new state (the governor may jump) and the step recorded.
+//! The bounds of r, ε and the output error are empirical (the IMU noise is Gaussian, so no
+//! finite box covers it surely); the factor is the stated safety margin over the largest
+//! sampled error and [`Estimate::excess`] measures a fresh sample set against it. The
+//! quantization's bound itself is exact.
 
 use governor::GovernorError;
 use governor::rg::RgDesign;
 use nalgebra::{DMatrix, DVector};
-use plant::{LinearModel, Loop, Plant};
+use plant::{LinearModel, Loop};
 use serde::{Deserialize, Serialize};
 
 /// The safety factor over the largest sampled error that `auto` uses.
@@ -55,29 +74,50 @@ pub const NONLINEAR_PLANT: &str = "segway-nonlinear";
 /// How the RG family's design covers the mismatch between its linear model and the plant.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum ModelMargin {
-    /// The nominal W only (the default: with the sensor model of `segway-nonlinear` the robust
-    /// design's Õ∞ is empty at 5 ms, see the module docs).
+    /// The nominal W only (the default: the full design is empty at 5 ms, see the module
+    /// docs).
     #[default]
     None,
     /// [`AUTO_FACTOR`] on the nonlinear Segway's model, nothing on the exact (linear) plants.
     Auto,
     /// This safety factor over the largest sampled error (the nonlinear Segway only).
     Factor(f64),
+    /// The nominal W with the limits tightened by what is bounded once ([`Cover::Once`]),
+    /// [`AUTO_FACTOR`] on the nonlinear Segway's model, nothing on the exact plants.
+    Once,
+}
+
+/// What a margined design covers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Cover {
+    /// W ⊕ the quantization ⊕ the sampled one-step error, and the limits tightened by the
+    /// reading and output errors.
+    Full,
+    /// The nominal W; the limits tightened by the reading's effect on the prediction's start
+    /// and by the output error (the reading through K in the voltage rows): the terms bounded
+    /// once, none of the per-step ones.
+    Once,
 }
 
 impl ModelMargin {
-    /// The factor to design with on `model`, `None` for the nominal design. Errors: an explicit
-    /// factor on a model that is not the nonlinear Segway's (its plant is simulated exactly).
-    pub fn factor_for(self, model: &LinearModel) -> Result<Option<f64>, String> {
+    /// The factor and cover to design with on `model`, `None` for the nominal design. Errors:
+    /// an explicit factor on a model that is not the nonlinear Segway's (its plant is
+    /// simulated exactly).
+    pub fn factor_for(self, model: &LinearModel) -> Result<Option<(f64, Cover)>, String> {
         match self {
             ModelMargin::None => Ok(None),
-            ModelMargin::Auto => Ok(is_nonlinear_segway(model).then_some(AUTO_FACTOR)),
+            ModelMargin::Auto => {
+                Ok(is_nonlinear_segway(model).then_some((AUTO_FACTOR, Cover::Full)))
+            }
+            ModelMargin::Once => {
+                Ok(is_nonlinear_segway(model).then_some((AUTO_FACTOR, Cover::Once)))
+            }
             ModelMargin::Factor(f) => {
                 if is_nonlinear_segway(model) {
-                    Ok(Some(f))
+                    Ok(Some((f, Cover::Full)))
                 } else {
                     Err(format!(
-                        "a factor ({f}) needs the plant `{NONLINEAR_PLANT}`; this model is simulated exactly (use auto or none)"
+                        "a factor ({f}) needs the plant `{NONLINEAR_PLANT}`; this model is simulated exactly (use auto, once or none)"
                     ))
                 }
             }
@@ -88,9 +128,9 @@ impl ModelMargin {
     /// samples it was estimated from).
     pub fn validate(self) -> Result<(), String> {
         match self {
-            ModelMargin::Factor(f) if !(f.is_finite() && (1.0..=100.0).contains(&f)) => {
-                Err(format!("{f} is not a factor in [1, 100] (or auto, none)"))
-            }
+            ModelMargin::Factor(f) if !(f.is_finite() && (1.0..=100.0).contains(&f)) => Err(
+                format!("{f} is not a factor in [1, 100] (or auto, once, none)"),
+            ),
             _ => Ok(()),
         }
     }
@@ -101,6 +141,7 @@ impl std::fmt::Display for ModelMargin {
         match self {
             ModelMargin::None => f.write_str("none"),
             ModelMargin::Auto => f.write_str("auto"),
+            ModelMargin::Once => f.write_str("once"),
             ModelMargin::Factor(x) => write!(f, "{x}"),
         }
     }
@@ -112,10 +153,11 @@ impl std::str::FromStr for ModelMargin {
         let m = match s.trim() {
             "none" => ModelMargin::None,
             "auto" => ModelMargin::Auto,
+            "once" => ModelMargin::Once,
             other => ModelMargin::Factor(
                 other
                     .parse::<f64>()
-                    .map_err(|_| format!("`{other}` is not auto, none or a factor"))?,
+                    .map_err(|_| format!("`{other}` is not auto, once, none or a factor"))?,
             ),
         };
         m.validate()?;
@@ -157,224 +199,95 @@ pub fn is_nonlinear_segway(model: &LinearModel) -> bool {
     }
 }
 
-/// The largest errors over one sample set.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Estimate {
-    /// Samples taken.
-    pub samples: usize,
-    /// max |e_i - b_i s| per state, e = x_{t+1} - (A x_t + B v) (true states), after taking
-    /// out its component s along the input direction b = B (least squares).
-    pub state: Vec<f64>,
-    /// max |s|: the error along B (the measurement error fed back through the input).
-    pub along_b: f64,
-    /// max |n_i| per state, n = x^m - x (at t and t + 1).
-    pub noise: Vec<f64>,
-}
+mod sample;
 
-impl Estimate {
-    /// The largest relative excess of `fresh` over this estimate scaled by `factor`, over every
-    /// coordinate with a non-zero bound: max_i (fresh_i - factor est_i) / (factor est_i); a
-    /// value <= 0 means the scaled box covers the fresh samples.
-    pub fn excess(&self, fresh: &Estimate, factor: f64) -> f64 {
-        let pairs = self
-            .state
-            .iter()
-            .zip(&fresh.state)
-            .chain(self.noise.iter().zip(&fresh.noise))
-            .chain([(&self.along_b, &fresh.along_b)]);
-        pairs
-            .filter(|(b, _)| **b > 0.0)
-            .map(|(b, f)| (f - factor * b) / (factor * b))
-            .fold(f64::NEG_INFINITY, f64::max)
-    }
-}
+#[cfg(test)]
+use sample::Mix;
+pub use sample::{Estimate, Quantization, estimate};
 
-/// SplitMix64: a small deterministic generator (the estimate must give the same design in
-/// every process, and needs nothing stronger).
-struct Mix(u64);
-
-impl Mix {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Standard normal (Box-Muller).
-    fn normal(&mut self) -> f64 {
-        let u = self.unit().max(1e-300);
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * self.unit()).cos()
-    }
-}
-
-/// Hit-and-run steps between two kept samples (the chain mixes over the 4-D region).
-const THIN: usize = 4;
-
-/// Range of the random wheel-angle shift (rad): the dynamics do not depend on θ, the encoder's
-/// quantization phase does.
-const SHIFT: f64 = 100.0;
-
-/// Samples `samples` pairs (x, v) of the nominal Õ∞(0) (hit and run in the subspace θ = 0, then
-/// shifted along (θ, v) by a random amount: the closed loop depends on θ - v only) and records
-/// the errors of one step of `plant` against the design model of `nominal`.
-pub fn estimate(
-    nominal: &RgDesign,
-    plant: &mut dyn Plant,
-    samples: usize,
-    seed: u64,
-) -> Result<Estimate, GovernorError> {
-    let model = &nominal.model;
-    let (n, m) = (model.n(), model.m());
-    if m != 1 || n < 2 {
-        return Err(GovernorError::Invalid(
-            "the mismatch estimate is for a single-input plant with a wheel angle".into(),
-        ));
-    }
-    let set = nominal.moas.set(0);
-    let (a, b) = (&set.poly.a, &set.poly.b);
-    let dim = n + m;
-    let mut rng = Mix(seed);
-    // The origin is strictly inside Õ∞(0) (h > 0 and the steady-state margin).
-    let mut z = DVector::<f64>::zeros(dim);
-    if a.nrows() > 0 && (a * &z - b).max() >= 0.0 {
-        return Err(GovernorError::Invalid(
-            "the origin is not inside Õ∞(0)".into(),
-        ));
-    }
-    let mut est = Estimate {
-        samples,
-        state: vec![0.0; n],
-        along_b: 0.0,
-        noise: vec![0.0; n],
-    };
-    let bcol = model.b.column(0).into_owned();
-    let bb = bcol.norm_squared();
-    let record_noise = |est: &mut Estimate, xm: &DVector<f64>, x: &DVector<f64>| {
-        for i in 0..n {
-            est.noise[i] = est.noise[i].max((xm[i] - x[i]).abs());
-        }
-    };
-    for _ in 0..samples {
-        for _ in 0..THIN {
-            // A direction with no wheel-angle component.
-            let mut d = DVector::from_fn(dim, |_, _| rng.normal());
-            d[0] = 0.0;
-            let norm = d.norm();
-            if norm == 0.0 {
-                continue;
-            }
-            d /= norm;
-            let ad = a * &d;
-            let slack = b - a * &z;
-            let (mut lo, mut hi) = (-1e3, 1e3);
-            for r in 0..ad.len() {
-                if ad[r] > 1e-14 {
-                    hi = f64::min(hi, slack[r] / ad[r]);
-                } else if ad[r] < -1e-14 {
-                    lo = f64::max(lo, slack[r] / ad[r]);
-                }
-            }
-            if hi > lo {
-                z += d * (lo + (hi - lo) * rng.unit());
-            }
-        }
-        let shift = SHIFT * (2.0 * rng.unit() - 1.0);
-        let mut x = DVector::from_fn(n, |i, _| z[i]);
-        x[0] += shift;
-        let v = DVector::from_element(1, z[n] + shift);
-        plant.reset(&x);
-        let x0 = plant.state();
-        let xm = plant.measure();
-        record_noise(&mut est, &xm, &x0);
-        plant.step(&v, &DVector::zeros(n));
-        let x1 = plant.state();
-        let e = &x1 - (&model.a * &x0 + &model.b * &v);
-        let along = bcol.dot(&e) / bb;
-        est.along_b = est.along_b.max(along.abs());
-        let rest = &e - &bcol * along;
-        for i in 0..n {
-            est.state[i] = est.state[i].max(rest[i].abs());
-        }
-        let xm1 = plant.measure();
-        record_noise(&mut est, &xm1, &x1);
-    }
-    Ok(est)
-}
-
-/// Prediction steps over which the initial measurement error's effect A^k n is bounded (the
-/// closed loop is Schur stable: the terms decay).
+/// Prediction steps over which the reading error's effect A^k ε is bounded (the closed loop
+/// is Schur stable: the terms decay).
 const NOISE_HORIZON: usize = 4000;
 
-/// The tightening of each row of H y <= h by the measurement box `noise`:
-/// max_{k>=1} σ(H_r C A^k) + σ(H_r C), σ the support of the box.
+/// The tightening of each row of H y <= h by the box `noise` of the starting point's error:
+/// max_{k>=0} σ(H_r C A^k), σ the support of the box.
 pub fn noise_tightening(model: &LinearModel, noise: &[f64]) -> DVector<f64> {
-    let hc = &model.h * &model.c;
     let support = |row: &DMatrix<f64>, r: usize| -> f64 {
         (0..model.n()).map(|i| row[(r, i)].abs() * noise[i]).sum()
     };
-    let mut worst = vec![0.0f64; hc.nrows()];
-    let mut p = hc.clone();
+    let mut p = &model.h * &model.c;
+    let mut worst: Vec<f64> = (0..p.nrows()).map(|r| support(&p, r)).collect();
     for _ in 0..NOISE_HORIZON {
         p = &p * &model.a;
         for (r, w) in worst.iter_mut().enumerate() {
             *w = w.max(support(&p, r));
         }
     }
-    DVector::from_iterator(
-        hc.nrows(),
-        (0..hc.nrows()).map(|r| worst[r] + support(&hc, r)),
-    )
+    DVector::from_vec(worst)
 }
 
-/// The design model with W ⊕ W_mis and the limits tightened by the measurement box: W_mis is
-/// the segment `factor` x `est.along_b` B plus the box of half-widths `factor` x `est.state`,
-/// appended to Bw as n + 1 generators, and h reduced
-/// by [`noise_tightening`] of `factor` x `est.noise`. Errors: limits the tightening leaves
-/// empty.
+/// The design model in the coordinates z = x + M q_{t-1}: W ⊕ {g q : |q| <= half a count}
+/// ⊕ the segment `factor` x `est.along_b` B ⊕ the box `factor` x `est.state`, appended to Bw
+/// as n + 2 generators; h reduced row by row by [`noise_tightening`] of the reading box
+/// `factor` x `est.reading` and by the support of the output box `factor` x `est.output`.
+/// Errors: limits the tightening leaves empty.
 pub fn robust_model(
     model: &LinearModel,
     est: &Estimate,
     factor: f64,
 ) -> Result<LinearModel, GovernorError> {
+    covered_model(model, est, factor, Cover::Full)
+}
+
+/// [`robust_model`] for `cover`: with [`Cover::Once`] Bw stays the nominal one and only the
+/// limits are tightened.
+pub fn covered_model(
+    model: &LinearModel,
+    est: &Estimate,
+    factor: f64,
+    cover: Cover,
+) -> Result<LinearModel, GovernorError> {
     let n = model.n();
     let d = model.bw.ncols();
-    let bw = DMatrix::from_fn(n, d + n + 1, |i, j| {
+    let g = est.quant.g();
+    let extra = if cover == Cover::Full { n + 2 } else { 0 };
+    let bw = DMatrix::from_fn(n, d + extra, |i, j| {
         if j < d {
             model.bw[(i, j)]
         } else if j == d + n {
             factor * est.along_b * model.b[(i, 0)]
+        } else if j == d + n + 1 {
+            est.quant.half_count * g[i]
         } else if j - d == i {
             factor * est.state[i]
         } else {
             0.0
         }
     });
-    let noise: Vec<f64> = est.noise.iter().map(|v| factor * v).collect();
-    let h_rhs = &model.h_rhs - noise_tightening(model, &noise);
+    let output = &model.h.abs()
+        * DVector::from_iterator(est.output.len(), est.output.iter().map(|v| factor * v));
+    let h_rhs = &model.h_rhs - noise_tightening(model, &est.reading_box(factor)) - output;
     if h_rhs.iter().any(|v| *v <= 0.0) {
         return Err(GovernorError::Invalid(format!(
             "the measurement margin leaves no room inside the limits: h = {:?}",
             h_rhs.as_slice()
         )));
     }
+    let what = match cover {
+        Cover::Full => "the model-mismatch margin",
+        Cover::Once => "the once-bounded mismatch margin",
+    };
     Ok(LinearModel {
-        name: format!("{} with the model-mismatch margin x{factor}", model.name),
+        name: format!("{} with {what} x{factor}", model.name),
         bw,
         h_rhs,
         ..model.clone()
     })
 }
 
-/// Relaxes the rows of an RG monitor set (over (x, v)) by the measurement error the actuator's
-/// reading carries against the state the governor's guarantee is about: n_t now and A^k n_s
-/// from the governor's last report, σ(row_x) + max_{k>=1} σ(row_x A^k) for the box `noise`.
+/// Relaxes the rows of an RG monitor set (over (x, v)) by the error `noise` of the actuator's
+/// reading against the state z the governor's guarantee is about: ε now and A^k ε from the
+/// governor's last report, σ(row_x) + max_{k>=1} σ(row_x A^k) for the box `noise`.
 pub fn relax_monitor(set: &mut actuator::MonitorSet, model: &LinearModel, noise: &[f64]) {
     let n = model.n();
     for (row, rhs) in set.pairs.rows.iter_mut().zip(set.pairs.rhs.iter_mut()) {
@@ -391,10 +304,41 @@ pub fn relax_monitor(set: &mut actuator::MonitorSet, model: &LinearModel, noise:
     }
 }
 
-/// The estimate of the design: [`DESIGN_SAMPLES`] samples with [`DESIGN_SEED`] against
-/// `segway-nonlinear` at the nominal design's period, sensors on.
-pub fn design_estimate(nominal: &RgDesign) -> Result<Estimate, GovernorError> {
-    sample_nonlinear(nominal, DESIGN_SAMPLES, DESIGN_SEED)
+/// The estimate of the design with `factor`, in two stages of [`DESIGN_SAMPLES`] samples each
+/// against `segway-nonlinear` at the nominal design's period, sensors on. The first samples
+/// the nominal Õ∞(0) and gives the bounds used once (ε, the output error); the limits they
+/// tighten give the once-bounded design, whose Õ∞(0) contains that of every full design with
+/// the same limits (a larger W only shrinks it). The second samples that smaller region for
+/// the per-step leftover r: over the nominal region the reading's error through K drives the
+/// commanded voltage past the saturation, which no design with the tightened voltage rows
+/// reaches.
+pub fn design_estimate(nominal: &RgDesign, factor: f64) -> Result<Estimate, GovernorError> {
+    staged_estimate(nominal, factor, DESIGN_SAMPLES, DESIGN_SEED)
+}
+
+/// [`design_estimate`] with `samples` per stage and `seed` (a fresh set to check it by).
+pub fn staged_estimate(
+    nominal: &RgDesign,
+    factor: f64,
+    samples: usize,
+    seed: u64,
+) -> Result<Estimate, GovernorError> {
+    let first = sample_nonlinear(nominal, samples, seed)?;
+    let once = covered_model(&nominal.model, &first, factor, Cover::Once)?;
+    let region = RgDesign::new(
+        once,
+        &governor::MoasOptions {
+            exact_blackouts: 0,
+            ..Default::default()
+        },
+    )?;
+    let second = sample_nonlinear(&region, samples, seed ^ 0x2)?;
+    Ok(Estimate {
+        samples: first.samples + second.samples,
+        state: second.state,
+        along_b: second.along_b,
+        ..first
+    })
 }
 
 /// `samples` samples with `seed` against `segway-nonlinear` (the plant's sensor noise is seeded
@@ -410,7 +354,8 @@ pub fn sample_nonlinear(
         Some(nominal.model.period),
         seed ^ 0x006e_6f69_7365,
     )?;
-    estimate(nominal, plant.as_mut(), samples, seed)
+    let quant = Quantization::segway_nonlinear(&nominal.model)?;
+    estimate(nominal, plant.as_mut(), samples, seed, &quant)
 }
 
 /// A design model with the margin, and the measurement box it was tightened by.
@@ -433,6 +378,7 @@ mod tests {
             ("none", ModelMargin::None),
             ("2", ModelMargin::Factor(2.0)),
             ("1.5", ModelMargin::Factor(1.5)),
+            ("once", ModelMargin::Once),
         ] {
             let got: ModelMargin = s.parse().unwrap();
             assert_eq!(got, m);
@@ -447,8 +393,16 @@ mod tests {
     fn auto_is_the_nonlinear_segway_only() {
         let nl = plant::builtin::model(NONLINEAR_PLANT, Loop::PreStabilized, Some(0.005)).unwrap();
         let lin = plant::builtin::model("segway", Loop::PreStabilized, Some(0.005)).unwrap();
-        assert_eq!(ModelMargin::Auto.factor_for(&nl), Ok(Some(AUTO_FACTOR)));
+        assert_eq!(
+            ModelMargin::Auto.factor_for(&nl),
+            Ok(Some((AUTO_FACTOR, Cover::Full)))
+        );
+        assert_eq!(
+            ModelMargin::Once.factor_for(&nl),
+            Ok(Some((AUTO_FACTOR, Cover::Once)))
+        );
         assert_eq!(ModelMargin::Auto.factor_for(&lin), Ok(None));
+        assert_eq!(ModelMargin::Once.factor_for(&lin), Ok(None));
         assert_eq!(ModelMargin::None.factor_for(&nl), Ok(None));
         assert!(ModelMargin::Factor(2.0).factor_for(&lin).is_err());
     }
@@ -456,16 +410,26 @@ mod tests {
     #[test]
     fn the_robust_model_is_the_box_sum_and_the_tightened_limits() {
         let m = plant::builtin::model("segway", Loop::PreStabilized, Some(0.005)).unwrap();
+        let quant = Quantization {
+            half_count: 0.001,
+            g0: DVector::from_row_slice(&[0.0, 0.0, 1.0, 0.0]),
+            g1: DVector::from_row_slice(&[0.0, 0.0, -0.5, 0.0]),
+            m: DVector::from_row_slice(&[0.0, 0.0, -0.5, 0.25]),
+        };
         let est = Estimate {
             samples: 1,
             state: vec![0.1, 0.2, 0.3, 0.4],
             along_b: 0.5,
-            noise: vec![0.0, 0.01, 0.0, 0.0],
+            reading: vec![0.0, 0.01, 0.0, 0.0],
+            output: vec![0.001, 0.5],
+            noise: vec![0.0; 4],
+            quantization: 0.001,
+            quant,
         };
         let r = robust_model(&m, &est, 2.0).unwrap();
-        assert_eq!(r.bw.ncols(), m.bw.ncols() + 5);
+        assert_eq!(r.bw.ncols(), m.bw.ncols() + 6);
         assert_eq!(r.bw.column(0), m.bw.column(0));
-        // The support of W ⊕ W_mis along a direction c is the sum of the two supports.
+        // The support of W ⊕ W_mis ⊕ gQ along a direction c is the sum of the supports.
         let c = DVector::from_row_slice(&[1.0, -2.0, 0.5, 3.0]);
         let support = |bw: &DMatrix<f64>| (bw.transpose() * &c).abs().sum();
         let mis: f64 = [0.2, 0.4, 0.6, 0.8]
@@ -473,22 +437,20 @@ mod tests {
             .zip(c.iter())
             .map(|(w, c)| w * c.abs())
             .sum::<f64>()
-            + 2.0 * 0.5 * (m.b.transpose() * &c)[0].abs();
+            + 2.0 * 0.5 * (m.b.transpose() * &c)[0].abs()
+            + 0.001 * (0.5 * 0.5 + 0.25 * 3.0);
         assert!((support(&r.bw) - support(&m.bw) - mis).abs() < 1e-12);
-        // A tilt reading error of 0.02 tightens each row by its direct term plus the largest
-        // later effect, computed here by direct simulation of the error's free response.
-        let mut worst = [0.0f64; 4];
+        // A tilt reading error of 0.02 tightens each row by its largest effect over the free
+        // response (computed here by direct simulation), the output box by its own row.
         let mut x = DVector::from_row_slice(&[0.0, 0.02, 0.0, 0.0]);
+        let mut worst = (&m.h * (&m.c * &x)).abs();
         for _ in 0..4000 {
             x = &m.a * x;
-            let y = &m.h * (&m.c * &x);
-            for (w, y) in worst.iter_mut().zip(y.iter()) {
-                *w = w.max(y.abs());
-            }
+            worst = worst.sup(&(&m.h * (&m.c * &x)).abs());
         }
-        let direct = (&m.h * (&m.c * DVector::from_row_slice(&[0.0, 0.02, 0.0, 0.0]))).abs();
         for row in 0..4 {
-            let want = m.h_rhs[row] - worst[row] - direct[row];
+            let out = if row < 2 { 0.002 } else { 1.0 };
+            let want = m.h_rhs[row] - worst[row] - out;
             assert!(
                 (r.h_rhs[row] - want).abs() < 1e-9,
                 "row {row}: {} vs {want}",
@@ -496,9 +458,37 @@ mod tests {
             );
         }
         let worse = Estimate {
-            noise: vec![0.0, 0.2, 0.0, 0.0],
-            ..est
+            reading: vec![0.0, 0.2, 0.0, 0.0],
+            ..est.clone()
         };
         assert!(robust_model(&m, &worse, 1.0).is_err());
+        // Once: the same limits, the nominal W.
+        let once = covered_model(&m, &est, 2.0, Cover::Once).unwrap();
+        assert_eq!(once.bw, m.bw);
+        assert_eq!(once.h_rhs, r.h_rhs);
+    }
+
+    #[test]
+    fn quantization_terms_telescope_the_differenced_rate() {
+        // Through the inner loop u = -K x^m with the differenced rate, q_t and q_{t-1} enter
+        // x_{t+1} as G0 q_t + G1 q_{t-1}; in z = x + M q_{t-1} they enter once, by g: checked
+        // by propagating both coordinates over a random quantization sequence.
+        let model =
+            plant::builtin::model(NONLINEAR_PLANT, Loop::PreStabilized, Some(0.005)).unwrap();
+        let qz = Quantization::segway_nonlinear(&model).unwrap();
+        let mut rng = Mix(7);
+        let (mut x, mut z) = (DVector::zeros(4), DVector::zeros(4));
+        let mut q_prev = 0.0;
+        for _ in 0..500 {
+            let q = qz.half_count * (2.0 * rng.unit() - 1.0);
+            x = &model.a * &x + &qz.g0 * q + &qz.g1 * q_prev;
+            z = &model.a * &z + qz.g() * q;
+            q_prev = q;
+            let gap: f64 = (&x + &qz.m * q_prev - &z).amax();
+            assert!(gap < 1e-9, "{gap}");
+        }
+        // The one-step term shrinks from |G0| + |G1| to |g| (per state, the wheel rate most).
+        let fresh = qz.g0.abs() + qz.g1.abs();
+        assert!(qz.g().abs()[2] < 0.1 * fresh[2], "{} vs {}", qz.g(), fresh);
     }
 }

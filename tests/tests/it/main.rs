@@ -11,5 +11,6 @@ mod mpc_sim;
 mod rg_comparisons;
 mod rg_exhaustive;
 mod rg_nonlinear;
+mod rg_nonlinear_margins;
 mod rg_properties;
 mod rg_random;

@@ -1,13 +1,16 @@
 //! The Reference Governor family on `segway-nonlinear` at T = 5 ms, sensors on, and the
 //! model-mismatch margin (`sim::mismatch`, `ControllerOptions::model_margin`): the sampled
-//! one-step error covers a fresh sample set, and the robust design it gives is measured to be
-//! empty (so the margin is not the default); with the discard rule's exception at i = 0
+//! one-step error covers a fresh sample set; with the encoder's quantization as a bounded input
+//! the full robust design is still empty (the leftover per step is measured by sensor), the
+//! once-bounded one exists, and `rg-rr` and `rg-au` with it stay inside over the must-show
+//! channels; with the discard rule's exception at i = 0
 //! (`governor::rg::ReferenceReset`) the nominal design stays inside where the thesis rule left
 //! the tilt limit (the stored summary of the rule before); the exception is checked on a state
 //! where the known applied input is inadmissible; the 5 ms design variants' model files are
 //! checked.
 //!
-//! Bounded by default; `SAFELOOP_FULL=1` runs the nominal design over more seeds and channels.
+//! Bounded by default; `SAFELOOP_FULL=1` runs the whole sweep and the nominal design over more
+//! seeds and channels.
 
 use std::time::Instant;
 
@@ -54,7 +57,7 @@ fn run(cfg: &SimConfig, seed: u64, cache: &DesignCache) -> (u64, f64, u64, bool)
 }
 
 #[test]
-fn the_sampled_margin_covers_a_fresh_sample_set() {
+fn the_telescoped_margin_covers_a_fresh_sample_set_and_only_the_once_bounded_design_exists() {
     let started = Instant::now();
     let model = plant::builtin::model("segway-nonlinear", plant::Loop::PreStabilized, Some(PERIOD))
         .unwrap();
@@ -69,69 +72,274 @@ fn the_sampled_margin_covers_a_fresh_sample_set() {
         &cache,
     )
     .unwrap();
-    let design = mismatch::design_estimate(&nominal).unwrap();
+    let design = mismatch::design_estimate(&nominal, mismatch::AUTO_FACTOR).unwrap();
     let fresh_n = if full() { 200_000 } else { 5_000 };
-    let fresh = mismatch::sample_nonlinear(&nominal, fresh_n, 0xf4e5).unwrap();
+    let fresh =
+        mismatch::staged_estimate(&nominal, mismatch::AUTO_FACTOR, fresh_n, 0xf4e5).unwrap();
     let excess = design.excess(&fresh, mismatch::AUTO_FACTOR);
     let raw = design.excess(&fresh, 1.0);
     println!(
-        "design: {} samples, max |e - b s| {:?}, max |s| {}, max |n| {:?}\nfresh: {} samples, max |e - b s| {:?}, max |s| {}, max |n| {:?}\nlargest excess over factor {}: {excess:.4} (over the raw max: {raw:.4}); {:.1} s",
+        "design: {} samples, max |r - b s| {:?}, max |s| {}, max |eps| {:?}, max |output err| {:?}, max |n| {:?}, max |q| {} (half a count {}), g {:?}\nfresh: {} samples, max |r - b s| {:?}, max |s| {}, max |eps| {:?}, max |output err| {:?}\nlargest excess over factor {}: {excess:.4} (over the raw max: {raw:.4}); {:.1} s",
         design.samples,
         design.state,
         design.along_b,
+        design.reading,
+        design.output,
         design.noise,
+        design.quantization,
+        design.quant.half_count,
+        design.quant.g().as_slice(),
         fresh.samples,
         fresh.state,
         fresh.along_b,
-        fresh.noise,
+        fresh.reading,
+        fresh.output,
         mismatch::AUTO_FACTOR,
         started.elapsed().as_secs_f64()
     );
-    // The robust design: Y minus F∞ is empty on the tilt row, at the auto factor and at 1.
-    for f in [1.0, mismatch::AUTO_FACTOR] {
-        let robust = mismatch::robust_model(&nominal.model, &design, f).unwrap();
-        let moas = governor::Moas::build(
-            &robust,
+    // The full design (W ⊕ gQ ⊕ W_r) is still empty at the auto factor: what is left per
+    // step, along B, is the IMU noise and the difference quotient's own error through K
+    // (measured below); the once-bounded design exists.
+    let build = |m: &plant::LinearModel| {
+        governor::Moas::build(
+            m,
             &governor::MoasOptions {
                 exact_blackouts: 0,
                 ..Default::default()
             },
-        );
+        )
+    };
+    for (cover, factor) in [
+        (mismatch::Cover::Full, mismatch::AUTO_FACTOR),
+        (mismatch::Cover::Full, 1.0),
+        (mismatch::Cover::Once, mismatch::AUTO_FACTOR),
+    ] {
+        let robust = mismatch::covered_model(&nominal.model, &design, factor, cover).unwrap();
+        let moas = build(&robust);
         println!(
-            "factor {f}: limits {:?}, design: {}",
+            "{cover:?}, factor {factor}: limits {:?} (nominal {:?}), design: {}",
             robust.h_rhs.as_slice(),
+            nominal.model.h_rhs.as_slice(),
             moas.as_ref()
                 .err()
                 .map_or("built".into(), |e| e.to_string())
         );
-        assert!(
-            moas.is_err(),
-            "factor {f}: the robust design is not empty any more"
-        );
+        if factor == mismatch::AUTO_FACTOR {
+            assert_eq!(moas.is_ok(), cover == mismatch::Cover::Once, "{cover:?}");
+        }
     }
-    // The error is real (a linear model of a nonlinear, sensed robot is not exact) ...
-    assert!(design.state.iter().all(|e| *e > 0.0), "{:?}", design.state);
-    // ... and so is the reading: the differenced wheel rate is off by up to one encoder count
-    // per period (2 pi / 1920 / 5 ms = 0.654 rad/s) plus the gyro's noise ...
+    // Where the per-step leftover comes from: the same estimate with the IMU noise off, with
+    // an ideal encoder, and with both.
+    let quant = mismatch::Quantization::segway_nonlinear(&nominal.model).unwrap();
+    let mut along = Vec::new();
+    for (what, sensors) in [
+        ("default sensors", plant::segway::SensorModel::default()),
+        (
+            "no IMU noise",
+            plant::segway::SensorModel {
+                tilt_noise_std: 0.0,
+                tilt_rate_noise_std: 0.0,
+                ..Default::default()
+            },
+        ),
+        (
+            "ideal encoder",
+            plant::segway::SensorModel {
+                counts_per_rev: 0,
+                ..Default::default()
+            },
+        ),
+        ("ideal sensors", plant::segway::SensorModel::IDEAL),
+    ] {
+        let mut p = plant::segway::NonlinearSegway::new(
+            plant::segway::SegwayParams::A2,
+            sensors,
+            plant::Loop::PreStabilized,
+            Some(PERIOD),
+            11,
+        )
+        .unwrap();
+        let e = mismatch::estimate(&nominal, &mut p, 5_000, 0x5eed, &quant).unwrap();
+        let m = mismatch::robust_model(&nominal.model, &e, mismatch::AUTO_FACTOR);
+        let built = m
+            .as_ref()
+            .map_err(|e| e.to_string())
+            .and_then(|m| build(m).map(|_| ()).map_err(|e| e.to_string()));
+        println!(
+            "{what}: max |s| {:.4}, max |eps| {:?}, max |output err| {:?}, full design: {}",
+            e.along_b,
+            e.reading,
+            e.output,
+            built.err().unwrap_or_else(|| "built".into())
+        );
+        along.push(e.along_b);
+    }
+    // Each sensor's noise adds to the leftover along B.
+    assert!(along[0] > along[1] && along[0] > along[2] && along[3] < along[1].min(along[2]));
+    // The quantization is bounded by half a count, and the sampler saw it nearly reach it.
+    assert!(design.quantization <= design.quant.half_count * (1.0 + 1e-9));
+    assert!(design.quantization > 0.9 * design.quant.half_count);
+    // The reading is off by up to one encoder count per period (2 pi / 1920 / 5 ms =
+    // 0.654 rad/s) on the wheel rate plus the gyro's noise; it enters ε once.
     let count = std::f64::consts::TAU / 1920.0 / PERIOD;
     assert!(
         design.noise[2] > 0.5 * count && design.noise[2] < 2.0 * count,
         "{:?}",
         design.noise
     );
+    // The error is real (a linear model of a nonlinear, sensed robot is not exact) ...
+    assert!(design.state.iter().all(|e| *e > 0.0), "{:?}", design.state);
     // ... and the factor covers what a fresh sample set finds.
     assert!(excess <= 0.0, "fresh samples exceed the margin by {excess}");
 }
 
 #[test]
-fn an_explicit_margin_that_cannot_be_built_is_refused_with_the_cause() {
+fn the_full_margin_is_refused_with_the_cause() {
     let cache = DesignCache::new();
     let cfg = config("rg-rr", 1.0, ChannelSpec::Perfect, ModelMargin::Auto);
     let Err(e) = cfg.run_one_with(1, false, &cache, None) else {
-        panic!("the robust design was built")
+        panic!("the full robust design was built")
     };
     let chain = format!("{e:?}");
     assert!(chain.contains("EmptySet"), "{chain}");
+}
+
+/// The must-show channels: perfect, the bundled traces, Bernoulli arrivals per link and a
+/// Gilbert-Elliott channel; (label, uplink, downlink, runs).
+fn sweep_channels(full: bool) -> Vec<(String, ChannelSpec, ChannelSpec, u64)> {
+    let mut out = vec![(
+        "perfect".to_string(),
+        ChannelSpec::Perfect,
+        ChannelSpec::Perfect,
+        1,
+    )];
+    let traces: &[&str] = if full {
+        &[
+            "good.trace",
+            "bad.trace",
+            "good-with-outage.trace",
+            "good-perlink.trace",
+            "bad-perlink.trace",
+        ]
+    } else {
+        &["bad-perlink.trace"]
+    };
+    for t in traces {
+        out.push((t.to_string(), trace(t), trace(t), 1));
+    }
+    let runs = if full { 30 } else { 1 };
+    let probs: &[f64] = if full { &[0.3, 0.6, 0.9] } else { &[0.3, 0.9] };
+    for &pu in probs {
+        for &pd in probs {
+            if !full && pu == pd {
+                continue;
+            }
+            let (u, d) = (
+                format!("bernoulli:{pu}").parse().unwrap(),
+                format!("bernoulli:{pd}").parse().unwrap(),
+            );
+            out.push((format!("bernoulli up {pu} down {pd}"), u, d, runs));
+        }
+    }
+    let ge: ChannelSpec = "gilbert-elliott:0.05,0.2,0.1,0.95".parse().unwrap();
+    out.push(("gilbert-elliott".into(), ge.clone(), ge, runs));
+    out
+}
+
+#[test]
+fn rr_and_au_with_the_once_bounded_margin_stay_inside_on_the_nonlinear_robot() {
+    // The whole sweep (SAFELOOP_FULL=1): 1 + 5 traces + 9 x 30 + 30 = 306 runs per
+    // controller and step, 1,224 in all, the 1 m step over 8 s and the 5 m step over 25 s,
+    // spread over the cores. By default a bounded part: the per-link bad trace, the
+    // asymmetric Bernoulli pairs and Gilbert-Elliott, one run each, over 4 s and 8 s (the runs
+    // leave the limits, if at all, while the reference moves).
+    use rayon::prelude::*;
+    let started = Instant::now();
+    let cache = DesignCache::new();
+    let mut jobs = Vec::new();
+    for kind in ["rg-rr", "rg-au"] {
+        for step in [1.0, 5.0] {
+            for (name, up, down, runs) in sweep_channels(full()) {
+                for seed in 100..100 + runs {
+                    let mut cfg = config(kind, step, up.clone(), ModelMargin::Once);
+                    cfg.downlink = down.clone();
+                    cfg.options.max_blackout = ControllerOptions::default().max_blackout;
+                    if full() {
+                        cfg.duration = if step > 2.0 { 25.0 } else { 8.0 };
+                    }
+                    jobs.push((format!("{kind} step {step} {name} seed {seed}"), cfg, seed));
+                }
+            }
+        }
+    }
+    // Build the designs once before the runs share them.
+    for kind in ["rg-rr", "rg-au"] {
+        let cfg = config(kind, 1.0, ChannelSpec::Perfect, ModelMargin::Once);
+        cfg.run_one_with(1, false, &cache, None).expect("design");
+    }
+    let results: Vec<(String, safeloop::sim::RunStats)> = jobs
+        .par_iter()
+        .map(|(label, cfg, seed)| {
+            let (_, s, _) = cfg.run_one_with(*seed, false, &cache, None).expect("run");
+            (label.clone(), s)
+        })
+        .collect();
+    let mut bad = 0;
+    let mut worst = (0.0f64, 0.0f64);
+    let mut settle: std::collections::BTreeMap<String, (f64, f64, usize)> = Default::default();
+    for (label, s) in &results {
+        if s.violations > 0 || s.fallen {
+            bad += 1;
+            println!(
+                "{label}: {} violations, excess {:.3e}, fallen {}",
+                s.violations, s.max_violation, s.fallen
+            );
+        }
+        worst = (worst.0.max(s.max_abs[0]), worst.1.max(s.max_abs[1]));
+        let key: String = label.split(' ').take(3).collect::<Vec<_>>().join(" ");
+        let t = s.settling_time_s.unwrap_or(f64::INFINITY);
+        let e = settle.entry(key).or_insert((f64::INFINITY, 0.0, 0));
+        *e = (
+            e.0.min(t),
+            e.1.max(t),
+            e.2 + usize::from(s.settling_time_s.is_none()),
+        );
+    }
+    for (k, (lo, hi, never)) in &settle {
+        println!("{k}: settling {lo:.2}-{hi:.2} s, {never} runs not settled");
+    }
+    if full() {
+        // The price: settling next to the nominal design, perfect channel and bad.trace.
+        for kind in ["rg-rr", "rg-au"] {
+            for step in [1.0, 5.0] {
+                for (name, ch) in [
+                    ("perfect", ChannelSpec::Perfect),
+                    ("bad.trace", trace("bad.trace")),
+                ] {
+                    let t = |margin| {
+                        let mut cfg = config(kind, step, ch.clone(), margin);
+                        cfg.duration = if step > 2.0 { 25.0 } else { 8.0 };
+                        cfg.options.max_blackout = ControllerOptions::default().max_blackout;
+                        let (_, s, _) = cfg.run_one_with(1, false, &cache, None).expect("run");
+                        (s.settling_time_s, s.violations, s.max_abs.clone())
+                    };
+                    println!(
+                        "price {kind} step {step} {name}: none {:?}, once {:?}",
+                        t(ModelMargin::None),
+                        t(ModelMargin::Once)
+                    );
+                }
+            }
+        }
+    }
+    println!(
+        "{} runs, {bad} with a violation or a fall, max |tilt| {:.4}, max |voltage| {:.3}; {:.1} s",
+        results.len(),
+        worst.0,
+        worst.1,
+        started.elapsed().as_secs_f64()
+    );
+    assert_eq!(bad, 0);
 }
 
 #[test]
