@@ -428,7 +428,15 @@ fn cached_robust_model(
         crate::mismatch::Cover::Once => -factor,
     };
     cache.margin_model(&nominal.model, key, || {
-        let est = crate::mismatch::design_estimate(&nominal, factor)?;
+        // The once-bounded cover uses only the first stage's bounds.
+        let est = match cover {
+            crate::mismatch::Cover::Full => crate::mismatch::design_estimate(&nominal, factor)?,
+            crate::mismatch::Cover::Once => crate::mismatch::sample_nonlinear(
+                &nominal,
+                crate::mismatch::DESIGN_SAMPLES,
+                crate::mismatch::DESIGN_SEED,
+            )?,
+        };
         Ok(std::sync::Arc::new(crate::mismatch::Margined {
             model: crate::mismatch::covered_model(&nominal.model, &est, factor, cover)?,
             noise: est.reading_box(factor),

@@ -111,9 +111,16 @@ fn the_telescoped_margin_covers_a_fresh_sample_set_and_only_the_once_bounded_des
     };
     for (cover, factor) in [
         (mismatch::Cover::Full, mismatch::AUTO_FACTOR),
+        (mismatch::Cover::Full, 1.45),
+        (mismatch::Cover::Full, 1.4),
+        (mismatch::Cover::Full, 1.3),
         (mismatch::Cover::Full, 1.0),
         (mismatch::Cover::Once, mismatch::AUTO_FACTOR),
     ] {
+        println!(
+            "factor {factor}: largest excess of the fresh set {:.4}",
+            design.excess(&fresh, factor)
+        );
         let robust = mismatch::covered_model(&nominal.model, &design, factor, cover).unwrap();
         let moas = build(&robust);
         println!(
@@ -228,18 +235,24 @@ fn sweep_channels(full: bool) -> Vec<(String, ChannelSpec, ChannelSpec, u64)> {
         out.push((t.to_string(), trace(t), trace(t), 1));
     }
     let runs = if full { 30 } else { 1 };
-    let probs: &[f64] = if full { &[0.3, 0.6, 0.9] } else { &[0.3, 0.9] };
-    for &pu in probs {
-        for &pd in probs {
-            if !full && pu == pd {
-                continue;
-            }
-            let (u, d) = (
-                format!("bernoulli:{pu}").parse().unwrap(),
-                format!("bernoulli:{pd}").parse().unwrap(),
-            );
-            out.push((format!("bernoulli up {pu} down {pd}"), u, d, runs));
-        }
+    // Bounded: the pair where the nominal rg-au left the voltage limit (up 0.9, down 0.3).
+    let pairs: Vec<(f64, f64)> = if full {
+        [0.3, 0.6, 0.9]
+            .iter()
+            .flat_map(|&u| [0.3, 0.6, 0.9].map(|d| (u, d)))
+            .collect()
+    } else {
+        vec![(0.9, 0.3)]
+    };
+    for (pu, pd) in pairs {
+        let (u, d) = (
+            format!("bernoulli:{pu}").parse().unwrap(),
+            format!("bernoulli:{pd}").parse().unwrap(),
+        );
+        out.push((format!("bernoulli up {pu} down {pd}"), u, d, runs));
+    }
+    if !full {
+        return out;
     }
     let ge: ChannelSpec = "gilbert-elliott:0.05,0.2,0.1,0.95".parse().unwrap();
     out.push(("gilbert-elliott".into(), ge.clone(), ge, runs));
@@ -250,9 +263,9 @@ fn sweep_channels(full: bool) -> Vec<(String, ChannelSpec, ChannelSpec, u64)> {
 fn rr_and_au_with_the_once_bounded_margin_stay_inside_on_the_nonlinear_robot() {
     // The whole sweep (SAFELOOP_FULL=1): 1 + 5 traces + 9 x 30 + 30 = 306 runs per
     // controller and step, 1,224 in all, the 1 m step over 8 s and the 5 m step over 25 s,
-    // spread over the cores. By default a bounded part: the per-link bad trace, the
-    // asymmetric Bernoulli pairs and Gilbert-Elliott, one run each, over 4 s and 8 s (the runs
-    // leave the limits, if at all, while the reference moves).
+    // spread over the cores. By default a bounded part: perfect, the per-link bad trace and
+    // Bernoulli up 0.9 / down 0.3, one run each, over 4 s and 8 s (where the nominal rg-au
+    // left the voltage limit).
     use rayon::prelude::*;
     let started = Instant::now();
     let cache = DesignCache::new();
