@@ -38,7 +38,8 @@
 //! **What it gives today** (`tests/tests/it/rg_nonlinear.rs`, 5 ms, default sensors): the
 //! quantization now enters once per step through g, but the full design is still empty at
 //! factor 1.5 (the tilt row of Y ⊖ F∞ misses by 0.0176 rad; the limits the once-bounded
-//! terms leave are tilt 0.0561 rad and 2.61 V). What is left per step along B is the
+//! terms leave are tilt 0.0561 rad and 2.61 V), and at 1.3; it exists at factor 1, which a
+//! fresh sample set exceeds. What is left per step along B is the
 //! difference quotient's own error (the rate averaged over the last period is not the rate
 //! at the sample: with the IMU noise off the leftover is 0.35 of 0.38 over the nominal
 //! region) and the IMU tilt noise through K_ψ; with an ideal encoder the full design
