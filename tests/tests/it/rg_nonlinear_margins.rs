@@ -1,7 +1,7 @@
 //! Stability margins of the Segway's inner loops at T = 5 ms, the evidence docs/rg-design.md
 //! weighs with the speed of each design: the loop u = -K x broken at the plant input,
 //! L(z) = K (zI - A_ol)^-1 B_ol on the unit circle. Reported: the gain interval (from the
-//! Nyquist crossings of the negative real axis, checked against the spectral radius of
+//! Nyquist crossings of the negative real axis, the Nyquist frequency included, checked against the spectral radius of
 //! A_ol - k B_ol K at the interval's ends), the phase margin and the symmetric disk margin
 //! α = 1 / max |1/(1 + L) - 1/2| with the gain and phase variations it guarantees.
 //!
@@ -81,6 +81,17 @@ fn margins(a: &DMatrix<f64>, b: &DMatrix<f64>, k: &DMatrix<f64>) -> Margins {
             phase = phase.min(pm);
         }
     }
+    // At the Nyquist frequency L is real (z = -1): a crossing there has no sign change of
+    // Im L on the grid.
+    let l_nyq = return_ratio(a, b, k, nyq);
+    if l_nyq.re < 0.0 {
+        let g = 1.0 / -l_nyq.re;
+        if g > 1.0 {
+            hi = hi.min(g);
+        } else {
+            lo = lo.max(g);
+        }
+    }
     Margins {
         gain: (lo, hi),
         phase_deg: phase,
@@ -131,6 +142,12 @@ fn the_inner_loops_margins_at_5ms() {
                 m.gain.1
             );
         }
+        // Above the nominal gain: the spectral radius at a few gains.
+        let above: Vec<(f64, f64)> = [2.0, 5.0, 10.0, 100.0]
+            .iter()
+            .map(|&g| (g, rho(g)))
+            .collect();
+        println!("  spectral radius at gains above 1: {above:?}");
         // The disk's gain range is inside the gain interval (the disk is a stricter test).
         assert!(g_lo >= m.gain.0 * (1.0 - 1e-3) && g_hi <= m.gain.1 * (1.0 + 1e-3));
         all.push(m);
