@@ -297,6 +297,7 @@ pub fn files(args: &SetupOptions) -> Result<Vec<(&'static str, String)>, SetupEr
             steps: None,
             miss_threshold: None,
             design: Some(fingerprint),
+            refuse_inadmissible_u0: None,
         },
         actuator: spec,
         plant: actuator::PlantSection {

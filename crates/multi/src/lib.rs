@@ -10,6 +10,7 @@
 //!   for the selected actuators (5.32) over Õ∞ of the joint system, admissible for every Λ;
 //! * [`colouring`]: parallel updates of colour classes of the interaction graph, with the
 //!   proof that the guarantees hold;
+//! * [`monitor`]: the per-agent admissibility monitor of each smart actuator;
 //! * [`viability`]: Assumption 5.1.2, whether convergence is guaranteed, and U' when not;
 //! * [`user`]: multi-agent plants from TOML files;
 //! * [`baselines`]: leader-follower with implicit communication, the slow centralized RG;
@@ -20,6 +21,7 @@ pub mod closed_loop;
 pub mod colouring;
 pub mod controller;
 pub mod design;
+pub mod monitor;
 pub mod scheduler;
 pub mod system;
 pub mod user;

@@ -91,6 +91,11 @@ pub struct LoopSection {
     /// The design fingerprint (64 hex digits) the hello carries; none: all zero, not checked.
     #[serde(default)]
     pub design: Option<String>,
+    /// With a monitor: refuse to start (exit 2) when `u0` is not admissible for the measured
+    /// x_0 instead of starting from another admissible input (a multi-agent loop's agents:
+    /// another input is a hypothesis the controller never made). Default false.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refuse_inadmissible_u0: Option<bool>,
 }
 
 /// `[plant]`.
@@ -279,6 +284,28 @@ pub fn start_notes(spec: &ActuatorSpec, status: StartStatus) -> Vec<(crate::log:
     notes
 }
 
+/// Step 0's input under `loop.refuse_inadmissible_u0`: an error naming `loop.u0` when the
+/// configured input was not admissible for the measured `x0` (nothing is applied then).
+pub fn check_start(r: &Resolved, x0: &[f64], status: StartStatus) -> Result<(), ShellError> {
+    let refused = matches!(
+        status,
+        StartStatus::Adjusted | StartStatus::NoAdmissibleInput
+    );
+    if refused && r.config.timing.refuse_inadmissible_u0 == Some(true) {
+        return Err(field(
+            &r.origin,
+            "loop.u0",
+            format!(
+                "{:?} is not admissible for the measured x_0 = {x0:?} (the monitor refuses it) and \
+                 loop.refuse_inadmissible_u0 is set: nothing was applied; set u0 to the input the \
+                 plant holds",
+                r.config.timing.u0
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Reads and checks a configuration file.
 pub fn load(path: &Path) -> Result<Resolved, ShellError> {
     let (config, text) = crate::config::load::<ActuatorConfig>(path)?;
@@ -361,6 +388,7 @@ mod monitor_tests {
                 steps: None,
                 miss_threshold: None,
                 design: None,
+                refuse_inadmissible_u0: None,
             },
             actuator: spec,
             plant: PlantSection {

@@ -411,6 +411,7 @@ fn restart_session(
     lp.ticks.ticker = Ticker::starting_at(r.period, Instant::now(), 0);
     lp.ticks.next();
     let s0 = start_at(lp.node, x, epoch);
+    super::check_start(r, x, lp.node.start_status())?;
     // The restarted plant's x_0 is checked like the first session's: its u_0 is admissible
     // for it, or the notes say why not.
     for (level, note) in super::start_notes(&r.config.actuator, lp.node.start_status()) {
@@ -517,6 +518,7 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
     // it, as in the simulator.
     ticks.next();
     let s0 = start_at(&mut node, &x0, epoch);
+    super::check_start(&r, &x0, node.start_status())?;
     for (level, note) in super::start_notes(&cfg.actuator, node.start_status()) {
         eprintln!("safeloop-actuator: {note}");
         log.event(level, note);

@@ -38,8 +38,13 @@ fn main() -> ExitCode {
     };
     // A `[multi]` table: the controller serving N actuators (its own sockets per agent).
     if daemon::multi::is_multi(&args.config) {
+        let given = [
+            ("--listen", args.listen.is_some()),
+            ("--actuator", args.actuator.is_some()),
+            ("--controller", args.controller.is_some()),
+        ];
         return daemon::shell::main("safeloop-controller", || {
-            daemon::multi::main(&args.config, multi_log)
+            daemon::multi::main(&args.config, multi_log, &given)
         });
     }
     daemon::shell::main("safeloop-controller", || {

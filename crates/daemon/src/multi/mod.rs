@@ -150,24 +150,31 @@ pub fn is_multi(path: &Path) -> bool {
         .is_some_and(|t| t.contains_key("multi"))
 }
 
-/// The actuator law every agent runs: a plain zero-order hold (5.9). The single-agent monitor
-/// knows one block's set, not the joint one, so it is off.
-pub fn agent_spec() -> actuator::ActuatorSpec {
-    actuator::ActuatorSpec::ZeroOrderHold {
-        monitor: Some(actuator::MonitorSpec::Switch(false)),
-    }
+/// The actuator law agent `block` runs: a zero-order hold (5.9) with the per-agent monitor of
+/// its own block ([`multi::monitor`]: it never refuses a correct controller's command and keeps
+/// the block's own constraints whatever arrives).
+pub fn agent_spec(
+    system: &multi::MultiSystem,
+    block: usize,
+    epsilon: f64,
+) -> Result<actuator::ActuatorSpec, multi::MultiError> {
+    let set = multi::monitor::agent_set(system, block, epsilon)?;
+    Ok(actuator::ActuatorSpec::ZeroOrderHold {
+        monitor: Some(actuator::MonitorSpec::Set(Box::new(set))),
+    })
 }
 
 /// The design fingerprint of agent `index` (its block `block`) of a multi-agent design: the
-/// joint model, the margin, the scheduler and the agent's block and actuator law.
+/// joint model, the margin, the scheduler and the agent's block and actuator law (its monitor
+/// set included).
 pub fn fingerprint(
     system: &multi::MultiSystem,
     epsilon: f64,
     colouring: bool,
     block: usize,
-) -> [u8; 32] {
+) -> Result<[u8; 32], multi::MultiError> {
     let mut h = Sha256::new();
-    h.update(b"safeloop multi design v1\0");
+    h.update(b"safeloop multi design v2\0");
     h.update(system.name.as_bytes());
     let m = &system.model;
     for mat in [&m.a, &m.b, &m.c, &m.d, &m.h, &m.c_out] {
@@ -185,17 +192,18 @@ pub fn fingerprint(
     h.update([u8::from(colouring)]);
     h.update((block as u64).to_le_bytes());
     h.update(
-        serde_json::to_string(&agent_spec())
+        serde_json::to_string(&agent_spec(system, block, epsilon)?)
             .unwrap_or_default()
             .as_bytes(),
     );
-    h.finalize().into()
+    Ok(h.finalize().into())
 }
 
 /// Checks `[multi]` and `[loop]` and builds the design; `origin` names the file in messages.
 pub fn plan(cfg: &MultiConfig, origin: &Path) -> Result<MultiPlan, ShellError> {
     let (system, reference, options) = check(cfg, origin)?;
-    let fingerprints = fingerprints(cfg, &system, options.epsilon);
+    let fingerprints = fingerprints(cfg, &system, options.epsilon)
+        .map_err(|e| field(origin, "multi.plant", e.to_string()))?;
     let design = Arc::new(
         MultiDesign::new(system, options)
             .map_err(|e| field(origin, "multi.plant", e.to_string()))?,
@@ -208,7 +216,11 @@ pub fn plan(cfg: &MultiConfig, origin: &Path) -> Result<MultiPlan, ShellError> {
 }
 
 /// Per agent (configuration order), its design fingerprint.
-pub fn fingerprints(cfg: &MultiConfig, system: &multi::MultiSystem, epsilon: f64) -> Vec<[u8; 32]> {
+pub fn fingerprints(
+    cfg: &MultiConfig,
+    system: &multi::MultiSystem,
+    epsilon: f64,
+) -> Result<Vec<[u8; 32]>, multi::MultiError> {
     let colouring = cfg.multi.colouring.unwrap_or(false);
     cfg.multi
         .agents
@@ -291,9 +303,36 @@ pub fn resolve(config: MultiConfig, text: String, origin: &Path) -> Result<Resol
     })
 }
 
+/// Refuses the single-agent flags of `safeloop-controller` (`given`: each flag and whether it
+/// was on the command line): a `[multi]` configuration gives every agent its own addresses and
+/// always runs rg-multi, so the flag would be silently ignored.
+pub fn refuse_single_agent_flags(
+    config: &Path,
+    given: &[(&'static str, bool)],
+) -> Result<(), ShellError> {
+    match given.iter().find(|(_, on)| *on) {
+        Some((flag, _)) => Err(field(
+            config,
+            flag,
+            format!(
+                "{flag} does not apply to a `[multi]` configuration: each agent's `listen` and \
+                 `actuator` are set in its `[[multi.agents]]` entry and the controller is always \
+                 rg-multi; drop the flag"
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
 /// The daemon: loads `config`, runs until SIGINT or SIGTERM, prints the summary as JSON.
-/// `log` replaces `log.path` (relative to the working directory).
-pub fn main(config: &Path, log: Option<PathBuf>) -> Result<(), ShellError> {
+/// `log` replaces `log.path` (relative to the working directory); a single-agent flag in
+/// `given` is refused ([`refuse_single_agent_flags`]).
+pub fn main(
+    config: &Path,
+    log: Option<PathBuf>,
+    given: &[(&'static str, bool)],
+) -> Result<(), ShellError> {
+    refuse_single_agent_flags(config, given)?;
     let (mut cfg, text) = crate::config::load::<MultiConfig>(config)?;
     if let Some(l) = log {
         cfg.log = Some(shell::log_override(l));

@@ -18,12 +18,15 @@
 //! agent holds its input, which is hypothesis λ_i = 0 of Λ: the RG sent v_i only because it is
 //! admissible for both λ_i = 0 and 1, for every other agent's λ. So drift between the clocks
 //! can cost progress (commands to an agent whose deadline comes before the others' downlinks
-//! are always late), never safety.
+//! are always late), never safety in step indices. It does slip which steps of two agents
+//! happen at the same wall-clock instant; the model pairs steps by index (see
+//! `docs/multi-agent.md`, "One step index for N clocks").
 //!
 //! # Restarts
 //!
 //! A restarted actuator starts a new session (a larger id) at step 0 with its configured u0
-//! and the plant's current state. Its first downlink is aligned again, rolled forward under
+//! and the plant's current state; its monitor refuses to start when u0 is not admissible for
+//! its own block there (`multi::monitor`). Its first downlink is aligned again, rolled forward under
 //! the held input to the joint step, and replaces the agent's block (`MultiRg::reset_agent`);
 //! nothing sent to the old session reaches the new one, so its hypothesis is dropped. Until
 //! then the agent's downlinks are not used and nothing is sent to it.

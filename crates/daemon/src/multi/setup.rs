@@ -111,7 +111,8 @@ pub fn files(o: &MultiSetupOptions) -> Result<Vec<(String, String)>, SetupError>
     };
     let (system, _, options) = super::check(&cfg, Path::new("controller.toml"))
         .map_err(|e| SetupError::Design(crate::shell::chain(&e)))?;
-    let fingerprints = super::fingerprints(&cfg, &system, options.epsilon);
+    let fingerprints = super::fingerprints(&cfg, &system, options.epsilon)
+        .map_err(|e| SetupError::Design(e.to_string()))?;
     let mut out = vec![(
         "controller.toml".to_string(),
         toml_text(
@@ -158,8 +159,12 @@ pub fn files(o: &MultiSetupOptions) -> Result<Vec<(String, String)>, SetupError>
                 steps: None,
                 miss_threshold: None,
                 design: Some(crate::handshake::to_hex(&fingerprints[k])),
+                // A restart with another u0 than the plant holds is a hypothesis the
+                // controller never made (`multi::monitor`): refused, not adjusted.
+                refuse_inadmissible_u0: Some(true),
             },
-            actuator: super::agent_spec(),
+            actuator: super::agent_spec(&system, a.block, options.epsilon)
+                .map_err(|e| SetupError::Design(e.to_string()))?,
             plant: actuator::PlantSection {
                 service,
                 hello_timeout_ms: None,

@@ -51,6 +51,18 @@ impl Proc {
         false
     }
 
+    /// Waits (bounded) for the process to exit on its own; its exit code, `None` on timeout.
+    fn wait_exit(&mut self, timeout: Duration) -> Option<i32> {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return status.code();
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
     /// SIGTERM, then waits (bounded); SIGKILL if it does not stop.
     fn terminate(mut self) {
         let _ = Command::new("kill")
@@ -248,10 +260,22 @@ fn segway_pair_over_netem_with_an_actuator_restart() {
     );
     let t0 = Instant::now();
     // The pair moves 1 m and rests; agent 1's actuator dies (SIGKILL) at 5.2 s, before the
-    // reference moves on to 2 m at 5.5 s, and comes back at 6.8 s holding the input its plant
-    // held.
+    // reference moves on to 2 m at 5.5 s. At 6.0 s it is restarted with the configuration
+    // `safeloop setup` wrote, u0 = 0: 1 m away from where its plant stands, refused by its
+    // monitor (exit 2 naming loop.u0, nothing applied); at 6.8 s it comes back holding the
+    // input its plant held.
     std::thread::sleep(Duration::from_millis(5200).saturating_sub(t0.elapsed()));
     drop(a1);
+    std::thread::sleep(Duration::from_millis(6000).saturating_sub(t0.elapsed()));
+    let mut bad = start_actuator(0, "actuator0-bad-u0");
+    let code = bad.wait_exit(Duration::from_secs(10));
+    let bad_err = std::fs::read_to_string(&bad.err).unwrap_or_default();
+    assert_eq!(code, Some(2), "the bad u0 was not refused: {bad_err}");
+    assert!(
+        bad_err.contains("loop.u0") && bad_err.contains("not admissible"),
+        "{bad_err}"
+    );
+    drop(bad);
     std::thread::sleep(Duration::from_millis(6800).saturating_sub(t0.elapsed()));
     let sys = multi::system::builtin("segway-pair", Some(0.01)).expect("pair");
     let held = sys.reference_to_input(&[1.0]).expect("input")[0];
@@ -337,4 +361,34 @@ fn segway_pair_over_netem_with_an_actuator_restart() {
         rep.mismatches
     );
     assert!(t_begin.elapsed() < Duration::from_secs(30));
+}
+
+/// With `[multi]`, the single-agent flags would be ignored: each is refused with exit 2
+/// naming it, before anything is bound.
+#[test]
+fn a_multi_configuration_refuses_the_single_agent_flags() {
+    let dir = std::env::temp_dir().join(format!("safeloop-multi-flags-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let opts = MultiSetupOptions {
+        base_port: free_port().clamp(20_000, 60_000),
+        ..MultiSetupOptions::default()
+    };
+    daemon::multi::setup_write(&opts, &dir, false)
+        .unwrap_or_else(|e| panic!("setup: {}", daemon::shell::render(&e)));
+    let cfg = dir.join("controller.toml").display().to_string();
+    for (flag, value) in [
+        ("--listen", "127.0.0.1:9"),
+        ("--actuator", "127.0.0.1:9"),
+        ("--controller", "rg-rr"),
+    ] {
+        let out = Command::new(bin("safeloop-controller"))
+            .args(["--config", &cfg, flag, value])
+            .stdin(Stdio::null())
+            .output()
+            .expect("run the controller");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag}: {err}");
+        assert!(err.contains(flag) && err.contains("[multi]"), "{flag}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -111,37 +111,89 @@ fn random_spec(rng: &mut ChaCha8Rng) -> ChannelSpec {
     }
 }
 
+/// The 10,000 random runs of the issue with `SAFELOOP_FULL=1` (40 by default; `SAFELOOP_RUNS=N`
+/// picks another count), in parallel across runs (rayon; `RAYON_NUM_THREADS` bounds it). The
+/// channels are drawn in run order from one seeded stream, so run k is the same whatever the
+/// count and the thread count.
 #[test]
 fn pair_random_channels_with_disturbances() {
-    let runs = if common::full() { 10_000 } else { 40 };
+    use rayon::prelude::*;
+    let runs: u64 = std::env::var("SAFELOOP_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(if common::full() { 10_000 } else { 40 });
     let design = common::pair_w();
     let mut rng = ChaCha8Rng::seed_from_u64(14);
-    let mut settled = 0;
-    for k in 0..runs {
-        let mut specs = || (0..2).map(|_| random_spec(&mut rng)).collect::<Vec<_>>();
-        let links = LinkSpecs {
-            theta: specs(),
-            gamma: specs(),
-            nu: specs(),
-        };
-        let cfg = RunConfig {
-            steps: 600,
-            seed: k,
-            reference: "step:1".parse().unwrap(),
-            disturbance: DisturbanceMode::Vertices,
-            links,
-            record: false,
-        };
-        let r = run(&design, Strategy::RgMulti { colouring: false }, &cfg).unwrap();
-        assert_eq!(
-            r.stats.violations, 0,
-            "run {k}: {:?} {:?}",
-            cfg.links, r.stats
-        );
-        settled += usize::from(r.stats.settling_time_s.is_some());
+    let configs: Vec<RunConfig> = (0..runs)
+        .map(|k| {
+            let mut specs = || (0..2).map(|_| random_spec(&mut rng)).collect::<Vec<_>>();
+            let links = LinkSpecs {
+                theta: specs(),
+                gamma: specs(),
+                nu: specs(),
+            };
+            RunConfig {
+                steps: 600,
+                seed: k,
+                reference: "step:1".parse().unwrap(),
+                disturbance: DisturbanceMode::Vertices,
+                links,
+                record: false,
+            }
+        })
+        .collect();
+    let t0 = std::time::Instant::now();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<_> = configs
+        .par_iter()
+        .map(|cfg| {
+            let r = run(&design, Strategy::RgMulti { colouring: false }, cfg).unwrap();
+            assert_eq!(
+                r.stats.violations, 0,
+                "run {}: {:?} {:?}",
+                cfg.seed, cfg.links, r.stats
+            );
+            let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            if k % 500 == 0 {
+                eprintln!("{k} runs, 0 violations, {:.0} s", t0.elapsed().as_secs_f64());
+            }
+            (cfg, r.stats)
+        })
+        .collect();
+    let mut settled = Vec::new();
+    let (mut dmin, mut dmax) = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut bernoulli, mut longest) = (0, [0u64; 3]);
+    let distance = design.system.model.c.nrows() - 1;
+    for (cfg, stats) in &results {
+        if let Some(s) = stats.settling_time_s {
+            settled.push(s);
+        }
+        let (lo, hi) = stats.range[distance];
+        dmin = dmin.min(lo);
+        dmax = dmax.max(hi);
+        bernoulli += cfg
+            .links
+            .theta
+            .iter()
+            .chain(&cfg.links.gamma)
+            .chain(&cfg.links.nu)
+            .filter(|s| matches!(s, ChannelSpec::Bernoulli { .. }))
+            .count();
+        for (l, s) in longest.iter_mut().zip(stats.longest_blackout) {
+            *l = (*l).max(s);
+        }
     }
+    settled.sort_by(f64::total_cmp);
+    let median = settled.get(settled.len() / 2).copied().unwrap_or(f64::NAN);
     eprintln!(
-        "segway-pair, W at its vertices: {runs} random runs, 0 violations, {settled} settled in 6 s"
+        "segway-pair, W at its vertices: {runs} random runs ({bernoulli} Bernoulli and {} \
+         Gilbert-Elliott links), 0 violations, distance in [{dmin:.4}, {dmax:.4}] m, longest \
+         blackouts (θ, γ, ν) {longest:?} steps, {} settled in 6 s (median {median:.2} s), \
+         {:.1} s wall",
+        6 * runs as usize - bernoulli,
+        settled.len(),
+        t0.elapsed().as_secs_f64()
     );
-    assert!(settled > 0);
+    assert!(!settled.is_empty());
+    assert!(dmin >= 0.4 - 1e-9 && dmax <= 0.6 + 1e-9);
 }
