@@ -388,7 +388,10 @@ fn a_multi_configuration_refuses_the_single_agent_flags() {
             .expect("run the controller");
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{flag}: {err}");
-        assert!(err.contains(flag) && err.contains("[multi]"), "{flag}: {err}");
+        assert!(
+            err.contains(flag) && err.contains("[multi]"),
+            "{flag}: {err}"
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -68,14 +68,21 @@ fn the_leader_path_does_not_move_the_sweep_and_no_gain_meets_both_limits() {
         let (d_own, tilt_own) = follow(&design, &own, k, false);
         let (d_joint, _) = follow(&design, &joint, k, false);
         // The leader following its own RG or agent 1's path under rg-multi: the same sweep.
-        assert!((d_own - d_joint).abs() < 0.01, "K {k}: {d_own} vs {d_joint}");
+        assert!(
+            (d_own - d_joint).abs() < 0.01,
+            "K {k}: {d_own} vs {d_joint}"
+        );
         // Thesis 5.7: no K keeps both the distance (<= 0.6 m) and the tilts (<= 0.1 rad).
         assert!(
             d_own > 0.6 || tilt_own > 0.1 + 1e-9,
             "K {k}: {d_own} m, {tilt_own} rad"
         );
         assert!((d_own - d_expected).abs() < 0.01, "K {k}: {d_own} m");
-        assert_eq!(tilt_own > 0.1 + 1e-9, tilts_out, "K {k}: tilt {tilt_own} rad");
+        assert_eq!(
+            tilt_own > 0.1 + 1e-9,
+            tilts_out,
+            "K {k}: tilt {tilt_own} rad"
+        );
         rows.push((k, d_own, tilt_own));
         // Reading u_2 as an increment per step makes the follower unstable at every K.
         let (d_int, _) = follow(&design, &own, k, true);
@@ -94,5 +101,9 @@ fn the_leader_path_does_not_move_the_sweep_and_no_gain_meets_both_limits() {
     let r = run(&design, Strategy::LeaderFollower { gain: 0.25 }, &cfg).unwrap();
     let distance = design.system.model.c.nrows() - 1;
     assert!((r.stats.range[distance].1 - rows[1].1).abs() < 0.01);
-    assert!((1.17..1.20).contains(&rows[1].1), "K = 0.25: {} m", rows[1].1);
+    assert!(
+        (1.17..1.20).contains(&rows[1].1),
+        "K = 0.25: {} m",
+        rows[1].1
+    );
 }

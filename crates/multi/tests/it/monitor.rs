@@ -70,8 +70,7 @@ fn an_accepted_input_keeps_the_block_constraints_while_held() {
     let design = common::pair();
     let mon = &monitors(&design)[0];
     // The A.2 pre-stabilized Segway as the plant crate builds it, not the block extraction.
-    let model =
-        plant::builtin::model("segway", plant::Loop::PreStabilized, Some(0.01)).unwrap();
+    let model = plant::builtin::model("segway", plant::Loop::PreStabilized, Some(0.01)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let (mut accepted, mut refused) = (0, 0);
     for _ in 0..400 {
@@ -85,18 +84,27 @@ fn an_accepted_input_keeps_the_block_constraints_while_held() {
             continue;
         }
         accepted += 1;
-        let (mut xs, u) = (DVector::from_column_slice(&x), DVector::from_column_slice(&v));
+        let (mut xs, u) = (
+            DVector::from_column_slice(&x),
+            DVector::from_column_slice(&v),
+        );
         for k in 0..3000 {
             let y = &model.c * &xs + &model.d * &u;
             let hy = &model.h * y;
             for (q, (l, h)) in hy.iter().zip(model.h_rhs.iter()).enumerate() {
-                assert!(*l <= h + 1e-7, "x {x:?} v {v:?}: row {q} at step {k}: {l} > {h}");
+                assert!(
+                    *l <= h + 1e-7,
+                    "x {x:?} v {v:?}: row {q} at step {k}: {l} > {h}"
+                );
             }
             xs = &model.a * &xs + &model.b * &u;
         }
     }
     // The sample straddles the boundary of M_1.
-    assert!(accepted >= 20 && refused >= 20, "{accepted} accepted, {refused} refused");
+    assert!(
+        accepted >= 20 && refused >= 20,
+        "{accepted} accepted, {refused} refused"
+    );
 }
 
 #[test]

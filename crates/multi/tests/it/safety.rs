@@ -112,9 +112,9 @@ fn random_spec(rng: &mut ChaCha8Rng) -> ChannelSpec {
 }
 
 /// The 10,000 random runs of the issue with `SAFELOOP_FULL=1` (40 by default; `SAFELOOP_RUNS=N`
-/// picks another count), in parallel across runs (rayon; `RAYON_NUM_THREADS` bounds it). The
-/// channels are drawn in run order from one seeded stream, so run k is the same whatever the
-/// count and the thread count.
+/// picks another count, `SAFELOOP_RUNS_FROM=K` skips the first K, to run the sweep in chunks),
+/// in parallel across runs (rayon; `RAYON_NUM_THREADS` bounds it). The channels are drawn in
+/// run order from one seeded stream, so run k is the same whatever the chunk and the threads.
 #[test]
 fn pair_random_channels_with_disturbances() {
     use rayon::prelude::*;
@@ -142,6 +142,12 @@ fn pair_random_channels_with_disturbances() {
             }
         })
         .collect();
+    let from: usize = std::env::var("SAFELOOP_RUNS_FROM")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    let configs = &configs[from.min(configs.len())..];
+    let runs = configs.len();
     let t0 = std::time::Instant::now();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<_> = configs
@@ -154,8 +160,11 @@ fn pair_random_channels_with_disturbances() {
                 cfg.seed, cfg.links, r.stats
             );
             let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            if k % 500 == 0 {
-                eprintln!("{k} runs, 0 violations, {:.0} s", t0.elapsed().as_secs_f64());
+            if k.is_multiple_of(500) {
+                eprintln!(
+                    "{k} runs, 0 violations, {:.0} s",
+                    t0.elapsed().as_secs_f64()
+                );
             }
             (cfg, r.stats)
         })
@@ -186,11 +195,11 @@ fn pair_random_channels_with_disturbances() {
     settled.sort_by(f64::total_cmp);
     let median = settled.get(settled.len() / 2).copied().unwrap_or(f64::NAN);
     eprintln!(
-        "segway-pair, W at its vertices: {runs} random runs ({bernoulli} Bernoulli and {} \
+        "segway-pair, W at its vertices: {runs} random runs from run {from} ({bernoulli} Bernoulli and {} \
          Gilbert-Elliott links), 0 violations, distance in [{dmin:.4}, {dmax:.4}] m, longest \
          blackouts (θ, γ, ν) {longest:?} steps, {} settled in 6 s (median {median:.2} s), \
          {:.1} s wall",
-        6 * runs as usize - bernoulli,
+        6 * runs - bernoulli,
         settled.len(),
         t0.elapsed().as_secs_f64()
     );
