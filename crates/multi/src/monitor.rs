@@ -35,9 +35,10 @@
 //! 3. *The distance cannot be checked at one agent.* No static set of (x_i, v) pairs per agent
 //!    admits the task and bounds a coupled row by itself: both agents must accept rest at 0 m
 //!    and rest at 1 m, so a product M_1 × M_2 that implies the distance would also hold agent 1
-//!    at rest at 0 m with agent 2 at rest at 1 m, 1.5 m apart. A coupled row is proved by the
-//!    controller, which holds both blocks' hypotheses; the per-agent monitor removes the
-//!    dependence on the controller for everything a block decides alone.
+//!    at rest at 0 m with agent 2 at rest at 1 m, 1 m off the rest distance whose band is
+//!    ±0.1 m. A coupled row is proved by the controller, which holds both blocks' hypotheses;
+//!    the per-agent monitor removes the dependence on the controller for everything a block
+//!    decides alone.
 //!
 //! # The initial input at a start or restart
 //!
