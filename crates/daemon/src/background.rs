@@ -2,7 +2,7 @@
 //! delay a control step: the control thread only moves the record into a channel.
 
 use std::panic::Location;
-use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+use std::sync::mpsc::{Receiver, Sender, TryRecvError, channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -20,22 +20,34 @@ pub struct Background {
     handle: Option<JoinHandle<Result<(), LogError>>>,
 }
 
+/// How long the log thread sleeps between batches: records queue without waking it, so a
+/// 1 ms loop's two or three records per step cost its cores one wake-up per batch, not one per
+/// record (a wake-up on the shared cores is what delays the next tick).
+pub const BATCH_EVERY: Duration = Duration::from_millis(20);
+
 fn serve(mut log: RunLog, rx: Receiver<Job>) -> Result<(), LogError> {
     let mut last_flush = Instant::now();
     let mut first_error = None;
-    loop {
-        match rx.recv_timeout(FLUSH_EVERY) {
-            Ok(job) => {
-                // After the first error the log is probably unusable (disk full): keep draining
-                // so the control thread never blocks, and report that error at the end.
-                if first_error.is_none()
-                    && let Err(e) = job(&mut log)
-                {
-                    first_error = Some(e);
+    let mut open = true;
+    while open {
+        loop {
+            match rx.try_recv() {
+                Ok(job) => {
+                    // After the first error the log is probably unusable (disk full): keep
+                    // draining so the control thread never blocks, and report that error at
+                    // the end.
+                    if first_error.is_none()
+                        && let Err(e) = job(&mut log)
+                    {
+                        first_error = Some(e);
+                    }
+                }
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    open = false;
+                    break;
                 }
             }
-            Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => break,
         }
         if last_flush.elapsed() >= FLUSH_EVERY {
             last_flush = Instant::now();
@@ -44,6 +56,10 @@ fn serve(mut log: RunLog, rx: Receiver<Job>) -> Result<(), LogError> {
             {
                 first_error = Some(e);
             }
+        }
+        if open {
+            // Not `recv`: a receiver blocked in it is woken by every send.
+            std::thread::sleep(BATCH_EVERY);
         }
     }
     match first_error {

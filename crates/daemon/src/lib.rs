@@ -20,6 +20,7 @@
 //! - [`setup`]: the key and the three consistent configuration files of one loop.
 //! - [`replay`]: a run log fed to the same state machines again.
 //! - [`multi`]: the controller serving N actuators (thesis ch. 5), its setup and replay.
+//! - [`realtime`]: `SCHED_FIFO` for the threads on a loop's critical path, where allowed.
 
 pub mod actuator;
 pub mod background;
@@ -31,6 +32,7 @@ pub mod multi;
 pub mod plant;
 pub mod plant_link;
 pub mod proxy;
+pub mod realtime;
 pub mod recorder;
 pub mod replay;
 pub mod service_lock;

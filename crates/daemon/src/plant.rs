@@ -360,6 +360,8 @@ pub fn serve(mut setup: Setup, steps: Option<u64>, stop: &AtomicBool) -> Result<
         ),
     );
 
+    // After the log thread started: it keeps the ordinary priority.
+    crate::realtime::promote_or_note("safeloop-plant", crate::realtime::Role::Step);
     let p = &mut setup.process;
     let mut warn = Limiter { seen: 0 };
     let result = loop {

@@ -185,6 +185,15 @@ fn with_header(header: &str, config: &impl Serialize) -> Result<String, SetupErr
 /// The configuration files of the loop, as (name, text): `plant.toml`, `actuator.toml`,
 /// `controller.toml`, each the serialized configuration type its daemon reads.
 pub fn files(args: &SetupOptions) -> Result<Vec<(&'static str, String)>, SetupError> {
+    files_with(args, &DesignCache::new())
+}
+
+/// [`files`] with the designs (the monitor's set) taken from `cache`: a caller that sets up
+/// many loops of one design, or whose controller reads the same disk cache, builds it once.
+pub fn files_with(
+    args: &SetupOptions,
+    cache: &DesignCache,
+) -> Result<Vec<(&'static str, String)>, SetupError> {
     let kind: ControllerKind = args.controller.parse()?;
     let reference: Reference = args
         .reference
@@ -217,7 +226,7 @@ pub fn files(args: &SetupOptions) -> Result<Vec<(&'static str, String)>, SetupEr
         weights: sim::MpcWeights::for_builtin(&args.plant),
         ..ControllerOptions::default()
     };
-    let spec = sim::catalogue::actuator_spec(kind, &model, &opts, &DesignCache::new())?;
+    let spec = sim::catalogue::actuator_spec(kind, &model, &opts, cache)?;
     let service = args
         .service
         .clone()
@@ -361,7 +370,17 @@ fn write_file(path: &Path, text: &str, force: bool) -> Result<(), SetupError> {
 /// the three configurations are built and none of the four files is in the way, and the key
 /// comes last: a refused setup never leaves a new key next to old configurations.
 pub fn write(args: &SetupOptions, dir: &Path, force: bool) -> Result<(), SetupError> {
-    let files = files(args)?;
+    write_with(args, dir, force, &DesignCache::new())
+}
+
+/// [`write`] with the designs taken from `cache` (see [`files_with`]).
+pub fn write_with(
+    args: &SetupOptions,
+    dir: &Path,
+    force: bool,
+    cache: &DesignCache,
+) -> Result<(), SetupError> {
+    let files = files_with(args, cache)?;
     let key_path = dir.join("safeloop.key");
     if !force
         && let Some(taken) = files

@@ -320,6 +320,31 @@ pub fn bare_sleep_baseline(period: Duration, duration: Duration) -> LatenessSumm
     stats.summary()
 }
 
+/// [`bare_sleep_baseline`] on a thread scheduled like the daemons' step threads (real-time
+/// where [`crate::realtime`] is allowed, else the ordinary priority), so that a daemon is
+/// judged against sleeping at its own priority, not against the priority itself. Returns the
+/// summary and whether the baseline ran real-time.
+pub fn bare_sleep_baseline_like_the_daemons(
+    period: Duration,
+    duration: Duration,
+) -> (LatenessSummary, bool) {
+    let run = move || {
+        let realtime =
+            crate::realtime::wanted() && crate::realtime::promote(crate::realtime::Role::Step).is_ok();
+        (bare_sleep_baseline(period, duration), realtime)
+    };
+    match std::thread::Builder::new()
+        .name("bare-sleep".into())
+        .spawn(run)
+        .map(|h| h.join())
+    {
+        Ok(Ok(r)) => r,
+        // No thread to spare (or it panicked, which the baseline cannot): measure here, at this
+        // thread's priority.
+        _ => (bare_sleep_baseline(period, duration), crate::realtime::is_realtime()),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -196,6 +196,7 @@ fn spawn_receiver(
     let handle = std::thread::Builder::new()
         .name("actuator-rx".into())
         .spawn(move || {
+            crate::realtime::promote_or_note("safeloop-actuator", crate::realtime::Role::Receive);
             let mut buf = vec![0u8; 65_536];
             while !s.load(Ordering::Relaxed) {
                 let Ok((n, _src)) = sock.recv_from(&mut buf) else {
@@ -540,6 +541,8 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
         sockets: &sockets,
         log: &log,
     };
+    // After the log and socket threads started: the log thread keeps the ordinary priority.
+    crate::realtime::promote_or_note("safeloop-actuator", crate::realtime::Role::Step);
     let counts = tick_loop(&r, &mut lp, &stop)?;
     let _ = plant.link.bye(session);
     summarize(node, sockets, ticks.lateness, counts, log)

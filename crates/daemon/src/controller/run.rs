@@ -108,6 +108,7 @@ fn spawn_receiver(
     let thread = std::thread::Builder::new()
         .name("controller-rx".into())
         .spawn(move || {
+            crate::realtime::promote_or_note("safeloop-controller", crate::realtime::Role::Receive);
             let mut buf = vec![0u8; 65_536];
             while !stop.load(Ordering::Relaxed) {
                 // Errors (timeouts, ICMP feedback of an earlier send) are transient.
@@ -568,6 +569,8 @@ pub fn run(r: Resolved, stop: Arc<AtomicBool>) -> Result<RunSummary, ShellError>
         last_mismatch: None,
         unchecked: (0, 0),
     };
+    // After the log and socket threads started: the log thread keeps the ordinary priority.
+    crate::realtime::promote_or_note("safeloop-controller", crate::realtime::Role::Step);
     let refused = tick_loop(&mut lp, &sockets, &stop);
     stop.store(true, Ordering::Relaxed);
     // After the join: the receive thread's refusals of its last read timeout count too.

@@ -25,8 +25,9 @@
 //! written when it reaches [`LogOptions::chunk_size`] (64 KiB), on [`RunLog::flush`], every
 //! [`LogOptions::flush_interval_ns`] of log time (0.5 s), and after every event of level
 //! [`Level::Warning`] or above; the daemons' log thread also flushes every 100 ms of wall time
-//! ([`crate::background::FLUSH_EVERY`]). So a SIGKILLed daemon loses at most its last 100 ms of
-//! records and what was still queued for the log thread. No
+//! ([`crate::background::FLUSH_EVERY`]), taking the queued records in batches every 20 ms
+//! ([`crate::background::BATCH_EVERY`]). So a SIGKILLed daemon loses at most its last 120 ms
+//! of records and what was still queued for the log thread. No
 //! `fsync` while running: the page cache survives a killed process, and an `fsync` would stall
 //! the loop; [`RunLog::finish`] syncs once at the end.
 //!

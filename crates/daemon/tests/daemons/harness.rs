@@ -48,6 +48,18 @@ pub fn temp_path(name: &str) -> PathBuf {
     dir.join(name)
 }
 
+/// The design cache of this test process: `safeloop setup` and every controller started here
+/// share it (on disk, so the controller processes read what setup built), so each design is
+/// built once per test run, not twice per loop.
+pub fn design_cache_dir() -> PathBuf {
+    std::env::temp_dir().join(format!("safeloop-designs-{}", std::process::id()))
+}
+
+fn design_cache() -> &'static sim::DesignCache {
+    static CACHE: std::sync::OnceLock<sim::DesignCache> = std::sync::OnceLock::new();
+    CACHE.get_or_init(|| sim::DesignCache::with_disk(design_cache_dir()))
+}
+
 /// One daemon loop at a time: they share two cores, and timing is judged per run.
 pub fn serial() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: Mutex<()> = Mutex::new(());
@@ -309,7 +321,7 @@ impl Daemons {
             margin: spec.margin,
             ..SetupOptions::default()
         };
-        if let Err(e) = daemon::setup::write(&options, &dir, false) {
+        if let Err(e) = daemon::setup::write_with(&options, &dir, false, design_cache()) {
             panic!("setup: {}", daemon::shell::render(&e));
         }
         let mut d = Daemons {
@@ -388,7 +400,7 @@ impl Daemons {
     pub fn start_controller_to(&mut self, target: &str, log: &str) {
         let mut c = spawn(
             Command::new(bin("safeloop-controller"))
-                .env("SAFELOOP_CACHE_DIR", self.dir.join("design-cache"))
+                .env("SAFELOOP_CACHE_DIR", design_cache_dir())
                 .arg("--config")
                 .arg(self.dir.join("controller.toml"))
                 .args(["--actuator", target])

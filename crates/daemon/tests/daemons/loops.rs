@@ -161,7 +161,9 @@ fn a_60s_uplink_blackout_is_safe_and_the_loop_converges_after_it() {
     spec.reference = "step:2".into();
     spec.uplink = Some("piecewise:1@0,0@1,1@61".into());
     spec.downlink = Some("perfect".into());
-    let secs = 61.0 + 20.0;
+    // 10 s after the blackout: `safeloop sim` of the same channels settles within the band
+    // asserted below well inside that.
+    let secs = 61.0 + 10.0;
     spec.steps = (secs / 0.005) as u64;
     let mut d = Daemons::prepare(spec);
     d.start_controller("controller.mcap");
@@ -174,7 +176,7 @@ fn a_60s_uplink_blackout_is_safe_and_the_loop_converges_after_it() {
     assert_eq!(v, 0, "violations (worst excess {worst})");
     let pos = |k: usize| tracked("segway", plant::Loop::PreStabilized, 0.005, &states[k].x);
     let (before, after) = (pos(61 * 200), pos(states.len() - 1));
-    eprintln!("position at the end of the blackout {before:.3} m, 20 s later {after:.3} m");
+    eprintln!("position at the end of the blackout {before:.3} m, 10 s later {after:.3} m");
     assert!(
         (after - 2.0).abs() < 0.04,
         "did not converge after the blackout: {after}"
@@ -313,7 +315,9 @@ fn forged_replayed_and_duplicate_packets_are_rejected_and_counted_the_plant_unaf
 #[test]
 fn a_junk_flood_does_not_raise_the_missed_deadline_fraction_beyond_the_baseline() {
     let _g = serial();
-    let mut spec = LoopSpec::rg_bad_trace(2000);
+    // 500 steps (2.5 s): the flood and the baseline run over the whole of them.
+    let steps = 500;
+    let mut spec = LoopSpec::rg_bad_trace(steps);
     spec.uplink = None;
     spec.downlink = None;
     let mut d = Daemons::prepare(spec);
@@ -348,10 +352,14 @@ fn a_junk_flood_does_not_raise_the_missed_deadline_fraction_beyond_the_baseline(
         }
     });
     // The bare sleep loop, measured at the same time on the same machine.
-    let baseline =
-        daemon::ticker::bare_sleep_baseline(Duration::from_millis(5), Duration::from_secs(9));
+    let t0 = Instant::now();
+    let (baseline, _) = daemon::ticker::bare_sleep_baseline_like_the_daemons(
+        Duration::from_millis(5),
+        Duration::from_millis(5 * steps - 250),
+    );
     let out = d.finish();
     stop.store(true, Ordering::Relaxed);
+    let flooded = t0.elapsed().as_secs_f64();
     flood.join().unwrap();
     let a = out.actuator.expect("actuator").summary();
     let junk = sent.load(Ordering::Relaxed);
@@ -362,7 +370,11 @@ fn a_junk_flood_does_not_raise_the_missed_deadline_fraction_beyond_the_baseline(
         "junk sent {junk}, counted {counted}; missed fraction actuator {frac:.4} vs bare sleep {:.4} (p99 {:.0} us vs {:.0} us)",
         baseline.missed_fraction, a["lateness"]["p99_us"], baseline.p99_us
     );
-    assert!(junk > 50_000, "the flood was too weak: {junk}");
+    // At least 5,000 datagrams a second (50,000 over the 10 s this test ran before).
+    assert!(
+        junk as f64 > 5_000.0 * flooded,
+        "the flood was too weak: {junk} in {flooded:.1} s"
+    );
     // Loopback UDP may drop under a flood (socket buffer): counted <= sent, most of it seen.
     assert!(
         counted <= junk && counted * 2 > junk,
@@ -377,28 +389,50 @@ fn a_junk_flood_does_not_raise_the_missed_deadline_fraction_beyond_the_baseline(
     assert_eq!(v, 0);
 }
 
-#[test]
-fn the_daemons_keep_a_1ms_period_next_to_the_bare_sleep_baseline() {
+/// Steps of a 1 kHz run: 10 s by default, `SAFELOOP_KHZ_STEPS` for a longer one.
+fn khz_steps() -> u64 {
+    std::env::var("SAFELOOP_KHZ_STEPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10_000)
+}
+
+/// `plant` with the Reference Reset at 1 ms, directly on loopback (every step a downlink goes
+/// to the controller and its command must be back before the next tick), judged by issue 12's
+/// bound: the steps without an applied command and the actuator's missed ticks each at most
+/// 1.5 times the missed fraction of a bare sleep loop of the same run, plus 1 % of the steps.
+fn khz_loop(plant: &str) {
     let _g = serial();
-    let mut spec = LoopSpec::rg_bad_trace(10_000);
+    let steps = khz_steps();
+    let mut spec = LoopSpec::rg_bad_trace(steps);
     spec.period_ms = 1.0;
     spec.uplink = None;
     spec.downlink = None;
-    // The double integrator: at 1 ms the Segway's RG step (its sets have more rows at a shorter
-    // period) competes for the two cores with four processes and misses too many deadlines.
-    spec.plant = "double-integrator".into();
+    spec.plant = plant.into();
     spec.reference = "step:1".into();
+    let t0 = Instant::now();
     let mut d = Daemons::prepare(spec);
+    let set_up = t0.elapsed();
     d.start_controller("controller.mcap");
+    let ready = t0.elapsed() - set_up;
     d.start_actuator();
-    let baseline =
-        daemon::ticker::bare_sleep_baseline(Duration::from_millis(1), Duration::from_secs(10));
+    // The bare sleep loop at the daemons' own scheduling priority, during the same run.
+    let (baseline, realtime) = daemon::ticker::bare_sleep_baseline_like_the_daemons(
+        Duration::from_millis(1),
+        Duration::from_secs_f64(steps as f64 / 1000.0),
+    );
     let out = d.finish();
     let a = out.actuator.expect("actuator").summary();
     let c = out.controller.expect("controller").summary();
     let frac = a["lateness"]["missed_fraction"].as_f64().unwrap();
+    let applied = a["applied"].as_u64().unwrap();
+    let without = 1.0 - applied as f64 / steps as f64;
+    let bound = 1.5 * baseline.missed_fraction + 0.01;
     eprintln!(
-        "T = 1 ms, 10 s: actuator missed {frac:.4} (p50 {} us, p99 {} us, max {} us); bare sleep missed {:.4} (p50 {:.0} us, p99 {:.0} us, max {:.0} us); controller sent {} of {} computed, too late {}",
+        "{plant} rg-rr, T = 1 ms, {steps} steps (setup {set_up:?}, controller ready {ready:?}, real-time {realtime}): \
+         steps without an applied command {without:.4}, actuator missed {frac:.4} (p50 {} us, p99 {} us, max {} us); \
+         bare sleep missed {:.4} (p50 {:.0} us, p99 {:.0} us, max {:.0} us): bound {bound:.4}; \
+         controller sent {} of {} computed, too late {}, solve us {}",
         a["lateness"]["p50_us"],
         a["lateness"]["p99_us"],
         a["lateness"]["max_us"],
@@ -408,27 +442,35 @@ fn the_daemons_keep_a_1ms_period_next_to_the_bare_sleep_baseline() {
         baseline.max_us,
         c["sent"],
         c["computed"],
-        c["too_late"]
+        c["too_late"],
+        c["solve_us"]
     );
-    eprintln!("controller {c}");
-    assert_eq!(a["steps"], 10_000);
-    // Four processes on two shared cores against one sleeping thread, measured during the same
-    // run: a tick waits on up to three wake-ups (its own, the plant's answer, its log thread)
-    // where the bare loop waits on one, so under load it misses up to three times as often.
-    // The cap keeps it able to fail on a loaded machine: a loop missing a third of its ticks
-    // is broken whatever the baseline.
+    assert_eq!(a["steps"], steps);
     assert!(
-        frac <= (3.0 * baseline.missed_fraction + 0.02).min(0.33),
-        "{frac} vs {}",
-        baseline.missed_fraction
+        without <= bound,
+        "{applied} of {steps} commands applied in time: {without} of the steps without one vs bound {bound}"
     );
-    let applied = a["applied"].as_u64().unwrap();
-    assert!(
-        applied > 8_000,
-        "only {applied} of 10000 commands arrived in time at 1 ms"
-    );
+    assert!(frac <= bound, "actuator missed {frac} vs bound {bound}");
     let (v, _) = violations(&plant_log(&d.dir));
     assert_eq!(v, 0);
+}
+
+#[test]
+fn the_daemons_keep_a_1ms_period_next_to_the_bare_sleep_baseline() {
+    // The double integrator: its design builds in well under a second. The Segway's at 1 ms
+    // is the test below.
+    khz_loop("double-integrator");
+}
+
+#[test]
+fn the_segway_rg_keeps_a_1ms_period_across_the_daemons() {
+    // Issue 12's must-show. Its design (Õ∞(0..=20) of the Segway at 1 ms) takes minutes to
+    // build in the test profile, far past a CI test's budget: it runs with SAFELOOP_FULL=1.
+    if std::env::var_os("SAFELOOP_FULL").is_none_or(|v| v != "1") {
+        eprintln!("the Segway at 1 kHz runs with SAFELOOP_FULL=1 (its design takes minutes)");
+        return;
+    }
+    khz_loop("segway");
 }
 
 #[test]
@@ -524,6 +566,11 @@ fn the_actuator_refuses_to_start_without_a_plant_and_holds_when_it_goes_away() {
     d.start_actuator();
     std::thread::sleep(Duration::from_secs(2));
     let _ = kill9(d.plant.take().unwrap());
+    // The bare sleep loop while the actuator holds without its plant (the last ~4 s).
+    let (baseline, _) = daemon::ticker::bare_sleep_baseline_like_the_daemons(
+        Duration::from_millis(5),
+        Duration::from_secs(3),
+    );
     let out = d.finish();
     let act = out.actuator.expect("actuator");
     assert_eq!(act.code, Some(0), "{}", act.stderr);
@@ -537,10 +584,18 @@ fn the_actuator_refuses_to_start_without_a_plant_and_holds_when_it_goes_away() {
         "{}",
         act.stderr
     );
-    // Holding costs the ticker nothing once the plant counts as gone.
+    // Holding costs the ticker nothing once the plant counts as gone: its wake-ups are as
+    // late as a bare sleep loop's of the same run (three times its p90 plus a tenth of the
+    // period for the extra wake-ups of a tick), not half a period late waiting on a dead peer.
+    let p90 = a["lateness"]["p90_us"].as_f64().unwrap();
+    eprintln!(
+        "actuator p90 {p90:.0} us vs bare sleep p90 {:.0} us",
+        baseline.p90_us
+    );
     assert!(
-        a["lateness"]["p90_us"].as_f64().unwrap() < 2500.0,
-        "the actuator fell behind while the plant was gone: {a}"
+        p90 <= 3.0 * baseline.p90_us + 500.0,
+        "the actuator fell behind while the plant was gone: p90 {p90} us vs bare sleep {} us: {a}",
+        baseline.p90_us
     );
     let log = read_log(&d.dir.join("actuator.mcap")).unwrap();
     let errors = log
