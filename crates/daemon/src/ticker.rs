@@ -329,8 +329,8 @@ pub fn bare_sleep_baseline_like_the_daemons(
     duration: Duration,
 ) -> (LatenessSummary, bool) {
     let run = move || {
-        let realtime =
-            crate::realtime::wanted() && crate::realtime::promote(crate::realtime::Role::Step).is_ok();
+        let realtime = crate::realtime::wanted()
+            && crate::realtime::promote(crate::realtime::Role::Step).is_ok();
         (bare_sleep_baseline(period, duration), realtime)
     };
     match std::thread::Builder::new()
@@ -341,7 +341,10 @@ pub fn bare_sleep_baseline_like_the_daemons(
         Ok(Ok(r)) => r,
         // No thread to spare (or it panicked, which the baseline cannot): measure here, at this
         // thread's priority.
-        _ => (bare_sleep_baseline(period, duration), crate::realtime::is_realtime()),
+        _ => (
+            bare_sleep_baseline(period, duration),
+            crate::realtime::is_realtime(),
+        ),
     }
 }
 
