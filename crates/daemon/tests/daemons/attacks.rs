@@ -272,6 +272,9 @@ fn relay(
     replays: usize,
     stop: Arc<AtomicBool>,
 ) -> (u64, u64, f64) {
+    // The relay stands in for the network path: scheduled like the daemons' receive threads,
+    // or a loaded machine delays the genuine packets it forwards.
+    let _ = daemon::realtime::promote(daemon::realtime::Role::Receive);
     listen
         .set_read_timeout(Some(Duration::from_millis(50)))
         .unwrap();

@@ -19,7 +19,13 @@ use crate::harness::temp_path;
 fn resolved() -> (daemon::controller::Resolved, [u8; 32]) {
     let dir = temp_path("fuzz-node");
     let _ = std::fs::remove_dir_all(&dir);
-    daemon::setup::write(&daemon::setup::SetupOptions::default(), &dir, false).expect("setup");
+    daemon::setup::write_with(
+        &daemon::setup::SetupOptions::default(),
+        &dir,
+        false,
+        crate::harness::design_cache(),
+    )
+    .expect("setup");
     let a = daemon::actuator::load(&dir.join("actuator.toml")).expect("actuator config");
     let c = daemon::controller::load(&dir.join("controller.toml")).expect("controller config");
     (c, a.design)

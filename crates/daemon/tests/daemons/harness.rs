@@ -55,7 +55,8 @@ pub fn design_cache_dir() -> PathBuf {
     std::env::temp_dir().join(format!("safeloop-designs-{}", std::process::id()))
 }
 
-fn design_cache() -> &'static sim::DesignCache {
+/// The design cache of this test process (see [`design_cache_dir`]).
+pub fn design_cache() -> &'static sim::DesignCache {
     static CACHE: std::sync::OnceLock<sim::DesignCache> = std::sync::OnceLock::new();
     CACHE.get_or_init(|| sim::DesignCache::with_disk(design_cache_dir()))
 }

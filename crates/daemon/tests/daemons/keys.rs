@@ -13,7 +13,13 @@ use crate::harness::{bin, temp_path};
 fn setup(name: &str) -> std::path::PathBuf {
     let dir = temp_path(name);
     let _ = std::fs::remove_dir_all(&dir);
-    daemon::setup::write(&SetupOptions::default(), &dir, false).expect("setup");
+    daemon::setup::write_with(
+        &SetupOptions::default(),
+        &dir,
+        false,
+        crate::harness::design_cache(),
+    )
+    .expect("setup");
     dir
 }
 
@@ -44,7 +50,13 @@ fn setup_writes_a_private_key_even_over_a_public_one() {
     let key = dir.join("safeloop.key");
     assert_eq!(mode(&key), 0o600);
     std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
-    daemon::setup::write(&SetupOptions::default(), &dir, true).expect("setup --force");
+    daemon::setup::write_with(
+        &SetupOptions::default(),
+        &dir,
+        true,
+        crate::harness::design_cache(),
+    )
+    .expect("setup --force");
     assert_eq!(mode(&key), 0o600);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -207,6 +207,9 @@ impl Attacker {
             .set_read_timeout(Some(Duration::from_millis(50)))
             .unwrap();
         let handle = std::thread::spawn(move || {
+            // The relay stands in for the network path: scheduled like the daemons' receive
+            // threads, or a loaded machine delays the genuine packets it forwards.
+            let _ = daemon::realtime::promote(daemon::realtime::Role::Receive);
             let forged_key = Key::from_bytes([0xEE; 32]);
             let mut seen: Vec<Vec<u8>> = Vec::new();
             let mut buf = vec![0u8; 65_536];
