@@ -281,15 +281,20 @@ fn machines(
     Ok((controller_design, actuator_spec))
 }
 
-/// Replays the log at `path`.
+/// Replays the log at `path`, its designs built in memory.
 pub fn replay(path: &Path) -> Result<ReplayReport, ReplayError> {
+    replay_with(path, &sim::DesignCache::new())
+}
+
+/// [`replay`] with the designs taken from `cache` (a caller replaying many logs of one
+/// design builds it once).
+pub fn replay_with(path: &Path, cache: &sim::DesignCache) -> Result<ReplayReport, ReplayError> {
     let contents = read_log(path)?;
     let mut report = ReplayReport {
         truncated: contents.truncated,
         ..ReplayReport::default()
     };
     let (controller_design, actuator_spec) = machines(&contents, path)?;
-    let cache = sim::DesignCache::new();
     let mut controller: Option<Box<dyn Controller>> = None;
     let mut act: Option<Box<dyn SmartActuator>> = None;
     for (i, m) in contents.messages.iter().enumerate() {
@@ -304,7 +309,7 @@ pub fn replay(path: &Path) -> Result<ReplayReport, ReplayError> {
                     &d.model,
                     &s.initial,
                     &d.options,
-                    &cache,
+                    cache,
                 )
                 .map_err(|e| ReplayError::Session {
                     index: i,

@@ -35,7 +35,7 @@ fn tracked(plant: &str, loop_: plant::Loop, period_s: f64, x: &[f64]) -> f64 {
 /// What `safeloop replay LOG` decides and prints: whether the log replays identically (and
 /// holds a step), and the report or the error.
 fn replay(log: &Path) -> (bool, String) {
-    match daemon::replay::replay(log) {
+    match daemon::replay::replay_with(log, harness::design_cache()) {
         Ok(report) => {
             let text = report.display(log).to_string();
             match report.verdict(log) {
