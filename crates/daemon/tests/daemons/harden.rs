@@ -305,6 +305,9 @@ fn an_actuator_restarted_under_a_fixed_session_counts_on_and_its_old_uplinks_are
         act.clone(),
     );
     let h = std::thread::spawn(move || {
+        // The relay stands in for the network path: scheduled like the daemons' receive
+        // threads, or a loaded machine delays the genuine packets it forwards.
+        let _ = daemon::realtime::promote(daemon::realtime::Role::Receive);
         sock.set_read_timeout(Some(Duration::from_millis(50)))
             .unwrap();
         let mut buf = vec![0u8; 65_536];
