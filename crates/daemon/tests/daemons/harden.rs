@@ -338,14 +338,16 @@ fn an_actuator_restarted_under_a_fixed_session_counts_on_and_its_old_uplinks_are
     replaying.store(true, Ordering::Relaxed);
     d.spec.steps = 400;
     d.start_actuator();
+    let second = wait_for(d.actuator.take().unwrap(), Duration::from_secs(20));
+    // Replays sent after the second run ended reach no one: count only those before.
+    replaying.store(false, Ordering::Relaxed);
+    let n = replayed.load(Ordering::Relaxed);
     let out = d.finish();
     stop.store(true, Ordering::Relaxed);
     h.join().unwrap();
-    let second = out.actuator.expect("actuator");
     let (a1, a2) = (first.summary(), second.summary());
     let ctl = out.controller.expect("controller");
     let c = ctl.summary();
-    let n = replayed.load(Ordering::Relaxed);
     eprintln!("first {a1}\nsecond {a2}\ncontroller {c}\n{n} uplinks of the first run replayed");
     assert_eq!(a1["session"], a2["session"], "the same fixed session id");
     assert!(
@@ -359,7 +361,8 @@ fn an_actuator_restarted_under_a_fixed_session_counts_on_and_its_old_uplinks_are
     let applied = a2["applied"].as_u64().unwrap();
     assert!(applied >= 320, "{applied} of 400 applied after the restart");
     // Every replayed uplink of the first run is for a step the second run is past (the few
-    // the relay sends after the second run ended reach no one).
+    // the relay sent between the second run's end and the moment this test saw it end reach
+    // no one).
     assert!(n > 300, "{n} replayed");
     let late = a2["rejections"]["late"].as_u64().unwrap();
     assert!(
