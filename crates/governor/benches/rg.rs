@@ -90,18 +90,6 @@ fn rr_step(c: &mut Criterion) {
             )
         });
     }
-    // At 1 ms (the 1 kHz loop across the daemons).
-    let khz = segway_at(true, Some(0.001));
-    for i in [0usize, 20, 1000] {
-        let (rr, r) = in_blackout(&khz, i, WorstCase::DynamicProgram);
-        group.bench_with_input(BenchmarkId::new("dp_1ms", i), &i, |b, &i| {
-            b.iter_batched(
-                || rr.clone(),
-                |mut rr| black_box(rr.compute(i as u64 + 1, None, &r)),
-                BatchSize::SmallInput,
-            )
-        });
-    }
     group.sample_size(10);
     let (rr, r) = in_blackout(&design, 1000, WorstCase::FullDynamicProgram);
     group.bench_function(BenchmarkId::new("every_row_exact", 1000), |b| {
