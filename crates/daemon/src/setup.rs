@@ -373,7 +373,7 @@ pub fn write(args: &SetupOptions, dir: &Path, force: bool) -> Result<(), SetupEr
     write_with(args, dir, force, &DesignCache::new())
 }
 
-/// [`write`] with the designs taken from `cache` (see [`files_with`]).
+/// [`write()`] with the designs taken from `cache` (see [`files_with`]).
 pub fn write_with(
     args: &SetupOptions,
     dir: &Path,
