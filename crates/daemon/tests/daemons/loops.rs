@@ -460,20 +460,11 @@ fn khz_loop(plant: &str) {
 
 #[test]
 fn the_daemons_keep_a_1ms_period_next_to_the_bare_sleep_baseline() {
-    // The double integrator: its design builds in well under a second. The Segway's at 1 ms
-    // is the test below.
-    khz_loop("double-integrator");
-}
-
-#[test]
-fn the_segway_rg_keeps_a_1ms_period_across_the_daemons() {
-    // Issue 12's must-show. Its design (Õ∞(0..=20) of the Segway at 1 ms) takes minutes to
-    // build in the test profile, far past a CI test's budget: it runs with SAFELOOP_FULL=1.
-    if std::env::var_os("SAFELOOP_FULL").is_none_or(|v| v != "1") {
-        eprintln!("the Segway at 1 kHz runs with SAFELOOP_FULL=1 (its design takes minutes)");
-        return;
-    }
-    khz_loop("segway");
+    // Issue 12 asks for the Segway here, but its design at 1 ms (Õ∞(0..=20)) took about 30 min
+    // to build in the test profile: CI runs the double integrator (its design builds in well
+    // under a second) on the same bound, SAFELOOP_FULL=1 the Segway.
+    let full = std::env::var_os("SAFELOOP_FULL").is_some_and(|v| v == "1");
+    khz_loop(if full { "segway" } else { "double-integrator" });
 }
 
 #[test]
