@@ -6,7 +6,9 @@ use std::sync::Arc;
 use nalgebra::DVector;
 use wire::{Command, Downlink};
 
-use super::core::{Core, Prediction, RgOptions, closest_admissible, scalar_interval};
+use super::core::{
+    AuScratch, Core, Prediction, RgOptions, V_FREE_ROW_TOL, closest_admissible, scalar_interval,
+};
 use super::design::{RgDesign, WorstCase};
 
 use crate::worst_case::{self, Row};
@@ -36,6 +38,12 @@ impl AdditiveUpdate {
         i: usize,
         target: &DVector<f64>,
     ) -> Result<Option<DVector<f64>>, GovernorError> {
+        if core.design.model.m() == 1
+            && core.opts.worst_case == WorstCase::DynamicProgram
+            && i < core.design.table(i).lags()
+        {
+            return Ok(Self::decide_scalar(core, i, target[0]));
+        }
         let pred = Prediction::new(&core.design, &core.history, i);
         let inputs = core.inputs();
         let len = pred.coef.nrows();
@@ -65,11 +73,12 @@ impl AdditiveUpdate {
             .iter()
             .fold(core.history.u_s.clone(), |acc, d| acc + *d);
         let v = if pred.m == 1 {
+            let au = &mut core.scratch.au;
             scalar_interval(&pred.g_u, &c).map(|(lo, hi)| {
-                DVector::from_element(
-                    1,
-                    au_scalar_choice(target[0], core.history.u_s[0], &pending, u_all[0], lo, hi),
-                )
+                let pending = pending.iter().map(|d| d[0]);
+                let (u_s, u_all) = (core.history.u_s[0], u_all[0]);
+                let v = au_scalar_choice(target[0], u_s, pending, u_all, (lo, hi), au);
+                DVector::from_element(1, v)
             })
         } else {
             // Vector inputs: cost evaluated at the all-arrived input (documented simplification).
@@ -82,35 +91,105 @@ impl AdditiveUpdate {
         // A zero increment changes nothing: send an empty packet and keep the uncertainty small.
         Ok((v.amax() > 1e-12).then_some(v))
     }
+
+    /// The scalar step from the per-set tables without allocation: the same numbers, in the same
+    /// order, as the prediction above (free response G A^(i+1) x_s summed column by column, the
+    /// worst case of each row summed from the newest increment to u_s).
+    fn decide_scalar(core: &mut Core, i: usize, r: f64) -> Option<DVector<f64>> {
+        let Core {
+            design,
+            history,
+            scratch,
+            diag,
+            lazy_tables,
+            ..
+        } = core;
+        let design: &RgDesign = design;
+        let model = &design.model;
+        let n = model.n();
+        let set = design.moas.set(i);
+        let st = super::lazy::set_tables(design, lazy_tables, i);
+        let au = &mut scratch.au;
+        if au.x.len() != n {
+            (au.x, au.x_next) = (DVector::zeros(n), DVector::zeros(n));
+        }
+        au.x.copy_from(&history.x_s);
+        for _ in 0..=i {
+            model.a.mul_to(&au.x, &mut au.x_next);
+            std::mem::swap(&mut au.x, &mut au.x_next);
+        }
+        let u_s = history.u_s[0];
+        au.inputs.clear();
+        au.inputs.push(Some(u_s));
+        au.inputs
+            .extend(history.sent.iter().map(|v| v.as_ref().map(|v| v[0])));
+        let lp1 = st.lags + 1;
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        let mut violated = false;
+        for (row, p) in st.prefix.chunks_exact(lp1).enumerate() {
+            let mut free = set.g_x[(row, 0)] * au.x[0];
+            for d in 1..n {
+                free += set.g_x[(row, d)] * au.x[d];
+            }
+            let g = set.g_u[(row, 0)];
+            let mut worst = 0.0;
+            for (j, d) in au.inputs.iter().enumerate().skip(1).rev() {
+                if let Some(d) = d {
+                    worst += ((p[i - j + 1] + g) * d).max(0.0);
+                }
+            }
+            worst += (p[i + 1] + g) * u_s;
+            let c = set.poly.b[row] - free - worst;
+            // The rows as `scalar_interval` reads them.
+            if g.abs() < 1e-14 {
+                violated |= c < -V_FREE_ROW_TOL;
+            } else if g > 0.0 {
+                hi = hi.min(c / g);
+            } else {
+                lo = lo.max(c / g);
+            }
+        }
+        if violated || !(lo <= hi) {
+            diag.infeasible += 1;
+            return None;
+        }
+        let pending = history.sent.iter().flatten().map(|d| d[0]);
+        let u_all = pending.clone().fold(u_s, |acc, d| acc + d);
+        let v = au_scalar_choice(r, u_s, pending, u_all, (lo, hi), au);
+        // A zero increment changes nothing: send an empty packet and keep the uncertainty small.
+        (v.abs() > 1e-12).then(|| history.vector(1, v))
+    }
 }
 
 /// Scalar AU step: the v in [lo, hi] minimizing min_Θ |r - û(Θ) - v| (eq. 3.31), ties broken
-/// towards the all-arrived input.
+/// towards the all-arrived input; the buffers of `au` hold the reachable inputs.
 fn au_scalar_choice(
     r: f64,
     u_s: f64,
-    pending: &[&DVector<f64>],
+    pending: impl Iterator<Item = f64>,
     u_all: f64,
-    lo: f64,
-    hi: f64,
+    (lo, hi): (f64, f64),
+    au: &mut AuScratch,
 ) -> f64 {
-    let nonzero: Vec<f64> = pending.iter().map(|d| d[0]).filter(|d| *d != 0.0).collect();
-    let candidates: Vec<f64> = if nonzero.len() <= AU_EXACT_COST_LIMIT {
-        let mut sums = vec![u_s];
-        for d in &nonzero {
-            let more: Vec<f64> = sums.iter().map(|s| s + d).collect();
-            sums.extend(more);
+    au.nonzero.clear();
+    au.nonzero.extend(pending.filter(|d| *d != 0.0));
+    au.sums.clear();
+    if au.nonzero.len() <= AU_EXACT_COST_LIMIT {
+        au.sums.push(u_s);
+        for d in &au.nonzero {
+            for k in 0..au.sums.len() {
+                au.sums.push(au.sums[k] + d);
+            }
         }
-        sums
     } else {
         // Interval hull of the reachable applied inputs.
-        let neg: f64 = nonzero.iter().filter(|d| **d < 0.0).sum();
-        let pos: f64 = nonzero.iter().filter(|d| **d > 0.0).sum();
+        let neg: f64 = au.nonzero.iter().filter(|d| **d < 0.0).sum();
+        let pos: f64 = au.nonzero.iter().filter(|d| **d > 0.0).sum();
         let (a, b) = (u_s + neg, u_s + pos);
-        vec![(r - u_all.clamp(lo, hi)).clamp(a, b)]
-    };
+        au.sums.push((r - u_all.clamp(lo, hi)).clamp(a, b));
+    }
     let mut best = (f64::INFINITY, f64::INFINITY, 0.0);
-    for u_hat in candidates {
+    for &u_hat in &au.sums {
         let v = (r - u_hat).clamp(lo, hi);
         let key = ((r - u_hat - v).abs(), (u_hat - u_all).abs());
         if key.0 < best.0 - 1e-15 || ((key.0 - best.0).abs() <= 1e-15 && key.1 < best.1) {

@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 use nalgebra::{DMatrix, DVector, RowDVector};
 use wire::{Command, Downlink};
 
-use super::design::{BRUTE_FORCE_LIMIT, RgDesign, WorstCase};
+use super::design::{BRUTE_FORCE_LIMIT, CoefTable, RgDesign, WorstCase};
 use crate::lp::{self, QpOutcome};
 use crate::{Diagnostics, GovernorError};
 
@@ -38,6 +38,8 @@ pub(super) struct History {
     pub(super) u_s: DVector<f64>,
     /// sent[k] is the command (input or increment) sent for step s + 1 + k; `None` = empty.
     pub(super) sent: Vec<Option<DVector<f64>>>,
+    /// Vectors of commands no longer needed, reused for new ones (no allocation per step).
+    pub(super) pool: Vec<DVector<f64>>,
 }
 
 impl History {
@@ -48,6 +50,7 @@ impl History {
             x_s: DVector::from_column_slice(&initial.x),
             u_s: DVector::from_column_slice(&initial.u),
             sent: Vec::new(),
+            pool: Vec::new(),
         })
     }
 
@@ -57,12 +60,27 @@ impl History {
             return false;
         }
         let drop = ((d.step - self.s) as usize).min(self.sent.len());
-        self.sent.drain(..drop);
+        for v in self.sent.drain(..drop).flatten() {
+            if self.pool.len() < POOL {
+                self.pool.push(v);
+            }
+        }
         self.s = d.step;
         // check_downlink holds the dimensions: copied in place, no allocation.
         self.x_s.copy_from_slice(&d.x);
         self.u_s.copy_from_slice(&d.u);
         true
+    }
+
+    /// A vector of length m holding `value` everywhere, from the pool when one is left.
+    pub(super) fn vector(&mut self, m: usize, value: f64) -> DVector<f64> {
+        match self.pool.pop() {
+            Some(mut v) if v.len() == m => {
+                v.fill(value);
+                v
+            }
+            _ => DVector::from_element(m, value),
+        }
     }
 
     /// Blackout length i_t for computing step t, padding steps nothing was sent for.
@@ -78,6 +96,9 @@ impl History {
         Some(i)
     }
 }
+
+/// Command vectors kept for reuse (the longest run of reports dropped at once rarely exceeds it).
+const POOL: usize = 64;
 
 pub(super) fn check_downlink(d: &Downlink, n: usize, m: usize) -> Result<(), GovernorError> {
     if d.x.len() != n || d.u.len() != m {
@@ -222,6 +243,83 @@ pub(super) struct SetTables {
     pub(super) lags: usize,
     /// Per row, lags + 1 entries: P[L] = Σ_{l < L} c_{r,l}, summed in lag order.
     pub(super) prefix: Vec<f64>,
+    /// The exact sets' rows split by the sign of g (g > 0, g < 0, g = 0) for the dense step of
+    /// short blackouts; empty for the tail set.
+    pub(super) groups: Vec<Group>,
+}
+
+/// The rows of one exact set whose g has one sign, laid out for products over all rows at once.
+#[derive(Debug, Default)]
+pub(super) struct Group {
+    /// Their indices in the set, in order.
+    pub(super) idx: Vec<usize>,
+    /// G_x column by column: gx[d * len + k] = G_{idx[k], d}.
+    pub(super) gx: Vec<f64>,
+    /// Lag by lag: coef[l * len + k] = c_{idx[k], l}.
+    pub(super) coef: Vec<f64>,
+    /// Right-hand sides b.
+    pub(super) b: Vec<f64>,
+    /// The v-coefficients g.
+    pub(super) g: Vec<f64>,
+}
+
+impl Group {
+    /// The rows of `set` split by the sign of g (g > 0, g < 0, |g| < 1e-14: the test of the
+    /// lazy step), each group in the set's order, with the coefficients of `table`.
+    pub(super) fn split(set: &crate::moas::MoasSet, table: &CoefTable) -> Vec<Group> {
+        let (n, lags) = (set.g_x.ncols(), table.lags());
+        let sign = |g: f64| {
+            if g.abs() < 1e-14 {
+                2
+            } else if g > 0.0 {
+                0
+            } else {
+                1
+            }
+        };
+        (0..3)
+            .map(|side| {
+                let idx: Vec<usize> = (0..set.rows())
+                    .filter(|&r| sign(set.g_u[(r, 0)]) == side)
+                    .collect();
+                let gx = (0..n)
+                    .flat_map(|d| idx.iter().map(move |&r| set.g_x[(r, d)]))
+                    .collect();
+                let coef = (0..lags)
+                    .flat_map(|l| idx.iter().map(move |&r| table.row(r)[l]))
+                    .collect();
+                Group {
+                    gx,
+                    coef,
+                    b: idx.iter().map(|&r| set.poly.b[r]).collect(),
+                    g: idx.iter().map(|&r| set.g_u[(r, 0)]).collect(),
+                    idx,
+                }
+            })
+            .collect()
+    }
+}
+
+/// The working memory of one row group in the dense step.
+#[derive(Clone, Debug, Default)]
+pub(super) struct GroupScratch {
+    /// G_r A^(i+1) x_s.
+    pub(super) free: Vec<f64>,
+    /// The bound of v the row gives (the slack itself for g = 0), exact once refined.
+    pub(super) val: Vec<f64>,
+    /// Refined by the exact program.
+    pub(super) exact: Vec<bool>,
+}
+
+/// The working memory of the scalar Additive Update step, reused across steps.
+#[derive(Clone, Debug, Default)]
+pub(super) struct AuScratch {
+    pub(super) x: DVector<f64>,
+    pub(super) x_next: DVector<f64>,
+    /// The candidate of each relative step (u_s, then the increments; `None` = empty).
+    pub(super) inputs: Vec<Option<f64>>,
+    pub(super) nonzero: Vec<f64>,
+    pub(super) sums: Vec<f64>,
 }
 
 impl LazyTables {
@@ -275,18 +373,24 @@ pub(super) struct LazyScratch {
     pub(super) env: Envelope,
     /// Prefix sums of a row whose lags run past the coefficient table (very long blackouts).
     pub(super) long_prefix: Vec<f64>,
+    /// The dense step's row groups (see [`Group`]).
+    pub(super) groups: [GroupScratch; 3],
+    /// (s, i) of the free state held in `xv` (A^(i+1) x_s), to extend it by one step.
+    pub(super) xv_key: Option<(u64, usize)>,
 }
 
 /// The working memory of one scalar RR step.
 #[derive(Clone)]
 pub(super) struct Scratch {
     pub(super) lazy: LazyScratch,
+    pub(super) au: AuScratch,
 }
 
 impl Scratch {
     fn new() -> Self {
         Self {
             lazy: LazyScratch::default(),
+            au: AuScratch::default(),
         }
     }
 }

@@ -19,6 +19,10 @@ pub enum WorstCase {
     FullDynamicProgram,
     /// Enumeration of all 2^i patterns (the oracle; only for short blackouts).
     BruteForce,
+    /// [`WorstCase::DynamicProgram`] without the dense path of short blackouts (the step as it
+    /// was before it): the same decisions, kept only so that a benchmark measures both in one run.
+    #[doc(hidden)]
+    Baseline,
 }
 
 /// Longest blackout for which [`WorstCase::BruteForce`] is accepted.

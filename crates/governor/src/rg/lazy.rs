@@ -17,14 +17,17 @@
 
 use nalgebra::{DMatrix, DVector, RowDVector};
 
-use super::core::{Core, Envelope, LazyTables, Line, Run, SetTables, V_FREE_ROW_TOL};
+use super::core::{
+    Core, Envelope, Group, History, LazyScratch, LazyTables, Line, Run, SetTables, V_FREE_ROW_TOL,
+};
 use super::design::RgDesign;
 
 /// Steps of a blackout whose coefficients enter the cheap bounds one by one, with the candidate
 /// range of their own step (older steps are bounded by blocks).
-const LAZY_EXACT_STEPS: usize = 24;
+pub(super) const LAZY_EXACT_STEPS: usize = 24;
 
-fn set_tables<'a>(design: &RgDesign, tables: &'a LazyTables, i: usize) -> &'a SetTables {
+/// The per-set tables of blackout `i`, built on first use.
+pub(super) fn set_tables<'a>(design: &RgDesign, tables: &'a LazyTables, i: usize) -> &'a SetTables {
     let exact = i < design.moas.sets.len();
     let slot = if exact { i } else { design.moas.sets.len() };
     tables.sets[slot].get_or_init(|| {
@@ -51,6 +54,11 @@ fn set_tables<'a>(design: &RgDesign, tables: &'a LazyTables, i: usize) -> &'a Se
             free_map: map.as_slice().to_vec(),
             lags,
             prefix,
+            groups: if exact {
+                Group::split(set, table)
+            } else {
+                Vec::new()
+            },
         }
     })
 }
@@ -138,7 +146,7 @@ impl Envelope {
 }
 
 /// The exact worst case of one row from its prefix sums `p` (P[L] = Σ_{l < L} c_l, L <= i + 1).
-fn worst(p: &[f64], i: usize, runs: &[Run], env: &mut Envelope) -> f64 {
+pub(super) fn worst(p: &[f64], i: usize, runs: &[Run], env: &mut Envelope) -> f64 {
     env.clear();
     for run in runs.iter().rev() {
         let x = env.xs[run.slot];
@@ -168,6 +176,52 @@ fn worst(p: &[f64], i: usize, runs: &[Run], env: &mut Envelope) -> f64 {
     }
     // runs always start with relative step 0 (u_s is always known).
     f64::NEG_INFINITY
+}
+
+/// The candidates of the blackout (u_s, then what was sent; `None` = empty) and, per relative
+/// step j, the largest and smallest of those of steps 0..=j (what can be held at j).
+pub(super) fn candidates(sc: &mut LazyScratch, history: &History) {
+    sc.scalars.clear();
+    sc.scalars.push(Some(history.u_s[0]));
+    sc.scalars
+        .extend(history.sent.iter().map(|v| v.as_ref().map(|v| v[0])));
+    sc.hi.clear();
+    sc.lo.clear();
+    let (mut h, mut l) = (f64::NEG_INFINITY, f64::INFINITY);
+    for v in &sc.scalars {
+        if let Some(v) = v {
+            h = h.max(*v);
+            l = l.min(*v);
+        }
+        sc.hi.push(h);
+        sc.lo.push(l);
+    }
+}
+
+/// The runs of the candidates (merged when `merge`, else one per step) and their distinct
+/// values, the envelope's query points.
+pub(super) fn runs(sc: &mut LazyScratch, merge: bool) {
+    let env = &mut sc.env;
+    env.xs.clear();
+    env.xs.extend(sc.scalars.iter().flatten().copied());
+    env.xs.sort_by(f64::total_cmp);
+    // By bits: -0.0 and 0.0 are distinct query points under total_cmp.
+    env.xs.dedup_by(|a, b| a.to_bits() == b.to_bits());
+    env.nodes.resize(4 * env.xs.len().max(1), None);
+    sc.runs.clear();
+    for (j, v) in sc.scalars.iter().enumerate() {
+        let Some(v) = v else { continue };
+        match sc.runs.last_mut() {
+            Some(run) if merge && run.q + 1 == j && env.xs[run.slot].to_bits() == v.to_bits() => {
+                run.q = j;
+            }
+            _ => {
+                // Every candidate is a query point: the search always finds it.
+                let (Ok(slot) | Err(slot)) = env.xs.binary_search_by(|p| p.total_cmp(v));
+                sc.runs.push(Run { p: j, q: j, slot });
+            }
+        }
+    }
 }
 
 /// The admissible interval of the new input for blackout `i` (scalar input, zero-order hold):
@@ -201,6 +255,7 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
             (sc.xv, sc.xv_next, sc.xt) =
                 (DVector::zeros(n), DVector::zeros(n), RowDVector::zeros(n));
         }
+        sc.xv_key = None;
         sc.xv.copy_from(&history.x_s);
         for _ in 0..=i {
             model.a.mul_to(&sc.xv, &mut sc.xv_next);
@@ -233,22 +288,7 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
         );
     }
 
-    sc.scalars.clear();
-    sc.scalars.push(Some(history.u_s[0]));
-    sc.scalars
-        .extend(history.sent.iter().map(|v| v.as_ref().map(|v| v[0])));
-    // Candidates that can be held at relative step j are those of steps 0..=j.
-    sc.hi.clear();
-    sc.lo.clear();
-    let (mut h, mut l) = (f64::NEG_INFINITY, f64::INFINITY);
-    for v in &sc.scalars {
-        if let Some(v) = v {
-            h = h.max(*v);
-            l = l.min(*v);
-        }
-        sc.hi.push(h);
-        sc.lo.push(l);
-    }
+    candidates(sc, history);
     let (hi, lo) = (&sc.hi, &sc.lo);
     let in_table = i.min(table.lags() - 1);
     let recent = i.min(LAZY_EXACT_STEPS);
@@ -291,32 +331,9 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
         sc.slack.push(set.poly.b[r] - ub);
     }
 
-    // The runs of equal candidates and their distinct values (the envelope's query points).
-    let env = &mut sc.env;
-    env.xs.clear();
-    env.xs.extend(sc.scalars.iter().flatten().copied());
-    env.xs.sort_by(f64::total_cmp);
-    // By bits: -0.0 and 0.0 are distinct query points under total_cmp.
-    env.xs.dedup_by(|a, b| a.to_bits() == b.to_bits());
-    env.nodes.resize(4 * env.xs.len().max(1), None);
-    sc.runs.clear();
-    for (j, v) in sc.scalars.iter().enumerate() {
-        let Some(v) = v else { continue };
-        match sc.runs.last_mut() {
-            // Runs are merged past the exact sets only: there the blackouts are long; within them
-            // every step keeps its own line, the arithmetic of the evaluation of every row.
-            Some(run)
-                if !exact_set && run.q + 1 == j && env.xs[run.slot].to_bits() == v.to_bits() =>
-            {
-                run.q = j;
-            }
-            _ => {
-                // Every candidate is a query point: the search always finds it.
-                let (Ok(slot) | Err(slot)) = env.xs.binary_search_by(|p| p.total_cmp(v));
-                sc.runs.push(Run { p: j, q: j, slot });
-            }
-        }
-    }
+    // Runs are merged past the exact sets only: there the blackouts are long; within them
+    // every step keeps its own line, the arithmetic of the evaluation of every row.
+    runs(sc, !exact_set);
     sc.exact.clear();
     sc.exact.resize(rows, false);
     // Lags past the table (very long blackouts) come from the impulse responses.

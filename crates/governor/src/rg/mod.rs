@@ -3,6 +3,7 @@
 
 mod additive;
 mod core;
+mod dense;
 mod design;
 mod event;
 mod lazy;

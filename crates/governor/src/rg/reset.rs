@@ -63,7 +63,11 @@ impl ReferenceReset {
         i: usize,
         target: &DVector<f64>,
     ) -> Result<Option<DVector<f64>>, GovernorError> {
-        if core.opts.worst_case == WorstCase::DynamicProgram && core.design.model.m() == 1 {
+        if matches!(
+            core.opts.worst_case,
+            WorstCase::DynamicProgram | WorstCase::Baseline
+        ) && core.design.model.m() == 1
+        {
             return Self::decide_scalar_lazy(core, i, target);
         }
         let pred = Prediction::new(&core.design, &core.history, i);
@@ -122,7 +126,7 @@ impl ReferenceReset {
         i: usize,
         target: &DVector<f64>,
     ) -> Result<Option<DVector<f64>>, GovernorError> {
-        let Some((lo, hi)) = super::lazy::interval(core, i) else {
+        let Some((lo, hi)) = super::dense::interval(core, i) else {
             core.diag.infeasible += 1;
             return Ok(None);
         };
