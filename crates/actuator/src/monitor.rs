@@ -96,7 +96,13 @@ struct Rows {
     width: usize,
     a: Vec<f64>,
     b: Vec<f64>,
+    /// The rows of the full blocks of `LANES` again, per block column by column (one lane per
+    /// row), for the membership check over a block of rows at once.
+    blocks: Vec<[f64; LANES]>,
 }
+
+/// Rows checked at once by [`Rows::holds`].
+const LANES: usize = 8;
 
 impl Rows {
     fn new(what: &str, p: &PairRows, width: usize, tol: f64) -> Result<Self, ActuatorError> {
@@ -120,19 +126,40 @@ impl Rows {
             return Err(bad(format!("{what}: a right-hand side is not finite")));
         }
         let b = p.rhs.iter().map(|h| h + tol * h.abs().max(1.0)).collect();
-        Ok(Rows { width, a, b })
+        let blocks = a
+            .chunks_exact((width * LANES).max(1))
+            .flat_map(|blk| (0..width).map(move |j| std::array::from_fn(|q| blk[q * width + j])))
+            .collect();
+        Ok(Rows {
+            width,
+            a,
+            b,
+            blocks,
+        })
     }
 
-    /// Every row holds for z = (x, v) (false on NaN).
+    /// Every row holds for z = (x, v) (false on NaN). Each row's left-hand side is the sum of
+    /// the x part and the v part, each summed in column order, as [`dot`] sums them.
     fn holds(&self, x: &[f64], v: &[f64]) -> bool {
         let n = x.len();
-        self.a
-            .chunks_exact(self.width)
-            .zip(&self.b)
-            .all(|(row, b)| {
-                let lhs = dot(&row[..n], x) + dot(&row[n..], v);
-                lhs <= *b
-            })
+        let mut ok = true;
+        let mut full = 0;
+        if n + v.len() == self.width {
+            let blocks = self.blocks.chunks_exact(self.width.max(1));
+            for (blk, b) in blocks.zip(self.b.chunks_exact(LANES)) {
+                let (cx, cv) = blk.split_at(n);
+                let (sx, sv) = (block_dot(cx, x), block_dot(cv, v));
+                for ((sx, sv), b) in sx.iter().zip(&sv).zip(b) {
+                    ok &= sx + sv <= *b;
+                }
+                full += 1;
+            }
+        }
+        let rest = self.a.chunks_exact(self.width).zip(&self.b).skip(full * LANES);
+        ok && rest.into_iter().all(|(row, b)| {
+            let lhs = dot(&row[..n], x) + dot(&row[n..], v);
+            lhs <= *b
+        })
     }
 
     /// The interval of v_i with x and the other entries of v fixed, or `None` when empty.
@@ -155,6 +182,17 @@ impl Rows {
         }
         (lo <= hi).then_some((lo, hi))
     }
+}
+
+/// The dot products of `LANES` rows stored column by column in `cols` with `z`.
+fn block_dot(cols: &[[f64; LANES]], z: &[f64]) -> [f64; LANES] {
+    let mut s = [-0.0f64; LANES];
+    for (col, zj) in cols.iter().zip(z) {
+        for q in 0..LANES {
+            s[q] += col[q] * zj;
+        }
+    }
+    s
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {

@@ -5,12 +5,18 @@
 //! the screened MOAS sets the governor used before the redundancy removal (the old RG path), and
 //! with `--controller none` (the loop without a governor), and eight runs in parallel (the batch
 //! mode's shape, per core: divide by the pool's workers).
+//!
+//! Throughput by controller (`throughput/*`, 1,000 steps at Bernoulli 0.5 on both links):
+//! `rg-rr`, `rg-au`, `rg-event` and `none` as `safeloop sim` builds them, and `rg-rr` / `rg-au`
+//! with the governor step as it was before the dense step of short blackouts
+//! (`WorstCase::Baseline`, swapped into the same parts): the before/after ratio in one run.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::DVector;
 use netem::channel::{ArrivalProcess, ChannelSpec};
+use governor::rg::{AdditiveUpdate, ReferenceReset, RgOptions, WorstCase};
 use sim::{ControllerKind, DesignCache, Engine, SimConfig};
 use wire::{Downlink, Uplink};
 
@@ -83,6 +89,72 @@ fn engine_seed(cfg: &SimConfig, cache: &DesignCache, seed: u64) -> u64 {
     stats.violations
 }
 
+/// A run of `kind`; with `baseline`, its governor is the step before the dense one.
+fn engine_kind(cfg: &SimConfig, cache: &DesignCache, baseline: bool) -> u64 {
+    let (mut parts, _) = cfg.parts(1, cache).expect("parts");
+    if baseline {
+        let model = parts.plant.model().clone();
+        let opts = cfg.effective_options();
+        let design =
+            sim::catalogue::rg_design(cfg.controller, &model, &opts, cache).expect("design");
+        let initial = Downlink {
+            step: 0,
+            x: parts.x0.clone(),
+            u: parts.u0.clone(),
+            s: vec![],
+        };
+        let rg = RgOptions {
+            max_blackout: opts.max_blackout,
+            worst_case: WorstCase::Baseline,
+        };
+        parts.controller = match cfg.controller {
+            ControllerKind::RgRr => {
+                Box::new(ReferenceReset::new(design, &initial, rg).expect("rr"))
+            }
+            ControllerKind::RgAu => {
+                Box::new(AdditiveUpdate::new(design, &initial, rg).expect("au"))
+            }
+            other => panic!("no baseline for {other:?}"),
+        };
+    }
+    let (stats, _) = Engine::new(parts).expect("engine").run(false).expect("run");
+    stats.violations
+}
+
+fn throughput(c: &mut Criterion) {
+    let cache = DesignCache::new();
+    let kinds = [
+        ControllerKind::RgRr,
+        ControllerKind::RgAu,
+        ControllerKind::RgEvent,
+        ControllerKind::None,
+    ];
+    let configs: Vec<SimConfig> = kinds
+        .iter()
+        .map(|&k| {
+            let mut cfg = config();
+            cfg.controller = k;
+            // Build the designs once, outside the measurement.
+            let _ = engine_kind(&cfg, &cache, false);
+            cfg
+        })
+        .collect();
+    let mut group = c.benchmark_group("throughput");
+    group.sample_size(20);
+    for cfg in &configs {
+        let name = cfg.controller.name();
+        group.bench_function(name, |b| {
+            b.iter(|| black_box(engine_kind(cfg, &cache, false)))
+        });
+        if matches!(cfg.controller, ControllerKind::RgRr | ControllerKind::RgAu) {
+            group.bench_function(format!("{name}_baseline"), |b| {
+                b.iter(|| black_box(engine_kind(cfg, &cache, true)))
+            });
+        }
+    }
+    group.finish();
+}
+
 fn one_loop(c: &mut Criterion) {
     let cfg = config();
     let cache = DesignCache::new();
@@ -128,5 +200,5 @@ fn one_loop(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, one_loop);
+criterion_group!(benches, throughput, one_loop);
 criterion_main!(benches);

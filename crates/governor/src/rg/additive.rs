@@ -212,3 +212,116 @@ impl Controller for AdditiveUpdate {
         self.0.diag.clone()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    use wire::{Command, Downlink};
+
+    use super::*;
+    use crate::rg::dense::tests::segway;
+
+    /// Counts the allocations of the calling thread (tests run on several threads at once).
+    struct Counting;
+
+    thread_local! {
+        static ALLOCS: Cell<u64> = const { Cell::new(0) };
+    }
+
+    fn count() {
+        ALLOCS.with(|c| c.set(c.get() + 1));
+    }
+
+    // SAFETY: every call is forwarded to the system allocator unchanged.
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            count();
+            // SAFETY: the caller's contract, passed on.
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            // SAFETY: the caller's contract, passed on.
+            unsafe { System.dealloc(ptr, layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
+            count();
+            // SAFETY: the caller's contract, passed on.
+            unsafe { System.realloc(ptr, layout, size) }
+        }
+    }
+
+    #[global_allocator]
+    static GLOBAL: Counting = Counting;
+
+    #[test]
+    fn a_step_allocates_nothing_but_the_command_it_returns() {
+        let design = segway();
+        let model = &design.model;
+        let r = model
+            .reference_to_input(&DVector::from_element(1, 3.0))
+            .unwrap()[0];
+        let mut au = AdditiveUpdate::new(
+            design.clone(),
+            &Downlink {
+                step: 0,
+                x: vec![0.0; model.n()],
+                u: vec![0.0],
+                s: vec![],
+            },
+            RgOptions::default(),
+        )
+        .unwrap();
+        // Blackouts of every length 0..=24, twice: the first pass grows the buffers and the
+        // tables; the second must not allocate except the returned command.
+        let (mut t, mut x, mut u) = (0u64, DVector::zeros(model.n()), 0.0);
+        let (mut measured, mut sent) = (0, 0);
+        for pass in 0..2 {
+            for blackout in 0..=24u64 {
+                for k in 0..=blackout {
+                    t += 1;
+                    let report = (k == 0).then(|| Downlink {
+                        step: t - 1,
+                        x: x.as_slice().to_vec(),
+                        u: vec![u],
+                        s: vec![],
+                    });
+                    let before = ALLOCS.with(Cell::get);
+                    let command = au.compute(t, report.as_ref(), &[r]);
+                    let allocs = ALLOCS.with(Cell::get) - before;
+                    if let Command::Input(v) = &command {
+                        u += v[0];
+                        sent += u64::from(pass == 1);
+                    }
+                    if pass == 1 {
+                        let expected = u64::from(matches!(command, Command::Input(_)));
+                        assert_eq!(allocs, expected, "t={t}, blackout {blackout}: {command:?}");
+                        measured += 1;
+                    }
+                    drop(report);
+                    x = &model.a * &x + &model.b * DVector::from_element(1, u);
+                }
+            }
+        }
+        assert!(measured > 300 && sent > 50, "{measured} steps, {sent} inputs");
+        // The counter sees the step before it: the prediction allocates its matrices.
+        let mut old = AdditiveUpdate::new(
+            design.clone(),
+            &Downlink {
+                step: t,
+                x: x.as_slice().to_vec(),
+                u: vec![u],
+                s: vec![],
+            },
+            RgOptions {
+                worst_case: WorstCase::Baseline,
+                ..RgOptions::default()
+            },
+        )
+        .unwrap();
+        let before = ALLOCS.with(Cell::get);
+        old.compute(t + 1, None, &[r]);
+        assert!(ALLOCS.with(Cell::get) - before > 3);
+    }
+}

@@ -248,24 +248,30 @@ pub(super) struct SetTables {
     pub(super) groups: Vec<Group>,
 }
 
-/// The rows of one exact set whose g has one sign, laid out for products over all rows at once.
+/// The rows of one exact set whose g has one sign, laid out for products over all rows at once:
+/// in blocks of [`LANES`] rows, each block's numbers lane by lane.
 #[derive(Debug, Default)]
 pub(super) struct Group {
     /// Their indices in the set, in order.
     pub(super) idx: Vec<usize>,
-    /// G_x column by column: gx[d * len + k] = G_{idx[k], d}.
-    pub(super) gx: Vec<f64>,
-    /// Lag by lag: coef[l * len + k] = c_{idx[k], l}.
-    pub(super) coef: Vec<f64>,
-    /// Right-hand sides b.
-    pub(super) b: Vec<f64>,
-    /// The v-coefficients g.
-    pub(super) g: Vec<f64>,
+    /// Per block, G_x column by column: gx[k * n + d][q] = G_{idx[k LANES + q], d}.
+    pub(super) gx: Vec<[f64; LANES]>,
+    /// Per block, lag by lag: coef[k * lags + l][q] = c_{idx[k LANES + q], l}.
+    pub(super) coef: Vec<[f64; LANES]>,
+    /// Per block, the right-hand sides b.
+    pub(super) b: Vec<[f64; LANES]>,
+    /// Per block, the v-coefficients g.
+    pub(super) g: Vec<[f64; LANES]>,
 }
+
+/// Rows of a [`Group`] computed at once (groups are padded to a multiple of it).
+pub(super) const LANES: usize = 8;
 
 impl Group {
     /// The rows of `set` split by the sign of g (g > 0, g < 0, |g| < 1e-14: the test of the
-    /// lazy step), each group in the set's order, with the coefficients of `table`.
+    /// lazy step), each group in the set's order, with the coefficients of `table`. Each group
+    /// is padded to whole blocks with rows 0 <= +inf (g = 1, or -1 on the g < 0 side), which
+    /// bound v by ±inf and so never decide it.
     pub(super) fn split(set: &crate::moas::MoasSet, table: &CoefTable) -> Vec<Group> {
         let (n, lags) = (set.g_x.ncols(), table.lags());
         let sign = |g: f64| {
@@ -282,31 +288,37 @@ impl Group {
                 let idx: Vec<usize> = (0..set.rows())
                     .filter(|&r| sign(set.g_u[(r, 0)]) == side)
                     .collect();
-                let gx = (0..n)
-                    .flat_map(|d| idx.iter().map(move |&r| set.g_x[(r, d)]))
-                    .collect();
-                let coef = (0..lags)
-                    .flat_map(|l| idx.iter().map(move |&r| table.row(r)[l]))
-                    .collect();
-                Group {
-                    gx,
-                    coef,
-                    b: idx.iter().map(|&r| set.poly.b[r]).collect(),
-                    g: idx.iter().map(|&r| set.g_u[(r, 0)]).collect(),
-                    idx,
+                let pad_g = if side == 1 { -1.0 } else { 1.0 };
+                // Lane q of block k: row idx[k LANES + q], or the padding value.
+                let lanes = |k: usize, f: &dyn Fn(usize) -> f64, pad: f64| {
+                    std::array::from_fn(|q| idx.get(k * LANES + q).map_or(pad, |&r| f(r)))
+                };
+                let blocks = idx.len().div_ceil(LANES);
+                let mut group = Group::default();
+                for k in 0..blocks {
+                    for d in 0..n {
+                        group.gx.push(lanes(k, &|r| set.g_x[(r, d)], 0.0));
+                    }
+                    for l in 0..lags {
+                        group.coef.push(lanes(k, &|r| table.row(r)[l], 0.0));
+                    }
+                    group.b.push(lanes(k, &|r| set.poly.b[r], f64::INFINITY));
+                    group.g.push(lanes(k, &|r| set.g_u[(r, 0)], pad_g));
                 }
+                group.idx = idx;
+                group
             })
             .collect()
     }
 }
 
-/// The working memory of one row group in the dense step.
+/// The working memory of one row group in the dense step (padded as the group).
 #[derive(Clone, Debug, Default)]
 pub(super) struct GroupScratch {
     /// G_r A^(i+1) x_s.
-    pub(super) free: Vec<f64>,
+    pub(super) free: Vec<[f64; LANES]>,
     /// The bound of v the row gives (the slack itself for g = 0), exact once refined.
-    pub(super) val: Vec<f64>,
+    pub(super) val: Vec<[f64; LANES]>,
     /// Refined by the exact program.
     pub(super) exact: Vec<bool>,
 }

@@ -11,7 +11,7 @@
 
 use nalgebra::DVector;
 
-use super::core::{Core, GroupScratch, LazyTables, V_FREE_ROW_TOL};
+use super::core::{Core, GroupScratch, LANES, LazyTables, V_FREE_ROW_TOL};
 use super::design::{RgDesign, WorstCase};
 use super::lazy::{self, LAZY_EXACT_STEPS};
 
@@ -59,31 +59,39 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
     sc.xv_key = Some((history.s, i));
     lazy::candidates(sc, history);
 
+    let x = sc.xv.as_slice();
+    let lags = i + 1;
     for ((grp, gs), side) in st.groups.iter().zip(sc.groups.iter_mut()).zip(0..) {
-        let len = grp.idx.len();
-        // G_r x: summed from 0.0 in column order, as the row's dot product.
+        let blocks = grp.b.len();
         gs.free.clear();
-        gs.free.resize(len, 0.0);
-        for (xd, col) in sc.xv.iter().zip(grp.gx.chunks_exact(len.max(1))) {
-            for (f, c) in gs.free.iter_mut().zip(col) {
-                *f += c * xd;
-            }
-        }
-        // The bound: every lag with the candidate range of its own step.
+        gs.free.resize(blocks, [0.0; LANES]);
         gs.val.clear();
-        gs.val.extend_from_slice(&gs.free);
-        for (lag, c) in grp.coef.chunks_exact(len.max(1)).take(i + 1).enumerate() {
-            let (h, l) = (sc.hi[i - lag], sc.lo[i - lag]);
-            for (u, c) in gs.val.iter_mut().zip(c) {
-                *u += (c * h).max(c * l);
+        gs.val.resize(blocks, [0.0; LANES]);
+        gs.exact.clear();
+        gs.exact.resize(blocks * LANES, false);
+        let rows = gs.free.iter_mut().zip(gs.val.iter_mut());
+        for (k, (free, val)) in rows.enumerate() {
+            // G_r x: summed from 0.0 in column order, as the row's dot product.
+            let mut f = [0.0f64; LANES];
+            for (c, xd) in grp.gx[k * n..(k + 1) * n].iter().zip(x) {
+                for q in 0..LANES {
+                    f[q] += c[q] * xd;
+                }
+            }
+            *free = f;
+            // The bound: every lag with the candidate range of its own step.
+            for (lag, c) in grp.coef[k * lags..(k + 1) * lags].iter().enumerate() {
+                let (h, l) = (sc.hi[i - lag], sc.lo[i - lag]);
+                for q in 0..LANES {
+                    f[q] += (c[q] * h).max(c[q] * l);
+                }
+            }
+            let (b, g) = (&grp.b[k], &grp.g[k]);
+            for q in 0..LANES {
+                let slack = b[q] - f[q];
+                val[q] = if side == 2 { slack } else { slack / g[q] };
             }
         }
-        for ((u, b), g) in gs.val.iter_mut().zip(&grp.b).zip(&grp.g) {
-            let slack = b - *u;
-            *u = if side == 2 { slack } else { slack / g };
-        }
-        gs.exact.clear();
-        gs.exact.resize(len, false);
     }
 
     let mut runs_ready = false;
@@ -91,9 +99,9 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
         // The deciding rows, chosen as the lazy step chooses them: the first smallest upper
         // bound (g > 0), the first largest lower bound (g < 0), the last violated g = 0 row.
         let [up, down, zero] = &sc.groups;
-        let hi_row = first_best(&up.val, |v, b| v < b);
-        let lo_row = first_best(&down.val, |v, b| v > b);
-        let zero_bad = zero.val.iter().rposition(|v| *v < -V_FREE_ROW_TOL);
+        let hi_row = first_best(up.val.as_flattened(), |v, b| v < b);
+        let lo_row = first_best(down.val.as_flattened(), |v, b| v > b);
+        let zero_bad = (zero.val.as_flattened().iter()).rposition(|v| *v < -V_FREE_ROW_TOL);
         let pending = [
             (0, hi_row.map(|x| x.0)),
             (1, lo_row.map(|x| x.0)),
@@ -122,11 +130,18 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
             if gs.exact[k] {
                 continue;
             }
-            let r = grp.idx[k];
-            let p = &st.prefix[r * (st.lags + 1)..(r + 1) * (st.lags + 1)];
-            let slack = grp.b[k] - gs.free[k] - lazy::worst(p, i, &sc.runs, &mut sc.env);
-            gs.val[k] = if side == 2 { slack } else { slack / grp.g[k] };
             gs.exact[k] = true;
+            // Padding never decides (its bounds are ±inf); if it did, it would stay a bound.
+            let Some(&r) = grp.idx.get(k) else { continue };
+            let p = &st.prefix[r * (st.lags + 1)..(r + 1) * (st.lags + 1)];
+            let (blk, q) = (k / LANES, k % LANES);
+            let worst = lazy::worst(p, i, &sc.runs, &mut sc.env);
+            let slack = grp.b[blk][q] - gs.free[blk][q] - worst;
+            gs.val[blk][q] = if side == 2 {
+                slack
+            } else {
+                slack / grp.g[blk][q]
+            };
             diag.exact_rows += 1;
         }
     }
@@ -142,4 +157,129 @@ fn first_best(vals: &[f64], better: impl Fn(f64, f64) -> bool) -> Option<(usize,
         }
     }
     Some(best)
+}
+
+#[cfg(test)]
+pub(super) mod tests {
+    use std::sync::{Arc, OnceLock};
+
+    use nalgebra::DVector;
+    use plant::builtin::{self, Loop};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use wire::{Command, Downlink};
+
+    use crate::Controller;
+    use crate::moas::MoasOptions;
+    use crate::rg::{AdditiveUpdate, ReferenceReset, RgDesign, RgOptions, WorstCase};
+
+    /// The Segway's design, built once for the tests of this binary.
+    pub(in crate::rg) fn segway() -> Arc<RgDesign> {
+        static DESIGN: OnceLock<Arc<RgDesign>> = OnceLock::new();
+        DESIGN
+            .get_or_init(|| {
+                let model = builtin::model("segway", Loop::PreStabilized, None).unwrap();
+                RgDesign::new(model, &MoasOptions::default()).unwrap()
+            })
+            .clone()
+    }
+
+    /// A closed loop on the design model with both links lossy (bursts of lost downlinks up to
+    /// `longest`), driving `fast` and `slow` with the same packets; every command must be the
+    /// same bits. `integrator` applies commands as increments. Returns (inputs, longest blackout).
+    pub(in crate::rg) fn same_commands(
+        fast: &mut dyn Controller,
+        slow: &mut dyn Controller,
+        design: &RgDesign,
+        integrator: bool,
+        seed: u64,
+        steps: u64,
+    ) -> (usize, usize) {
+        let model = &design.model;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut x = DVector::zeros(model.n());
+        let mut u = DVector::zeros(1);
+        let gain = model.reference_to_input(&DVector::from_element(1, 1.0)).unwrap()[0];
+        let mut r = vec![0.0];
+        let (mut inputs, mut blackout, mut longest, mut burst) = (0, 0, 0, 0usize);
+        let mut last: Option<Downlink> = None;
+        for t in 1..=steps {
+            if rng.random_bool(0.02) {
+                r = vec![gain * rng.random_range(-6.0..6.0)];
+            }
+            let (a, b) = (
+                fast.compute(t, last.as_ref(), &r),
+                slow.compute(t, last.as_ref(), &r),
+            );
+            let bits = |c: &Command| match c {
+                Command::Input(v) => v.iter().map(|v| v.to_bits()).collect(),
+                _ => Vec::new(),
+            };
+            assert_eq!(bits(&a), bits(&b), "t={t}: {a:?} vs {b:?}");
+            assert_eq!(
+                matches!(a, Command::Empty),
+                matches!(b, Command::Empty),
+                "t={t}"
+            );
+            if let Command::Input(v) = &a {
+                inputs += 1;
+                if rng.random_bool(0.6) {
+                    u[0] = if integrator { u[0] + v[0] } else { v[0] };
+                }
+            }
+            x = &model.a * &x + &model.b * &u;
+            // Lost downlinks: mostly i.i.d., sometimes a burst past the exact sets.
+            if burst == 0 && rng.random_bool(0.01) {
+                burst = rng.random_range(5..40);
+            }
+            let arrives = burst == 0 && rng.random_bool(0.5);
+            burst = burst.saturating_sub(1);
+            blackout = if arrives { 0 } else { blackout + 1 };
+            longest = longest.max(blackout);
+            last = arrives.then(|| Downlink {
+                step: t,
+                x: x.as_slice().to_vec(),
+                u: u.as_slice().to_vec(),
+                s: vec![],
+            });
+        }
+        (inputs, longest)
+    }
+
+    #[test]
+    fn the_dense_step_decides_bit_for_bit_as_the_lazy_step() {
+        let start = std::time::Instant::now();
+        let design = segway();
+        let initial = Downlink {
+            step: 0,
+            x: vec![0.0; design.model.n()],
+            u: vec![0.0],
+            s: vec![],
+        };
+        let opts = |w| RgOptions {
+            max_blackout: 1000,
+            worst_case: w,
+        };
+        for seed in 0..3 {
+            let mut fast =
+                ReferenceReset::new(design.clone(), &initial, opts(WorstCase::DynamicProgram))
+                    .unwrap();
+            let mut slow =
+                ReferenceReset::new(design.clone(), &initial, opts(WorstCase::Baseline)).unwrap();
+            let (inputs, longest) = same_commands(&mut fast, &mut slow, &design, false, seed, 3000);
+            assert!(inputs > 1000, "seed {seed}: only {inputs} inputs");
+            // Past the exact sets too (the lazy step serves both there).
+            assert!(longest > design.moas.sets.len(), "longest blackout {longest}");
+            let exact = fast.diagnostics().exact_rows;
+            assert_eq!(exact, slow.diagnostics().exact_rows, "the same rows refined");
+        }
+        // Also the Additive Update's step from the tables against its prediction.
+        let mut fast =
+            AdditiveUpdate::new(design.clone(), &initial, opts(WorstCase::DynamicProgram)).unwrap();
+        let mut slow =
+            AdditiveUpdate::new(design.clone(), &initial, opts(WorstCase::Baseline)).unwrap();
+        let (inputs, _) = same_commands(&mut fast, &mut slow, &design, true, 9, 3000);
+        assert!(inputs > 500, "AU: only {inputs} inputs");
+        assert!(start.elapsed().as_secs() < 20, "{:?}", start.elapsed());
+    }
 }
