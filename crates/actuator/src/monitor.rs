@@ -155,7 +155,11 @@ impl Rows {
                 full += 1;
             }
         }
-        let rest = self.a.chunks_exact(self.width).zip(&self.b).skip(full * LANES);
+        let rest = self
+            .a
+            .chunks_exact(self.width)
+            .zip(&self.b)
+            .skip(full * LANES);
         ok && rest.into_iter().all(|(row, b)| {
             let lhs = dot(&row[..n], x) + dot(&row[n..], v);
             lhs <= *b

@@ -14,9 +14,9 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use governor::rg::{AdditiveUpdate, ReferenceReset, RgOptions, WorstCase};
 use nalgebra::DVector;
 use netem::channel::{ArrivalProcess, ChannelSpec};
-use governor::rg::{AdditiveUpdate, ReferenceReset, RgOptions, WorstCase};
 use sim::{ControllerKind, DesignCache, Engine, SimConfig};
 use wire::{Downlink, Uplink};
 

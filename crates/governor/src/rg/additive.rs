@@ -149,7 +149,9 @@ impl AdditiveUpdate {
                 lo = lo.max(c / g);
             }
         }
-        if violated || !(lo <= hi) {
+        // NaN bounds are no interval either.
+        let ordered = lo <= hi;
+        if violated || !ordered {
             diag.infeasible += 1;
             return None;
         }
@@ -304,7 +306,10 @@ mod tests {
                 }
             }
         }
-        assert!(measured > 300 && sent > 50, "{measured} steps, {sent} inputs");
+        assert!(
+            measured > 300 && sent > 50,
+            "{measured} steps, {sent} inputs"
+        );
         // The counter sees the step before it: the prediction allocates its matrices.
         let mut old = AdditiveUpdate::new(
             design.clone(),

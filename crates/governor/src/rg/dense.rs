@@ -95,18 +95,15 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
     }
 
     let mut runs_ready = false;
+    // The deciding rows, chosen as the lazy step chooses them: the first smallest upper bound
+    // (g > 0), the first largest lower bound (g < 0), the last violated g = 0 row. A full scan
+    // also keeps the runner-up, so that a refined row that stays ahead of it needs no rescan.
+    let mut hi = Scan::new(sc.groups[0].val.as_flattened(), false);
+    let mut lo = Scan::new(sc.groups[1].val.as_flattened(), true);
     loop {
-        // The deciding rows, chosen as the lazy step chooses them: the first smallest upper
-        // bound (g > 0), the first largest lower bound (g < 0), the last violated g = 0 row.
-        let [up, down, zero] = &sc.groups;
-        let hi_row = first_best(up.val.as_flattened(), |v, b| v < b);
-        let lo_row = first_best(down.val.as_flattened(), |v, b| v > b);
-        let zero_bad = (zero.val.as_flattened().iter()).rposition(|v| *v < -V_FREE_ROW_TOL);
-        let pending = [
-            (0, hi_row.map(|x| x.0)),
-            (1, lo_row.map(|x| x.0)),
-            (2, zero_bad),
-        ];
+        let zero = sc.groups[2].val.as_flattened();
+        let zero_bad = zero.iter().rposition(|v| *v < -V_FREE_ROW_TOL);
+        let pending = [(0, hi.best.map(|x| x.0)), (1, lo.best.map(|x| x.0)), (2, zero_bad)];
         if pending
             .iter()
             .all(|&(side, k)| k.is_none_or(|k| sc.groups[side].exact[k]))
@@ -114,8 +111,8 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
             if zero_bad.is_some() {
                 return None;
             }
-            let lo = lo_row.map_or(f64::NEG_INFINITY, |x| x.1);
-            let hi = hi_row.map_or(f64::INFINITY, |x| x.1);
+            let lo = lo.best.map_or(f64::NEG_INFINITY, |x| x.1);
+            let hi = hi.best.map_or(f64::INFINITY, |x| x.1);
             return Some((lo, hi));
         }
         if !runs_ready {
@@ -137,12 +134,71 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
             let (blk, q) = (k / LANES, k % LANES);
             let worst = lazy::worst(p, i, &sc.runs, &mut sc.env);
             let slack = grp.b[blk][q] - gs.free[blk][q] - worst;
-            gs.val[blk][q] = if side == 2 {
+            let v = if side == 2 {
                 slack
             } else {
                 slack / grp.g[blk][q]
             };
+            gs.val[blk][q] = v;
             diag.exact_rows += 1;
+            match side {
+                0 => hi.refined(k, v, gs.val.as_flattened()),
+                1 => lo.refined(k, v, gs.val.as_flattened()),
+                _ => {}
+            }
+        }
+    }
+}
+
+/// The deciding row of one side: the first entry with the best value.
+struct Scan {
+    best: Option<(usize, f64)>,
+    /// The larger value is better (lower bounds).
+    max: bool,
+    /// A NaN was seen: keep the lazy step's rule (the first entry wins even when NaN).
+    nan: bool,
+}
+
+impl Scan {
+    fn new(vals: &[f64], max: bool) -> Self {
+        let mut scan = Scan {
+            best: None,
+            max,
+            nan: false,
+        };
+        scan.full(vals);
+        scan
+    }
+
+    /// The best value by a fold the compiler vectorizes, then its first position; with a NaN
+    /// the lazy step's scan itself.
+    fn full(&mut self, vals: &[f64]) {
+        self.nan = vals.iter().fold(false, |a, v| a | v.is_nan());
+        self.best = if self.nan {
+            first_best(vals, |v, b| if self.max { v > b } else { v < b })
+        } else if self.max {
+            let m = (vals.iter()).fold(f64::NEG_INFINITY, |m, &v| if v > m { v } else { m });
+            vals.iter().position(|&v| v == m).map(|k| (k, m))
+        } else {
+            let m = (vals.iter()).fold(f64::INFINITY, |m, &v| if v < m { v } else { m });
+            vals.iter().position(|&v| v == m).map(|k| (k, m))
+        };
+    }
+
+    /// Row k, the best, now holds v: it stays the best iff no other entry goes before it (a
+    /// better value, or the same one earlier); otherwise scan again.
+    fn refined(&mut self, k: usize, v: f64, vals: &[f64]) {
+        let beaten = if self.max {
+            let early = vals[..k].iter().fold(false, |a, &w| a | (w >= v));
+            early | vals[k + 1..].iter().fold(false, |a, &w| a | (w > v))
+        } else {
+            let early = vals[..k].iter().fold(false, |a, &w| a | (w <= v));
+            early | vals[k + 1..].iter().fold(false, |a, &w| a | (w < v))
+        };
+        if self.nan || v.is_nan() || beaten {
+            self.full(vals);
+        } else {
+            self.best = Some((k, v));
         }
     }
 }
@@ -199,7 +255,9 @@ pub(super) mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut x = DVector::zeros(model.n());
         let mut u = DVector::zeros(1);
-        let gain = model.reference_to_input(&DVector::from_element(1, 1.0)).unwrap()[0];
+        let gain = model
+            .reference_to_input(&DVector::from_element(1, 1.0))
+            .unwrap()[0];
         let mut r = vec![0.0];
         let (mut inputs, mut blackout, mut longest, mut burst) = (0, 0, 0, 0usize);
         let mut last: Option<Downlink> = None;
@@ -269,9 +327,16 @@ pub(super) mod tests {
             let (inputs, longest) = same_commands(&mut fast, &mut slow, &design, false, seed, 3000);
             assert!(inputs > 1000, "seed {seed}: only {inputs} inputs");
             // Past the exact sets too (the lazy step serves both there).
-            assert!(longest > design.moas.sets.len(), "longest blackout {longest}");
+            assert!(
+                longest > design.moas.sets.len(),
+                "longest blackout {longest}"
+            );
             let exact = fast.diagnostics().exact_rows;
-            assert_eq!(exact, slow.diagnostics().exact_rows, "the same rows refined");
+            assert_eq!(
+                exact,
+                slow.diagnostics().exact_rows,
+                "the same rows refined"
+            );
         }
         // Also the Additive Update's step from the tables against its prediction.
         let mut fast =
