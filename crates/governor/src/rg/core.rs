@@ -342,6 +342,28 @@ impl LazyTables {
             pow2: OnceLock::new(),
         }
     }
+
+    /// The tables of `design`, shared by every controller built on it while it lives: they
+    /// depend on the design only, and a batch of runs would otherwise build them once per run.
+    pub(super) fn shared(design: &Arc<RgDesign>) -> Arc<Self> {
+        type Registry = Vec<(std::sync::Weak<RgDesign>, Arc<LazyTables>)>;
+        static REGISTRY: std::sync::Mutex<Registry> = std::sync::Mutex::new(Vec::new());
+        let fresh = || Arc::new(LazyTables::new(design.moas.sets.len() + 1));
+        // A poisoned registry only loses the sharing.
+        let Ok(mut registry) = REGISTRY.lock() else {
+            return fresh();
+        };
+        // A design that is gone can never be upgraded again: its entry goes, and an address
+        // reused by a new design never finds the old tables.
+        registry.retain(|(d, _)| d.strong_count() > 0);
+        let weak = Arc::downgrade(design);
+        if let Some((_, t)) = registry.iter().find(|(d, _)| d.ptr_eq(&weak)) {
+            return t.clone();
+        }
+        let tables = fresh();
+        registry.push((weak, tables.clone()));
+        tables
+    }
 }
 
 /// A line y -> slope y + intercept of the envelope.
@@ -427,7 +449,7 @@ impl Core {
         Ok(Self {
             scratch: Scratch::new(),
             target: DVector::zeros(design.model.m()),
-            lazy_tables: Arc::new(LazyTables::new(design.moas.sets.len() + 1)),
+            lazy_tables: LazyTables::shared(&design),
             design,
             opts,
             history,

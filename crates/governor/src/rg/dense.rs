@@ -103,7 +103,11 @@ pub(super) fn interval(core: &mut Core, i: usize) -> Option<(f64, f64)> {
     loop {
         let zero = sc.groups[2].val.as_flattened();
         let zero_bad = zero.iter().rposition(|v| *v < -V_FREE_ROW_TOL);
-        let pending = [(0, hi.best.map(|x| x.0)), (1, lo.best.map(|x| x.0)), (2, zero_bad)];
+        let pending = [
+            (0, hi.best.map(|x| x.0)),
+            (1, lo.best.map(|x| x.0)),
+            (2, zero_bad),
+        ];
         if pending
             .iter()
             .all(|&(side, k)| k.is_none_or(|k| sc.groups[side].exact[k]))
