@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 use nalgebra::{DMatrix, DVector, RowDVector};
 use wire::{Command, Downlink};
 
-use super::design::{BRUTE_FORCE_LIMIT, RgDesign, WorstCase};
+use super::design::{BRUTE_FORCE_LIMIT, CoefTable, RgDesign, WorstCase};
 use crate::lp::{self, QpOutcome};
 use crate::{Diagnostics, GovernorError};
 
@@ -38,6 +38,8 @@ pub(super) struct History {
     pub(super) u_s: DVector<f64>,
     /// sent[k] is the command (input or increment) sent for step s + 1 + k; `None` = empty.
     pub(super) sent: Vec<Option<DVector<f64>>>,
+    /// Vectors of commands no longer needed, reused for new ones (no allocation per step).
+    pub(super) pool: Vec<DVector<f64>>,
 }
 
 impl History {
@@ -48,6 +50,7 @@ impl History {
             x_s: DVector::from_column_slice(&initial.x),
             u_s: DVector::from_column_slice(&initial.u),
             sent: Vec::new(),
+            pool: Vec::new(),
         })
     }
 
@@ -57,12 +60,27 @@ impl History {
             return false;
         }
         let drop = ((d.step - self.s) as usize).min(self.sent.len());
-        self.sent.drain(..drop);
+        for v in self.sent.drain(..drop).flatten() {
+            if self.pool.len() < POOL {
+                self.pool.push(v);
+            }
+        }
         self.s = d.step;
         // check_downlink holds the dimensions: copied in place, no allocation.
         self.x_s.copy_from_slice(&d.x);
         self.u_s.copy_from_slice(&d.u);
         true
+    }
+
+    /// A vector of length m holding `value` everywhere, from the pool when one is left.
+    pub(super) fn vector(&mut self, m: usize, value: f64) -> DVector<f64> {
+        match self.pool.pop() {
+            Some(mut v) if v.len() == m => {
+                v.fill(value);
+                v
+            }
+            _ => DVector::from_element(m, value),
+        }
     }
 
     /// Blackout length i_t for computing step t, padding steps nothing was sent for.
@@ -78,6 +96,9 @@ impl History {
         Some(i)
     }
 }
+
+/// Command vectors kept for reuse (the longest run of reports dropped at once rarely exceeds it).
+const POOL: usize = 64;
 
 pub(super) fn check_downlink(d: &Downlink, n: usize, m: usize) -> Result<(), GovernorError> {
     if d.x.len() != n || d.u.len() != m {
@@ -222,6 +243,95 @@ pub(super) struct SetTables {
     pub(super) lags: usize,
     /// Per row, lags + 1 entries: P[L] = Σ_{l < L} c_{r,l}, summed in lag order.
     pub(super) prefix: Vec<f64>,
+    /// The exact sets' rows split by the sign of g (g > 0, g < 0, g = 0) for the dense step of
+    /// short blackouts; empty for the tail set.
+    pub(super) groups: Vec<Group>,
+}
+
+/// The rows of one exact set whose g has one sign, laid out for products over all rows at once:
+/// in blocks of [`LANES`] rows, each block's numbers lane by lane.
+#[derive(Debug, Default)]
+pub(super) struct Group {
+    /// Their indices in the set, in order.
+    pub(super) idx: Vec<usize>,
+    /// Per block, G_x column by column: gx[k * n + d][q] = G_{idx[k LANES + q], d}.
+    pub(super) gx: Vec<[f64; LANES]>,
+    /// Per block, lag by lag: coef[k * lags + l][q] = c_{idx[k LANES + q], l}.
+    pub(super) coef: Vec<[f64; LANES]>,
+    /// Per block, the right-hand sides b.
+    pub(super) b: Vec<[f64; LANES]>,
+    /// Per block, the v-coefficients g.
+    pub(super) g: Vec<[f64; LANES]>,
+}
+
+/// Rows of a [`Group`] computed at once (groups are padded to a multiple of it).
+pub(super) const LANES: usize = 8;
+
+impl Group {
+    /// The rows of `set` split by the sign of g (g > 0, g < 0, |g| < 1e-14: the test of the
+    /// lazy step), each group in the set's order, with the coefficients of `table`. Each group
+    /// is padded to whole blocks with rows 0 <= +inf (g = 1, or -1 on the g < 0 side), which
+    /// bound v by ±inf and so never decide it.
+    pub(super) fn split(set: &crate::moas::MoasSet, table: &CoefTable) -> Vec<Group> {
+        let (n, lags) = (set.g_x.ncols(), table.lags());
+        let sign = |g: f64| {
+            if g.abs() < 1e-14 {
+                2
+            } else if g > 0.0 {
+                0
+            } else {
+                1
+            }
+        };
+        (0..3)
+            .map(|side| {
+                let idx: Vec<usize> = (0..set.rows())
+                    .filter(|&r| sign(set.g_u[(r, 0)]) == side)
+                    .collect();
+                let pad_g = if side == 1 { -1.0 } else { 1.0 };
+                // Lane q of block k: row idx[k LANES + q], or the padding value.
+                let lanes = |k: usize, f: &dyn Fn(usize) -> f64, pad: f64| {
+                    std::array::from_fn(|q| idx.get(k * LANES + q).map_or(pad, |&r| f(r)))
+                };
+                let blocks = idx.len().div_ceil(LANES);
+                let mut group = Group::default();
+                for k in 0..blocks {
+                    for d in 0..n {
+                        group.gx.push(lanes(k, &|r| set.g_x[(r, d)], 0.0));
+                    }
+                    for l in 0..lags {
+                        group.coef.push(lanes(k, &|r| table.row(r)[l], 0.0));
+                    }
+                    group.b.push(lanes(k, &|r| set.poly.b[r], f64::INFINITY));
+                    group.g.push(lanes(k, &|r| set.g_u[(r, 0)], pad_g));
+                }
+                group.idx = idx;
+                group
+            })
+            .collect()
+    }
+}
+
+/// The working memory of one row group in the dense step (padded as the group).
+#[derive(Clone, Debug, Default)]
+pub(super) struct GroupScratch {
+    /// G_r A^(i+1) x_s.
+    pub(super) free: Vec<[f64; LANES]>,
+    /// The bound of v the row gives (the slack itself for g = 0), exact once refined.
+    pub(super) val: Vec<[f64; LANES]>,
+    /// Refined by the exact program.
+    pub(super) exact: Vec<bool>,
+}
+
+/// The working memory of the scalar Additive Update step, reused across steps.
+#[derive(Clone, Debug, Default)]
+pub(super) struct AuScratch {
+    pub(super) x: DVector<f64>,
+    pub(super) x_next: DVector<f64>,
+    /// The candidate of each relative step (u_s, then the increments; `None` = empty).
+    pub(super) inputs: Vec<Option<f64>>,
+    pub(super) nonzero: Vec<f64>,
+    pub(super) sums: Vec<f64>,
 }
 
 impl LazyTables {
@@ -231,6 +341,28 @@ impl LazyTables {
             sets: (0..slots).map(|_| OnceLock::new()).collect(),
             pow2: OnceLock::new(),
         }
+    }
+
+    /// The tables of `design`, shared by every controller built on it while it lives: they
+    /// depend on the design only, and a batch of runs would otherwise build them once per run.
+    pub(super) fn shared(design: &Arc<RgDesign>) -> Arc<Self> {
+        type Registry = Vec<(std::sync::Weak<RgDesign>, Arc<LazyTables>)>;
+        static REGISTRY: std::sync::Mutex<Registry> = std::sync::Mutex::new(Vec::new());
+        let fresh = || Arc::new(LazyTables::new(design.moas.sets.len() + 1));
+        // A poisoned registry only loses the sharing.
+        let Ok(mut registry) = REGISTRY.lock() else {
+            return fresh();
+        };
+        // A design that is gone can never be upgraded again: its entry goes, and an address
+        // reused by a new design never finds the old tables.
+        registry.retain(|(d, _)| d.strong_count() > 0);
+        let weak = Arc::downgrade(design);
+        if let Some((_, t)) = registry.iter().find(|(d, _)| d.ptr_eq(&weak)) {
+            return t.clone();
+        }
+        let tables = fresh();
+        registry.push((weak, tables.clone()));
+        tables
     }
 }
 
@@ -275,18 +407,24 @@ pub(super) struct LazyScratch {
     pub(super) env: Envelope,
     /// Prefix sums of a row whose lags run past the coefficient table (very long blackouts).
     pub(super) long_prefix: Vec<f64>,
+    /// The dense step's row groups (see [`Group`]).
+    pub(super) groups: [GroupScratch; 3],
+    /// (s, i) of the free state held in `xv` (A^(i+1) x_s), to extend it by one step.
+    pub(super) xv_key: Option<(u64, usize)>,
 }
 
 /// The working memory of one scalar RR step.
 #[derive(Clone)]
 pub(super) struct Scratch {
     pub(super) lazy: LazyScratch,
+    pub(super) au: AuScratch,
 }
 
 impl Scratch {
     fn new() -> Self {
         Self {
             lazy: LazyScratch::default(),
+            au: AuScratch::default(),
         }
     }
 }
@@ -311,7 +449,7 @@ impl Core {
         Ok(Self {
             scratch: Scratch::new(),
             target: DVector::zeros(design.model.m()),
-            lazy_tables: Arc::new(LazyTables::new(design.moas.sets.len() + 1)),
+            lazy_tables: LazyTables::shared(&design),
             design,
             opts,
             history,
