@@ -10,8 +10,9 @@ use crate::log::{Level, LogError, Record, RunLog};
 
 type Job = Box<dyn FnOnce(&mut RunLog) -> Result<(), LogError> + Send>;
 
-/// How often the log thread flushes, so that a killed daemon loses at most this much (plus
-/// the records still queued): 20 steps of a 5 ms plant (test `plant_lock::...`).
+/// How often the log thread flushes, so that a killed daemon loses at most this much plus the
+/// records still queued for the next batch ([`BATCH_EVERY`]; test
+/// `harden::one_plant_per_service_..._loses_at_most_30_steps`, at 5 ms).
 pub const FLUSH_EVERY: Duration = Duration::from_millis(100);
 
 /// A run log owned by a background thread.

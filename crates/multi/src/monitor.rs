@@ -48,7 +48,11 @@
 //! break a coupled row even though it is locally admissible, while an actuator that does not
 //! start leaves its plant on the input it held, which is hypothesis λ_i = 0 of every command the
 //! controller sent to the other agents. The multi-agent setup writes this rule into every
-//! agent's actuator configuration.
+//! agent's actuator configuration. What the check does not cover: a u0 inside M_i that differs
+//! from the input the plant held is applied; the controller detects the restart's hypotheses
+//! leaving Õ∞ (`restarts_inadmissible`) but cannot undo it, so a coupled row then rests on the
+//! operator's u0 being the held input (the plant's HELLO answer carrying its held input would
+//! close this).
 
 use actuator::monitor::{MonitorSet, PairRows};
 use governor::{Moas, MoasOptions};

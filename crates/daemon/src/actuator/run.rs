@@ -198,10 +198,16 @@ fn spawn_receiver(
         .spawn(move || {
             crate::realtime::promote_or_note("safeloop-actuator", crate::realtime::Role::Receive);
             let mut buf = vec![0u8; 65_536];
+            let mut duty = crate::realtime::DutyLimit::default();
             while !s.load(Ordering::Relaxed) {
-                let Ok((n, _src)) = sock.recv_from(&mut buf) else {
-                    continue;
+                let (n, _src) = match sock.recv_from(&mut buf) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        duty.error(&e);
+                        continue;
+                    }
                 };
+                duty.datagram();
                 let current = ss.load(Ordering::Relaxed);
                 if current != auth.session() {
                     auth.reset(current);

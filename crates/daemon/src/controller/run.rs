@@ -110,11 +110,17 @@ fn spawn_receiver(
         .spawn(move || {
             crate::realtime::promote_or_note("safeloop-controller", crate::realtime::Role::Receive);
             let mut buf = vec![0u8; 65_536];
+            let mut duty = crate::realtime::DutyLimit::default();
             while !stop.load(Ordering::Relaxed) {
                 // Errors (timeouts, ICMP feedback of an earlier send) are transient.
-                let Ok((n, _src)) = sock.recv_from(&mut buf) else {
-                    continue;
+                let (n, _src) = match sock.recv_from(&mut buf) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        duty.error(&e);
+                        continue;
+                    }
                 };
+                duty.datagram();
                 let at = mono();
                 let r = screen.screen(at, &buf[..n]);
                 match r {

@@ -401,8 +401,8 @@ fn khz_steps() -> u64 {
 }
 
 /// `plant` with the Reference Reset at 1 ms, directly on loopback (every step a downlink goes
-/// to the controller and its command must be back before the next tick), judged by issue 12's
-/// bound: the steps without an applied command and the actuator's missed ticks each at most
+/// to the controller and its command must be back before the next tick), judged by the
+/// project's 1 kHz bound: the steps without an applied command and the actuator's missed ticks each at most
 /// 1.5 times the missed fraction of a bare sleep loop of the same run, plus 1 % of the steps.
 fn khz_loop(plant: &str) {
     let _g = serial();
@@ -460,7 +460,7 @@ fn khz_loop(plant: &str) {
 
 #[test]
 fn the_daemons_keep_a_1ms_period_next_to_the_bare_sleep_baseline() {
-    // Issue 12 asks for the Segway here, but its design at 1 ms (Õ∞(0..=20)) took about 30 min
+    // The Segway belongs here, but its design at 1 ms (Õ∞(0..=20)) took about 30 min
     // to build in the test profile: CI runs the double integrator (its design builds in well
     // under a second) on the same bound, SAFELOOP_FULL=1 the Segway.
     let full = std::env::var_os("SAFELOOP_FULL").is_some_and(|v| v == "1");

@@ -140,8 +140,11 @@ impl AdditiveUpdate {
             }
             worst += (p[i + 1] + g) * u_s;
             let c = set.poly.b[row] - free - worst;
-            // The rows as `scalar_interval` reads them.
-            if g.abs() < 1e-14 {
+            // The rows as `scalar_interval` reads them; a NaN bound (an overflowed state) is a
+            // violated row, never one that `min`/`max` would silently skip.
+            if c.is_nan() {
+                violated = true;
+            } else if g.abs() < 1e-14 {
                 violated |= c < -V_FREE_ROW_TOL;
             } else if g > 0.0 {
                 hi = hi.min(c / g);

@@ -177,6 +177,10 @@ pub(super) fn scalar_interval(g: &DMatrix<f64>, c: &[f64]) -> Option<(f64, f64)>
     let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
     for (r, c_r) in c.iter().enumerate() {
         let g_r = g[(r, 0)];
+        // A NaN bound (an overflowed state) is no interval; `min`/`max` would skip the row.
+        if c_r.is_nan() {
+            return None;
+        }
         if g_r.abs() < 1e-14 {
             if *c_r < -V_FREE_ROW_TOL {
                 return None;

@@ -111,7 +111,7 @@ fn random_spec(rng: &mut ChaCha8Rng) -> ChannelSpec {
     }
 }
 
-/// The 10,000 random runs of the issue with `SAFELOOP_FULL=1` (40 by default; `SAFELOOP_RUNS=N`
+/// The 10,000 random runs with `SAFELOOP_FULL=1` (40 by default; `SAFELOOP_RUNS=N`
 /// picks another count, `SAFELOOP_RUNS_FROM=K` skips the first K, to run the sweep in chunks),
 /// in parallel across runs (rayon; `RAYON_NUM_THREADS` bounds it). The channels are drawn in
 /// run order from one seeded stream, so run k is the same whatever the chunk and the threads.
