@@ -37,7 +37,7 @@ use nalgebra::DMatrix;
 use plant::LinearModel;
 
 use crate::GovernorError;
-use crate::moas::{Moas, MoasOptions};
+use crate::moas::{Moas, MoasOptions, MoasSet};
 use crate::mpc::{BACKOFF, MpcDesign};
 use crate::rg::RgDesign;
 
@@ -83,7 +83,13 @@ fn push_normalized(rows: &mut PairRows, a: &DMatrix<f64>, b: &[f64]) {
 /// The monitor set of the RG actuators: step-0 rows [H C, H D] z <= h and the rows of Õ∞(0)
 /// shifted one step, G Ā z <= g (see the module docs).
 pub fn rg_set(design: &RgDesign) -> MonitorSet {
-    let model = &design.model;
+    held_input_set(&design.model, design.moas.set(0), RG_TOLERANCE)
+}
+
+/// The monitor set of a zero-order hold over `model` and its admissible set `set` (of
+/// (x, u)): step-0 rows [H C, H D] z <= h and the rows of `set` shifted one step, G Ā z <= g,
+/// normalized, checked with `tolerance`.
+pub fn held_input_set(model: &LinearModel, set: &MoasSet, tolerance: f64) -> MonitorSet {
     let (n, m) = (model.n(), model.m());
     let mut pairs = PairRows {
         rows: Vec::new(),
@@ -91,7 +97,6 @@ pub fn rg_set(design: &RgDesign) -> MonitorSet {
     };
     let (s, h) = stage_rows(model);
     push_normalized(&mut pairs, &s, &h);
-    let set = design.moas.set(0);
     let mut abar = DMatrix::zeros(n + m, n + m);
     abar.view_mut((0, 0), (n, n)).copy_from(&model.a);
     abar.view_mut((0, n), (n, m)).copy_from(&model.b);
@@ -104,7 +109,7 @@ pub fn rg_set(design: &RgDesign) -> MonitorSet {
         m,
         pairs,
         rollout: None,
-        tolerance: RG_TOLERANCE,
+        tolerance,
         deviation: None,
     }
 }
@@ -155,7 +160,7 @@ fn tracking_set(
     model: &LinearModel,
     k: &DMatrix<f64>,
     epsilon: f64,
-) -> Result<crate::moas::MoasSet, GovernorError> {
+) -> Result<MoasSet, GovernorError> {
     let closed = LinearModel {
         name: format!("{} under u = Kx + v", model.name),
         a: &model.a + &model.b * k,

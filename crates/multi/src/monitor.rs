@@ -54,7 +54,7 @@
 //! operator's u0 being the held input (the plant's HELLO answer carrying its held input would
 //! close this).
 
-use actuator::monitor::{MonitorSet, PairRows};
+use actuator::monitor::MonitorSet;
 use governor::{Moas, MoasOptions};
 use nalgebra::DMatrix;
 use plant::LinearModel;
@@ -132,20 +132,6 @@ pub fn block_model(sys: &MultiSystem, i: usize) -> Result<LinearModel, MultiErro
     Ok(model)
 }
 
-/// Normalizes rows into `out` (a row of norm ~0 says nothing unless its bound is negative).
-fn push_normalized(out: &mut PairRows, a: &DMatrix<f64>, b: &[f64]) {
-    for (r, b) in a.row_iter().zip(b) {
-        let norm = r.norm();
-        if norm > 1e-300 {
-            out.rows.push(r.iter().map(|v| v / norm).collect());
-            out.rhs.push(b / norm);
-        } else if *b < 0.0 {
-            out.rows.push(r.iter().map(|_| 0.0).collect());
-            out.rhs.push(-1.0);
-        }
-    }
-}
-
 /// M_i of the module doc for agent `i` (block `i`) with margin `epsilon`: step-0 rows
 /// [H_i C_i, H_i D_i] and the rows of O_ε^i shifted one step.
 pub fn agent_set(sys: &MultiSystem, i: usize, epsilon: f64) -> Result<MonitorSet, MultiError> {
@@ -158,34 +144,9 @@ pub fn agent_set(sys: &MultiSystem, i: usize, epsilon: f64) -> Result<MonitorSet
             ..MoasOptions::default()
         },
     )?;
-    let (n, m) = (model.n(), model.m());
-    let mut pairs = PairRows {
-        rows: Vec::new(),
-        rhs: Vec::new(),
-    };
-    let mut stage = DMatrix::zeros(model.q(), n + m);
-    stage
-        .view_mut((0, 0), (model.q(), n))
-        .copy_from(&(&model.h * &model.c));
-    stage
-        .view_mut((0, n), (model.q(), m))
-        .copy_from(&(&model.h * &model.d));
-    let h: Vec<f64> = model.h_rhs.iter().copied().collect();
-    push_normalized(&mut pairs, &stage, &h);
-    let set = moas.set(0);
-    let mut abar = DMatrix::zeros(n + m, n + m);
-    abar.view_mut((0, 0), (n, n)).copy_from(&model.a);
-    abar.view_mut((0, n), (n, m)).copy_from(&model.b);
-    abar.view_mut((n, n), (m, m)).fill_with_identity();
-    let shifted = &set.poly.a * abar;
-    let rhs: Vec<f64> = set.poly.b.iter().copied().collect();
-    push_normalized(&mut pairs, &shifted, &rhs);
-    Ok(MonitorSet {
-        n,
-        m,
-        pairs,
-        rollout: None,
-        tolerance: AGENT_TOLERANCE,
-        deviation: None,
-    })
+    Ok(governor::monitor::held_input_set(
+        &model,
+        moas.set(0),
+        AGENT_TOLERANCE,
+    ))
 }
