@@ -136,6 +136,21 @@ impl DutyLimit {
         }
     }
 
+    /// One datagram from `sock` into `buf` (its length), accounted as [`DutyLimit::datagram`];
+    /// `None` after a failed receive, accounted as [`DutyLimit::error`].
+    pub fn recv(&mut self, sock: &std::net::UdpSocket, buf: &mut [u8]) -> Option<usize> {
+        match sock.recv_from(buf) {
+            Ok((n, _src)) => {
+                self.datagram();
+                Some(n)
+            }
+            Err(e) => {
+                self.error(&e);
+                None
+            }
+        }
+    }
+
     /// How many times it paused.
     pub fn pauses(&self) -> u64 {
         self.pauses

@@ -200,14 +200,9 @@ fn spawn_receiver(
             let mut buf = vec![0u8; 65_536];
             let mut duty = crate::realtime::DutyLimit::default();
             while !s.load(Ordering::Relaxed) {
-                let (n, _src) = match sock.recv_from(&mut buf) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        duty.error(&e);
-                        continue;
-                    }
+                let Some(n) = duty.recv(&sock, &mut buf) else {
+                    continue;
                 };
-                duty.datagram();
                 let current = ss.load(Ordering::Relaxed);
                 if current != auth.session() {
                     auth.reset(current);

@@ -113,14 +113,9 @@ fn spawn_receiver(
             let mut duty = crate::realtime::DutyLimit::default();
             while !stop.load(Ordering::Relaxed) {
                 // Errors (timeouts, ICMP feedback of an earlier send) are transient.
-                let (n, _src) = match sock.recv_from(&mut buf) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        duty.error(&e);
-                        continue;
-                    }
+                let Some(n) = duty.recv(&sock, &mut buf) else {
+                    continue;
                 };
-                duty.datagram();
                 let at = mono();
                 let r = screen.screen(at, &buf[..n]);
                 match r {
